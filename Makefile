@@ -1,0 +1,24 @@
+# Quickstart targets. Everything installs into .venv from this project's own files.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: test bench clean-venv
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+## make test: create .venv on first use, install the project with its test extra, run pytest.
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+## make bench: the CPU benchmarks (each prints one JSON line last).
+bench: $(STAMP)
+	$(PY) -m benchmarks.motor_ops
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,100 @@
+"""The feature dictionary shared by every pose dataset in this package.
+
+All builders (``cambridge_landmarks``, ``seven_scenes``, ``synthetic_scene``) store the same features, so
+the input pipeline and the experiments never special-case a dataset:
+
+- ``image``: JPEG-encoded uint8 ``(H, W, 3)``, resized at prepare time so the shorter side is
+  ``short_side`` pixels (256 by default), aspect ratio kept.
+- ``position``: float64 ``(3,)``, the camera centre in world coordinates, metres.
+- ``orientation``: float64 ``(4,)``, unit quaternion ``(w, x, y, z)`` of the camera-to-world rotation
+  (active, scalar first; ``R v R~ == scipy Rotation.from_quat([x, y, z, w]).apply(v)``).
+- ``image_path``: the frame's path relative to the scene root, as written in the official files.
+- ``sequence``: the sequence name (``seq1``, ``seq-03``, ``img_east``, ``train_00``...).
+- ``frame``: the frame number inside its sequence.
+
+Raw poses only: motors depend on ``lam``, a training choice, and are computed by the input pipeline.
+
+Storage: builders mix in :class:`WithArrayRecordCopy`, so a prepared dataset holds its records twice,
+as TFRecord (what ``tfds.load`` / ``as_dataset`` read) and as ArrayRecord (what ``tfds.data_source`` and
+the grain pipeline read: random access, no TensorFlow in the training loop).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import tensorflow_datasets as tfds
+from tensorflow_datasets.core import file_adapters
+
+
+def pose_features() -> tfds.features.FeaturesDict:
+    """Returns the ``FeaturesDict`` every pose builder declares (see the module docstring)."""
+    return tfds.features.FeaturesDict(
+        {
+            "image": tfds.features.Image(shape=(None, None, 3), dtype=np.uint8, encoding_format="jpeg"),
+            # BYTES: stored as raw float64 (tf.train.Example float lists would round to float32).
+            "position": tfds.features.Tensor(shape=(3,), dtype=np.float64, encoding=tfds.features.Encoding.BYTES),
+            "orientation": tfds.features.Tensor(shape=(4,), dtype=np.float64, encoding=tfds.features.Encoding.BYTES),
+            "image_path": tfds.features.Text(),
+            "sequence": tfds.features.Text(),
+            "frame": tfds.features.Scalar(dtype=np.int64),
+        }
+    )
+
+
+
+ARRAY_RECORD = file_adapters.FileFormat.ARRAY_RECORD
+
+
+def add_array_record_copy(builder: tfds.core.DatasetBuilder) -> None:
+    """Writes an ArrayRecord copy of every split of a prepared builder and records it in its info.
+
+    After this, ``builder.as_data_source()`` / ``tfds.data_source(...)`` work while ``tfds.load`` keeps
+    reading the TFRecord files. Each shard is copied record for record (same serialized examples, same
+    order), so both formats hold identical data. A no-op when the copy (or an ArrayRecord primary) exists.
+    """
+    info = builder.info
+    if has_array_record(info):
+        return
+    if info.file_format != file_adapters.FileFormat.TFRECORD:
+        raise ValueError(f"{builder.name}: cannot copy {info.file_format} files to array_record (only tfrecord)")
+    from tensorflow_datasets.core.utils.lazy_imports_utils import tensorflow as tf  # prepare time only
+
+    writer = file_adapters.ADAPTER_FOR_FORMAT[ARRAY_RECORD]
+    for split in info.splits.values():
+        template = split.filename_template.replace(filetype_suffix=ARRAY_RECORD.file_suffix)
+        targets = sorted(template.sharded_filepaths(split.num_shards))
+        for source, target in zip(split.filepaths, targets, strict=True):
+            partial = target.parent / f"{target.name}.incomplete"
+            records = tf.data.TFRecordDataset(os.fspath(source)).as_numpy_iterator()
+            writer.write_examples(partial, ((None, record) for record in records))
+            partial.rename(target)
+    info.add_alternative_file_format(ARRAY_RECORD)
+    info.write_dataset_info_json(builder.data_path)
+
+
+def has_array_record(info: tfds.core.DatasetInfo) -> bool:
+    """Whether the prepared dataset holds ArrayRecord files (primary format or recorded copy)."""
+    # Read the proto: DatasetInfo.read_from_directory restores the list there, not in .alternative_file_formats.
+    alternatives = set(info.as_proto.alternative_file_formats) | {f.value for f in info.alternative_file_formats}
+    return info.file_format == ARRAY_RECORD or ARRAY_RECORD.value in alternatives
+
+
+class WithArrayRecordCopy:
+    """Builder mixin: ``download_and_prepare`` also writes the ArrayRecord copy (:func:`add_array_record_copy`).
+
+    Use as ``class Builder(WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)``.
+    """
+
+    def download_and_prepare(self, *args, **kwargs):
+        """Prepares the dataset as usual (TFRecord), then adds the ArrayRecord copy."""
+        result = super().download_and_prepare(*args, **kwargs)
+        add_array_record_copy(self)
+        return result
+
+    def as_data_source(self, *args, **kwargs):
+        """Random-access splits read from the ArrayRecord copy (see ``tfds.core.DatasetBuilder``)."""
+        if self.info.file_format != ARRAY_RECORD and has_array_record(self.info):
+            self.info.set_file_format(ARRAY_RECORD, override=True, override_if_initialized=True)
+        return super().as_data_source(*args, **kwargs)
