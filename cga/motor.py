@@ -77,7 +77,17 @@ def _join(u: Array, v: Array) -> Array:
 
 
 def _conjugate(u: Array) -> Array:
+    """Quaternion conjugate on the ``(1, e12, e13, e23)`` basis (the reverse of a 3D rotor)."""
     return u * jnp.asarray([1, -1, -1, -1], dtype=u.dtype)
+
+
+#: ``(4, 4, 4)``: the product of the rotor quaternions ``H = span(1, e12, e13, e23)``.
+_H_TABLE = algebra.sub_table((0, 5, 6, 8), (0, 5, 6, 8), (0, 5, 6, 8))
+
+
+def _quaternion_product(u: Array, v: Array) -> Array:
+    """Product in ``H`` of ``(*, 4)`` coefficient arrays on ``(1, e12, e13, e23)``."""
+    return algebra.bilinear(u, v, _H_TABLE)
 
 
 def sandwich_vector(coeffs: Array, v: Array) -> Array:

@@ -14,10 +14,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from cga._arrays import as_float, lam_for, unit
-from cga.conformal import down_vector
-from cga.motor import Motor, as_motor, sandwich_basis_vector
-from cga.versors import quaternion_from_rotor, rotor_from_quaternion, translator
+from cga._arrays import as_float, signed_gather, squared_norm, unit
+from cga.motor import Motor, _conjugate, _quaternion_product, _split, as_motor
+from cga.versors import rotor_from_quaternion, translator
 
 Array = jnp.ndarray
 
@@ -49,7 +48,9 @@ def motor_from_pose(position: Array, quaternion: Array, lam) -> Motor:
 def pose_from_motor(motor, lam) -> tuple[Array, Array]:
     """The camera pose of a motor, following the paper's section 4.3, robust to raw network outputs.
 
-    Steps, for any 8 numbers per element (a :class:`cga.Motor` or an array ``(*batch, 8)``):
+    Steps, for any 8 numbers per element (a :class:`cga.Motor` or an array ``(*batch, 8)``), each
+    evaluated in closed form on the quaternion pair of the motor (equal to the full geometric products, as
+    ``tests/cga/test_pose.py`` checks, and a few times faster):
 
     1. Project onto the valid motors: the nearest ``M`` with ``M M~ = 1`` in coefficient space, exactly
        (see :meth:`cga.Motor.normalize`: the even subalgebra splits into two quaternion algebras through
@@ -72,15 +73,26 @@ def pose_from_motor(motor, lam) -> tuple[Array, Array]:
     projection is undefined (a zero quaternion half, e.g. all-zero input). A motor that sends the origin to
     the point at infinity (``D[e4] = -1``) gives an infinite position.
     """
-    m = as_motor(motor).normalize()
-    lam_arr = as_float(lam, like=m.coeffs)
-    d = sandwich_basis_vector(m.coeffs, 3)  # M e4 M~
-    position = down_vector(d, lam_arr)
-    rotor = translator(position, lam_arr).reverse() @ m
-    q = quaternion_from_rotor(rotor)
-    q = unit(q)
+    c = as_motor(motor).coeffs
+    lam_arr = as_float(lam, like=c)
+    lam1 = lam_arr[..., None]
+    # 1. The nearest valid motor, as the unit quaternion pair (U, V) of M = P+ U + P- V.
+    u, v = _split(c)
+    u, v = unit(u), unit(v)
+    # 2. D = M e4 M~. For M = T_t R one has U = s r and V = s* r with s = (lam + tau) / sqrt(lam^2 + |t|^2)
+    #    (tau = -t1 e23 + t2 e13 - t3 e12), so U V* = s^2 = ((lam^2 - |t|^2) + 2 lam tau) / (lam^2 + |t|^2):
+    #    exactly the coefficients of D = up(t), re-labelled. t = down(D).
+    w = _quaternion_product(u, _conjugate(v))
+    d_vector = signed_gather(w, [3, 2, 1], [-1, 1, -1])  # D[e1], D[e2], D[e3]
+    position = lam1 * d_vector / (1.0 + w[..., 0:1])     # lam D[e1..e3] / (1 + D[e4])
+    # 3. R = T_t~ M. T_t = P+ s + P- s*, so T_t~ M = P+ (s* U) + P- (s V); both halves equal the rotor r
+    #    for an exact motor and are averaged.
+    tau = signed_gather(position, [0, 2, 1, 0], [0, -1, 1, -1])
+    s = (lam1 * jnp.asarray([1, 0, 0, 0], c.dtype) + tau) / jnp.sqrt(lam1 * lam1 + squared_norm(position))
+    r = 0.5 * (_quaternion_product(_conjugate(s), u) + _quaternion_product(s, v))
+    q = unit(signed_gather(r, [0, 3, 2, 1], [1, -1, 1, -1]))  # rotor (1, e12, e13, e23) -> (w, x, y, z)
     q = jnp.where(q[..., :1] < 0, -q, q)
-    bad = jnp.logical_not(lam_arr > 0)[..., None]
+    bad = jnp.logical_not(lam1 > 0)
     return jnp.where(bad, jnp.nan, position), jnp.where(bad, jnp.nan, q)
 
 

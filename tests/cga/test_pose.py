@@ -63,14 +63,15 @@ def test_motor_from_pose_gives_unit_motors_with_the_papers_structure(x64):
 def test_pose_from_motor_follows_the_papers_section_4_3_with_full_products(x64):
     lam = 10.0
     t, q = _poses(20, lam, seed=3)
-    m = cga.motor_from_pose(t, q, lam).to_multivector()
+    raw = np.asarray(cga.motor_from_pose(t, q, lam).coeffs) + 0.1 * np.random.default_rng(33).normal(size=(20, 8))
+    m = cga.Motor(raw).normalize().to_multivector()
     e4 = np.zeros(16)
     e4[4] = 1
     d = cga.down(cga.geometric_product(cga.geometric_product(m, e4), cga.reverse(m)), lam)
     r = cga.geometric_product(cga.reverse(cga.translator(d, lam).to_multivector()), m)
     np.testing.assert_allclose(np.asarray(r)[:, [7, 9, 10, 15]], 0.0, atol=1e-12)  # a pure rotor
-    position, quaternion = cga.pose_from_motor(cga.Motor.from_multivector(m), lam)
-    np.testing.assert_allclose(np.asarray(position), np.asarray(d), atol=1e-12)
+    position, quaternion = cga.pose_from_motor(raw, lam)
+    np.testing.assert_allclose(np.asarray(position), np.asarray(d), atol=1e-11)
     _same_rotation(quaternion, cga.quaternion_from_rotor(cga.Motor.from_multivector(r)), atol=1e-12)
 
 
