@@ -43,7 +43,6 @@ def pose_features() -> tfds.features.FeaturesDict:
     )
 
 
-
 ARRAY_RECORD = file_adapters.FileFormat.ARRAY_RECORD
 
 

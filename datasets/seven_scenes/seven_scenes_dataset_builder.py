@@ -1,0 +1,272 @@
+"""TFDS builder for Microsoft 7-Scenes (Shotton et al., CVPR 2013; Glocker et al., ISMAR 2013).
+
+``tfds.builder("seven_scenes/chess")`` (after ``import datasets``); configs ``chess``, ``fire``, ``heads``,
+``office``, ``pumpkin``, ``redkitchen``, ``stairs``. Splits ``train`` / ``test`` are the official ones,
+read from the scene's ``TrainSplit.txt`` / ``TestSplit.txt`` (``sequence12`` is sequence 12: the whole
+number is parsed).
+
+Source, first found wins:
+1. ``<manual_dir>/<scene>.zip`` (the official archive), or
+2. ``<manual_dir>/<scene>/`` (its extracted folder: ``TrainSplit.txt``, ``TestSplit.txt`` and either the
+   nested ``seq-XX.zip`` or already extracted ``seq-XX/`` folders),
+3. otherwise the official zip is downloaded from download.microsoft.com.
+Nested zips are read in place, nothing is extracted.
+
+Each sequence holds ``seq-XX/frame-XXXXXX.color.png`` (640x480), ``.depth.png`` (not stored) and
+``.pose.txt``: a 4x4 camera-to-world matrix (row-major, exponent notation such as ``9.9935108e-001``).
+The rotation block is projected on the nearest rotation and stored as a unit quaternion ``wxyz``,
+``w >= 0``; the translation column is the camera centre in world coordinates (metres). ``Thumbs.db``
+and other files are ignored. Dropped poses (non-finite, not a rotation, farther than
+``max_abs_position``) are logged and listed in ``info.metadata["cleaning"]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import re
+
+import tensorflow_datasets as tfds
+
+from datasets import features as features_lib
+from datasets import labels as labels_lib
+from datasets import sources
+
+log = logging.getLogger(__name__)
+
+_URL = "http://download.microsoft.com/download/2/8/5/28564B23-0828-408F-8631-23B1EFF1DAC8/{scene}.zip"
+SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
+_COLOR = re.compile(r"^frame-(?P<frame>\d+)\.color\.png$")
+
+
+@dataclasses.dataclass(eq=False)
+class SevenScenesConfig(tfds.core.BuilderConfig):
+    """One 7-Scenes scene.
+
+    Attributes:
+      scene: the scene's zip / folder name (``chess``).
+      url: official download URL.
+      short_side: images are resized so their shorter side has this many pixels.
+      jpeg_quality: JPEG quality of the stored images.
+      max_abs_position: poses with ``||t||_2`` above this (metres) are dropped.
+      orthogonality_tolerance: rotation blocks with ``max |R^T R - I|`` above this are dropped.
+    """
+
+    scene: str = ""
+    url: str = ""
+    short_side: int = 256
+    jpeg_quality: int = 95
+    max_abs_position: float = 1e4
+    orthogonality_tolerance: float = 1e-2
+
+
+def _config(scene: str, train: str, test: str, frames: str) -> SevenScenesConfig:
+    return SevenScenesConfig(
+        name=scene,
+        scene=scene,
+        url=_URL.format(scene=scene),
+        description=f"7-Scenes {scene}: train sequences {train}, test sequences {test} ({frames} frames).",
+    )
+
+
+SCENE_CONFIGS = (
+    _config("chess", "1,2,4,6", "3,5", "4000/2000"),
+    _config("fire", "1,2", "3,4", "2000/2000"),
+    _config("heads", "2", "1", "1000/1000"),
+    _config("office", "1,3,4,5,8,10", "2,6,7,9", "6000/4000"),
+    _config("pumpkin", "2,3,6,8", "1,7", "4000/2000"),
+    _config("redkitchen", "1,2,5,7,8,11,13", "3,4,6,12,14", "7000/5000"),
+    _config("stairs", "2,3,5,6", "1,4", "2000/1000"),
+)
+
+
+def _has_splits(tree: sources.Tree) -> bool:
+    return all(tree.exists(name) for name in SPLIT_FILES.values())
+
+
+def scene_tree_from_zip(path, scene: str) -> sources.Tree:
+    """Opens ``<scene>.zip`` and returns the tree rooted at its ``<scene>/`` folder.
+
+    Raises:
+      ValueError: the zip holds no ``<scene>/TrainSplit.txt`` and ``<scene>/TestSplit.txt``.
+    """
+    archive = sources.open_zip_file(path)
+    for prefix in (f"{scene}/", ""):
+        tree = archive.subtree(prefix) if prefix else archive
+        if _has_splits(tree):
+            return tree
+    found = archive.top_level()
+    archive.close()
+    raise ValueError(
+        f"{path}: expected the 7-Scenes scene {scene!r}, i.e. '{scene}/TrainSplit.txt' and '{scene}/TestSplit.txt' "
+        f"inside the zip; its top level holds {found!r} (the zip of another scene?)"
+    )
+
+
+def scene_tree_from_dir(path, scene: str) -> sources.Tree:
+    """Returns the tree of an extracted scene folder (``<path>`` or ``<path>/<scene>``).
+
+    Raises:
+      ValueError: neither holds ``TrainSplit.txt`` and ``TestSplit.txt``.
+    """
+    root = sources.DirTree(path)
+    for candidate in (root, root.subtree(scene)):
+        if _has_splits(candidate):
+            return candidate
+    raise ValueError(
+        f"{path}: expected an extracted 7-Scenes {scene!r} folder holding {sorted(SPLIT_FILES.values())} "
+        "and seq-XX.zip (or seq-XX/) sequences; they are not there"
+    )
+
+
+def sequence_name(number: int) -> str:
+    """``3 -> "seq-03"``, the official sequence folder / zip name."""
+    return f"seq-{number:02d}"
+
+
+def open_sequence(scene_tree: sources.Tree, number: int, *, split_file: str, line: int) -> sources.Tree:
+    """The tree rooted at sequence ``number``'s folder (``seq-XX/`` of ``seq-XX.zip``, or ``seq-XX/``).
+
+    Raises:
+      ValueError: the split file names a sequence that is not there, or the zip holds another sequence.
+    """
+    name = sequence_name(number)
+    if scene_tree.exists(f"{name}.zip"):
+        archive = scene_tree.open_zip(f"{name}.zip")
+        if archive.is_dir(name):
+            return archive.subtree(name)
+        found = archive.top_level()
+        archive.close()
+        raise ValueError(
+            f"{scene_tree.describe(name + '.zip')}: expected a folder '{name}/' of frame-XXXXXX.color.png and "
+            f".pose.txt files, found {found!r} (the zip of another sequence?)"
+        )
+    if scene_tree.is_dir(name):
+        return scene_tree.subtree(name)
+    raise ValueError(
+        f"{scene_tree.describe(split_file)} line {line}: names sequence {number}, but neither "
+        f"{scene_tree.describe(name + '.zip')} nor the folder {scene_tree.describe(name)}/ exists"
+    )
+
+
+class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder):
+    """7-Scenes, one config per scene (see the module docstring)."""
+
+    VERSION = tfds.core.Version("1.0.0")
+    RELEASE_NOTES = {"1.0.0": "First release: 7 scenes, official splits, camera-to-world quaternions."}
+    BUILDER_CONFIGS = list(SCENE_CONFIGS)
+    DEFAULT_BUILDER_CONFIG_NAME = "chess"
+    MANUAL_DOWNLOAD_INSTRUCTIONS = (
+        "The builder downloads the scene zip itself; if the link is dead, get '<scene>.zip' (chess, fire, "
+        "heads, office, pumpkin, redkitchen, stairs) from Microsoft Research's 'RGB-D Dataset 7-Scenes' page "
+        "(https://www.microsoft.com/en-us/research/project/rgb-d-dataset-7-scenes/) and put either the zip "
+        "or its extracted '<scene>/' folder (TrainSplit.txt, TestSplit.txt, seq-XX.zip or seq-XX/) in the "
+        "manual directory (default <data_dir>/downloads/manual/, or --manual_dir / config.manual_dir)."
+    )
+
+    def _info(self) -> tfds.core.DatasetInfo:
+        return self.dataset_info_from_configs(
+            features=features_lib.pose_features(),
+            supervised_keys=None,
+            homepage="https://www.microsoft.com/en-us/research/project/rgb-d-dataset-7-scenes/",
+            metadata=tfds.core.MetadataDict(),
+        )
+
+    def _scene_tree(self, dl_manager: tfds.download.DownloadManager) -> sources.Tree:
+        scene = self.builder_config.scene
+        try:
+            manual = dl_manager.manual_dir
+        except AssertionError:  # TFDS raises it when the manual dir is missing or empty.
+            manual = None
+        if manual is not None:
+            if (manual / f"{scene}.zip").exists():
+                return scene_tree_from_zip(manual / f"{scene}.zip", scene)
+            if (manual / scene).is_dir():
+                return scene_tree_from_dir(manual / scene, scene)
+        url = self.builder_config.url
+        try:
+            extracted = dl_manager.download_and_extract(url)
+        except Exception as err:
+            raise RuntimeError(
+                f"Could not download {url} ({type(err).__name__}: {err}). {self.MANUAL_DOWNLOAD_INSTRUCTIONS}"
+            ) from err
+        return scene_tree_from_dir(extracted, scene)
+
+    def _split_generators(self, dl_manager: tfds.download.DownloadManager):
+        config = self.builder_config
+        tree = self._scene_tree(dl_manager)
+        splits = {}
+        generators = {}
+        cleaning = {}
+        for split, file in SPLIT_FILES.items():
+            numbers = labels_lib.parse_split_file(tree.read_bytes(file).decode("utf-8-sig"), file=tree.describe(file))
+            sequences = [open_sequence(tree, n, split_file=file, line=line) for n, line in numbers.items()]
+            splits[split] = [sequence_name(n) for n in numbers]
+            cleaning[split] = labels_lib.DropLog()
+            generators[split] = self._generate_examples(list(zip(splits[split], sequences)), cleaning[split])
+        self.info.metadata.update(
+            {
+                "scene": config.scene,
+                "source": tree.describe(),
+                "sequences": splits,
+                "orientation": "camera-to-world unit quaternion wxyz, w >= 0 (from the 4x4 pose matrices)",
+                "cleaning": {},
+                "short_side": config.short_side,
+                "max_abs_position": config.max_abs_position,
+            }
+        )
+        self._cleaning = cleaning
+        return generators
+
+    def _generate_examples(self, sequences: list[tuple[str, sources.Tree]], drops: labels_lib.DropLog):
+        config = self.builder_config
+        for name, tree in sequences:
+            colors = {}
+            for path in tree.list_files(""):
+                match = _COLOR.match(path)
+                if match is None:
+                    continue  # depth maps, Thumbs.db, anything else
+                pose = path.replace(".color.png", ".pose.txt")
+                if not tree.exists(pose):
+                    raise ValueError(f"{tree.describe(path)}: expected its pose file {tree.describe(pose)}, missing")
+                colors[path] = (pose, int(match["frame"]))
+            if not colors:
+                raise ValueError(f"{tree.describe()}: expected frame-XXXXXX.color.png files, found none")
+            poses = {pose: path for path, (pose, _) in colors.items()}
+            pending: dict[str, dict] = {}
+            for member, data in tree.read_many(list(colors) + list(poses)):
+                path = poses.get(member, member)
+                entry = pending.setdefault(path, {})
+                entry["pose" if member in poses else "image"] = data
+                if len(entry) < 2:
+                    continue
+                del pending[path]
+                image_path = f"{name}/{path}"
+                cleaned = labels_lib.parse_seven_scenes_pose(
+                    entry["pose"].decode("utf-8-sig"),
+                    file=tree.describe(colors[path][0]),
+                    image_path=image_path,
+                    drops=drops,
+                    max_abs_position=config.max_abs_position,
+                    orthogonality_tolerance=config.orthogonality_tolerance,
+                )
+                if cleaned is None:
+                    continue
+                yield image_path, {
+                    "image": sources.encode_frame(
+                        entry["image"],
+                        where=tree.describe(path),
+                        short_side=config.short_side,
+                        jpeg_quality=config.jpeg_quality,
+                    ),
+                    "position": cleaned[0],
+                    "orientation": cleaned[1],
+                    "image_path": image_path,
+                    "sequence": name,
+                    "frame": colors[path][1],
+                }
+            self._record_cleaning()
+
+    def _record_cleaning(self) -> None:
+        """Copies the running drop counts into the metadata (written after generation)."""
+        self.info.metadata["cleaning"] = {split: drops.to_dict() for split, drops in self._cleaning.items()}

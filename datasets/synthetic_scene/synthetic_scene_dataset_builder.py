@@ -1,0 +1,241 @@
+"""``synthetic_scene``: camera poses and images rendered from a procedural 3D scene; nothing to download.
+
+Two configs:
+
+- ``courtyard``: outdoor, a 40 x 30 m square ringed by distinct buildings (King's College-like scale),
+  455 x 256 frames (16:9), 60 degree horizontal field of view.
+- ``room``: indoor, a 6.4 x 5.6 m furnished room (7-Scenes-like scale), 341 x 256 frames (4:3), 57.5 degrees.
+
+Each split is a set of walking sequences (``train_00``, ...; ``test_00``, ...) on separate lanes, see
+``trajectories``. Features are ``datasets.features.pose_features()``: ``position`` is the camera centre in
+the world frame (metres, z up), ``orientation`` the camera-to-world unit quaternion ``(w, x, y, z)`` with
+``w >= 0`` for an OpenCV camera frame (looks along +z, x right, y down). The pinhole intrinsics, the
+conventions, the trajectory parameters, the per-sequence frame counts, the smallest train/test camera
+distance and the scene's emblem landmarks (known 3D points) are in ``info.metadata``.
+
+Storage: TFRecord plus an ArrayRecord copy (``datasets.features.WithArrayRecordCopy``).
+
+Deterministic: the same version gives the same poses (float64 NumPy) and the same image bytes (float32
+XLA:CPU, no randomness) on a given machine and jax version; examples are serialised with sorted feature
+keys (``deterministic_example_serialization``), so two builds write byte-identical record files.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import dataclasses
+import logging
+
+import numpy as np
+import tensorflow_datasets as tfds
+from tensorflow_datasets.core import example_serializer
+
+from datasets import features as features_lib
+from datasets.features import pose_features
+from datasets.synthetic_scene import camera, renderer, scenes, trajectories
+
+_CAMERA_CONVENTION = (
+    "OpenCV camera frame: looks along +z, x right, y down. Pixel (u, v) = (column, row), the centre of the "
+    "top-left pixel is (0, 0); a camera point (x, y, z) projects to (fx x / z + cx, fy y / z + cy). "
+    "position = camera centre in world metres; orientation = camera-to-world rotation as a unit "
+    "quaternion (w, x, y, z), w >= 0; a world point X has camera coordinates R^T (X - position)."
+)
+_WORLD_FRAME = "right-handed, metres, z up, ground/floor at z = 0; courtyard: +x east, +y north"
+
+
+@dataclasses.dataclass(eq=False)
+class SyntheticSceneConfig(tfds.core.BuilderConfig):
+    """One synthetic scene and how it is filmed.
+
+    Attributes:
+      scene: key of ``scenes.SCENES``.
+      width, height: image size in pixels (the shorter side is the dataset's 256).
+      hfov_deg: horizontal field of view (degrees); square pixels, centred principal point.
+      trajectory: the walks (``trajectories.TrajectoryConfig``).
+      frame_stride: keep every ``frame_stride``-th frame of each walk (1 = all). Frame numbers, poses and
+        pixels of the kept frames are those of the full build, so a strided build is a subset of it
+        (used by the tests for speed).
+      min_train_test_distance: build fails if a test camera comes closer than this to a train camera (m).
+      clearance: build fails if a camera comes closer than this to a box or the enclosure walls (m).
+      render_batch: frames per renderer call; render_threads: renderer calls in flight at once.
+    """
+
+    scene: str = "courtyard"
+    width: int = 455
+    height: int = 256
+    hfov_deg: float = 60.0
+    trajectory: trajectories.TrajectoryConfig | None = None
+    frame_stride: int = 1
+    min_train_test_distance: float = 0.4
+    clearance: float = 0.3
+    render_batch: int = 4
+    render_threads: int = 2
+
+    @property
+    def intrinsics(self) -> camera.Intrinsics:
+        return camera.Intrinsics.from_horizontal_fov(self.width, self.height, self.hfov_deg)
+
+
+COURTYARD = SyntheticSceneConfig(
+    name="courtyard",
+    description="Outdoor square, 40 x 30 m, nine buildings with distinct facades, tower, monument, trees; 455x256.",
+    scene="courtyard", width=455, height=256, hfov_deg=60.0, trajectory=trajectories.COURTYARD,
+    min_train_test_distance=0.3, clearance=1.0,
+)
+ROOM = SyntheticSceneConfig(
+    name="room",
+    description="Indoor living room, 6.4 x 5.6 x 2.7 m, furniture, four distinct walls; 341x256.",
+    scene="room", width=341, height=256, hfov_deg=57.5, trajectory=trajectories.ROOM,
+    min_train_test_distance=0.04, clearance=0.25,
+)
+
+
+def scene_arrays(name: str) -> renderer.SceneArrays:
+    """The scene ``name``, built once per process and registered with the renderer under ``name``."""
+    if name not in _BUILT:
+        if name not in scenes.SCENES:
+            raise ValueError(f"synthetic_scene: unknown scene {name!r}, expected one of {sorted(scenes.SCENES)}")
+        _BUILT[name] = scenes.SCENES[name]()
+        renderer.register_scene(name, _BUILT[name])
+    return _BUILT[name]
+
+
+_BUILT: dict[str, renderer.SceneArrays] = {}
+
+
+def check_trajectories(config: SyntheticSceneConfig, sequences: dict) -> float:
+    """Raises ValueError if cameras hit geometry or test cameras sit on train paths; returns the train/test gap (m)."""
+    scene = scene_arrays(config.scene)
+    for split, seqs in sequences.items():
+        for seq in seqs:
+            p = seq.positions
+            lo_e, hi_e = scene.enclosure
+            inside = np.all((p > lo_e + config.clearance) & (p < hi_e - config.clearance), axis=-1)
+            if not inside.all():
+                raise ValueError(f"synthetic_scene/{config.name}: {seq.name} frame {int(np.argmin(inside))} is within "
+                                 f"{config.clearance} m of the enclosure")
+            for k, (lo, hi) in enumerate(scene.boxes):
+                gap = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=-1)
+                if gap.min() < config.clearance:
+                    raise ValueError(f"synthetic_scene/{config.name}: {seq.name} frame {int(np.argmin(gap))} is "
+                                     f"{gap.min():.3f} m from box {k}, expected >= {config.clearance} m")
+    gap = trajectories.min_train_test_distance(sequences)
+    if gap < config.min_train_test_distance:
+        raise ValueError(f"synthetic_scene/{config.name}: a test camera is {gap:.3f} m from a train camera, "
+                         f"expected >= {config.min_train_test_distance} m")
+    return gap
+
+
+def kept_frames(config: SyntheticSceneConfig, seq: trajectories.Sequence) -> np.ndarray:
+    """Frame numbers of ``seq`` kept by ``config.frame_stride`` (int array)."""
+    if config.frame_stride < 1:
+        raise ValueError(f"synthetic_scene/{config.name}: frame_stride must be >= 1, got {config.frame_stride}")
+    return np.arange(0, len(seq.positions), config.frame_stride)
+
+
+def render_frames(config: SyntheticSceneConfig, positions: np.ndarray, rotations: np.ndarray):
+    """Renders (B,) poses of ``config``'s scene: yields uint8 (H, W, 3) images in order.
+
+    ``positions`` (B, 3) world metres, ``rotations`` (B, 3, 3) camera-to-world. Batches of
+    ``config.render_batch`` frames run on ``config.render_threads`` threads; each frame's pixels depend only on
+    its own pose.
+    """
+    scene_arrays(config.scene)
+    k = config.intrinsics
+    starts = range(0, len(positions), config.render_batch)
+
+    def job(start):
+        sl = slice(start, start + config.render_batch)
+        return renderer.render(config.scene, k, positions[sl], rotations[sl], batch_size=config.render_batch)[0]
+
+    with concurrent.futures.ThreadPoolExecutor(max(1, config.render_threads)) as pool:
+        for images in pool.map(job, starts):
+            yield from images
+
+
+@contextlib.contextmanager
+def deterministic_example_serialization():
+    """Serialises ``tf.train.Example`` protos with sorted map keys while active.
+
+    TFDS writes ``example.SerializeToString()``, whose order of the feature map entries differs from
+    process to process (protobuf map hashing), so two builds of the same data would write different bytes.
+    ``SerializeToString(deterministic=True)`` sorts the keys; the parsed examples are unchanged.
+    """
+    cls = example_serializer.ExampleSerializer
+    original = cls.serialize_example
+
+    def serialize_example(self, example):
+        return self.get_tf_example(example).SerializeToString(deterministic=True)
+
+    cls.serialize_example = serialize_example
+    try:
+        yield
+    finally:
+        cls.serialize_example = original
+
+
+class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder):
+    """DatasetBuilder for the rendered synthetic scenes (``synthetic_scene/courtyard``, ``synthetic_scene/room``).
+
+    Records are written as TFRecord plus an identical ArrayRecord copy (``WithArrayRecordCopy``), like the
+    other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work.
+    """
+
+    VERSION = tfds.core.Version("1.0.0")
+    RELEASE_NOTES = {"1.0.0": "Initial release: courtyard and room, renderer 1.0.0."}
+    BUILDER_CONFIGS = [COURTYARD, ROOM]
+
+    def _download_and_prepare(self, dl_manager, download_config=None):
+        with deterministic_example_serialization():
+            return super()._download_and_prepare(dl_manager, download_config)
+
+    def _info(self) -> tfds.core.DatasetInfo:
+        config: SyntheticSceneConfig = self.builder_config
+        metadata = tfds.core.MetadataDict(
+            scene=config.scene,
+            intrinsics=config.intrinsics.to_dict(),
+            hfov_deg=float(config.hfov_deg),
+            camera_convention=_CAMERA_CONVENTION,
+            world_frame=_WORLD_FRAME,
+            renderer_version=renderer.RENDERER_VERSION,
+            frame_stride=int(config.frame_stride),
+            trajectory=dataclasses.asdict(config.trajectory),
+        )
+        return self.dataset_info_from_configs(
+            description=__doc__,
+            features=pose_features(),
+            homepage="https://arxiv.org/abs/2302.05211",
+            metadata=metadata,
+        )
+
+    def _split_generators(self, dl_manager: tfds.download.DownloadManager):
+        del dl_manager  # nothing to download
+        config: SyntheticSceneConfig = self.builder_config
+        sequences = trajectories.make_sequences(config.trajectory)
+        gap = check_trajectories(config, sequences)
+        meta = self.info.metadata
+        meta["min_train_test_distance_m"] = float(gap)
+        meta["sequences"] = {s.name: {"frames": int(len(kept_frames(config, s))), "walk_frames": int(len(s.positions)),
+                                      "length_m": float(s.arc[-1] + s.arc[0])}
+                             for seqs in sequences.values() for s in seqs}
+        meta["landmarks"] = [{"name": l.name, "point": list(l.point), "face": l.face, "color": list(l.color)}
+                             for l in scenes.emblem_landmarks(scene_arrays(config.scene))]
+        return {split: self._generate_examples(seqs) for split, seqs in sequences.items()}
+
+    def _generate_examples(self, sequences):
+        config: SyntheticSceneConfig = self.builder_config
+        for seq in sequences:
+            frames = kept_frames(config, seq)
+            logging.info("synthetic_scene/%s: rendering %s (%d frames)", config.name, seq.name, len(frames))
+            images = render_frames(config, seq.positions[frames], seq.rotations[frames])
+            for frame, image in zip(frames, images):
+                path = f"{seq.name}/frame{int(frame):05d}.jpg"
+                yield path, {
+                    "image": image,
+                    "position": seq.positions[frame].astype(np.float64),
+                    "orientation": seq.quaternions[frame].astype(np.float64),
+                    "image_path": path,
+                    "sequence": seq.name,
+                    "frame": int(frame),
+                }

@@ -1,0 +1,187 @@
+"""Smooth walking trajectories for the synthetic scenes.
+
+Every sequence is one walk around a closed *lane*: a superellipse ``|x/a|^n + |y/b|^n = 1`` around the
+scene centre whose half extents ``(a, b)`` are interpolated between an inner and an outer lane, with a
+slow radial wobble. Train and test lanes alternate (train at fractions 0, 1/3, ... of the way out, test
+in between), walked in alternating directions, so test positions are never on a training path but are
+surrounded by training data; ``min_train_test_distance`` measures the gap.
+
+Along a walk (arc length ``s``, metres): the camera is at eye height ``height + bob sin(2 pi s / step)``;
+its heading follows the walking direction plus two slow look-around oscillations and a bias towards the
+centre; pitch and roll oscillate slowly. Frames are spaced evenly along the arc. No randomness: every
+phase is a fixed function of the lane index, so trajectories are the same on every machine (float64).
+
+Frames: world z up, metres, radians internally; rotations via ``camera.look_rotation`` (OpenCV camera).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from datasets.synthetic_scene import camera
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryConfig:
+    """Lane geometry and motion parameters (lengths in metres, angles in degrees).
+
+    Attributes:
+      center: (x, y) of the lane centre.
+      inner, outer: (a, b) half extents of the innermost and outermost lanes.
+      exponent: superellipse exponent ``n`` (2 = ellipse, larger = squarer).
+      train_lanes, test_lanes: lane fractions in [0, 1] between inner and outer, one sequence each.
+      train_heights, test_heights: eye height of each lane's walker (m above the floor).
+      train_frames, test_frames: total frames per split, shared between lanes in proportion to length.
+      wobble, wobble_cycles: radial wobble amplitude (m) and number of wobble periods per lap.
+      yaw_amp, yaw_period: two look-around oscillations (deg, m of walking).
+      inward_bias: constant yaw towards the lane centre (deg).
+      pitch_mean, pitch_amp, pitch_period; roll_amp, roll_period: (deg, m).
+      bob, step: vertical head bob (m) and step length (m).
+    """
+
+    center: tuple[float, float]
+    inner: tuple[float, float]
+    outer: tuple[float, float]
+    train_lanes: tuple[float, ...]
+    test_lanes: tuple[float, ...]
+    train_heights: tuple[float, ...]
+    test_heights: tuple[float, ...]
+    train_frames: int
+    test_frames: int
+    exponent: float = 4.0
+    wobble: float = 0.1
+    wobble_cycles: int = 3
+    yaw_amp: tuple[float, float] = (25.0, 8.0)
+    yaw_period: tuple[float, float] = (20.0, 6.0)
+    inward_bias: float = 0.0
+    pitch_mean: float = 0.0
+    pitch_amp: float = 5.0
+    pitch_period: float = 9.0
+    roll_amp: float = 2.0
+    roll_period: float = 7.0
+    bob: float = 0.02
+    step: float = 0.7
+
+
+@dataclasses.dataclass(frozen=True)
+class Sequence:
+    """One walk: ``name``, positions (n, 3) camera centres (world, m), rotations (n, 3, 3) camera-to-world,
+    quaternions (n, 4) wxyz with w >= 0, and the arc length walked at each frame (n,) (m)."""
+
+    name: str
+    positions: np.ndarray
+    rotations: np.ndarray
+    quaternions: np.ndarray
+    arc: np.ndarray
+
+
+def _lane_curve(cfg: TrajectoryConfig, fraction: float, lane_index: int, samples: int = 16384):
+    """Dense closed lane polyline (samples, 2) and its cumulative arc length (samples + 1,)."""
+    a = np.asarray(cfg.inner) + fraction * (np.asarray(cfg.outer) - np.asarray(cfg.inner))
+    theta = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    c, s = np.cos(theta), np.sin(theta)
+    e = 2.0 / cfg.exponent
+    unit = np.stack([np.sign(c) * np.abs(c) ** e, np.sign(s) * np.abs(s) ** e], axis=-1)
+    phase = 2.0 * np.pi * ((0.618034 * (lane_index + 1)) % 1.0)
+    scale = 1.0 + (cfg.wobble / float(np.mean(a))) * np.sin(cfg.wobble_cycles * theta + phase)
+    pts = np.asarray(cfg.center) + scale[:, None] * unit * a
+    seg = np.linalg.norm(np.diff(np.concatenate([pts, pts[:1]]), axis=0), axis=-1)
+    return pts, np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def _interp_closed(pts, cum, s):
+    """Point(s) (…, 2) at arc length(s) ``s`` (taken modulo the lap length) on a closed polyline."""
+    length = cum[-1]
+    s = np.mod(s, length)
+    closed = np.concatenate([pts, pts[:1]])
+    return np.stack([np.interp(s, cum, closed[:, 0]), np.interp(s, cum, closed[:, 1])], axis=-1)
+
+
+def _split_counts(lengths, total):
+    """Integer frame counts proportional to ``lengths`` summing to ``total`` (largest remainder)."""
+    raw = np.asarray(lengths) / np.sum(lengths) * total
+    counts = np.floor(raw).astype(int)
+    for i in np.argsort(-(raw - counts), kind="stable")[: total - counts.sum()]:
+        counts[i] += 1
+    return counts
+
+
+def _walk(cfg: TrajectoryConfig, name, fraction, height, lane_index, n, clockwise) -> Sequence:
+    pts, cum = _lane_curve(cfg, fraction, lane_index)
+    length = cum[-1]
+    k = lane_index + 1
+    start = length * ((0.381966 * k) % 1.0)
+    walked = (np.arange(n) + 0.5) * length / n
+    direction = -1.0 if clockwise else 1.0
+    s = start + direction * walked
+    xy = _interp_closed(pts, cum, s)
+    ds = 0.05
+    ahead = _interp_closed(pts, cum, s + direction * ds) - _interp_closed(pts, cum, s - direction * ds)
+    heading = np.arctan2(ahead[:, 1], ahead[:, 0])
+    ph = [2.0 * np.pi * ((0.7548777 * k * (j + 1)) % 1.0) for j in range(5)]
+    deg = np.deg2rad
+    # Walking counter-clockwise (direction +1) the centre is on the left, i.e. at larger yaw.
+    yaw = (heading + deg(cfg.inward_bias) * direction
+           + deg(cfg.yaw_amp[0]) * np.sin(2 * np.pi * walked / cfg.yaw_period[0] + ph[0])
+           + deg(cfg.yaw_amp[1]) * np.sin(2 * np.pi * walked / cfg.yaw_period[1] + ph[1]))
+    pitch = deg(cfg.pitch_mean) + deg(cfg.pitch_amp) * np.sin(2 * np.pi * walked / cfg.pitch_period + ph[2])
+    roll = deg(cfg.roll_amp) * np.sin(2 * np.pi * walked / cfg.roll_period + ph[3])
+    z = height + cfg.bob * np.sin(2 * np.pi * walked / cfg.step + ph[4])
+    positions = np.concatenate([xy, z[:, None]], axis=-1)
+    rotations = camera.look_rotation(yaw, pitch, roll)
+    return Sequence(name=name, positions=positions, rotations=rotations,
+                    quaternions=camera.quaternion_from_matrix(rotations), arc=walked)
+
+
+def make_sequences(cfg: TrajectoryConfig) -> dict[str, list[Sequence]]:
+    """All walks of a scene: ``{"train": [train_00, ...], "test": [test_00, ...]}``.
+
+    Lane index ``i`` counts train and test lanes together (train first), so every walk has its own
+    phases; directions alternate within each split.
+    """
+    if len(cfg.train_lanes) != len(cfg.train_heights) or len(cfg.test_lanes) != len(cfg.test_heights):
+        raise ValueError("TrajectoryConfig: need one height per lane (train_heights, test_heights)")
+    out = {}
+    offset = 0
+    for split, lanes, heights, total in (("train", cfg.train_lanes, cfg.train_heights, cfg.train_frames),
+                                         ("test", cfg.test_lanes, cfg.test_heights, cfg.test_frames)):
+        lengths = [_lane_curve(cfg, f, offset + i)[1][-1] for i, f in enumerate(lanes)]
+        counts = _split_counts(lengths, total)
+        out[split] = [
+            _walk(cfg, f"{split}_{i:02d}", f, h, offset + i, int(n), clockwise=bool(i % 2) ^ (split == "test"))
+            for i, (f, h, n) in enumerate(zip(lanes, heights, counts))
+        ]
+        offset += len(lanes)
+    return out
+
+
+def min_train_test_distance(sequences: dict[str, list[Sequence]]) -> float:
+    """Smallest 3D distance (m) between any train camera centre and any test camera centre."""
+    train = np.concatenate([s.positions for s in sequences["train"]])
+    test = np.concatenate([s.positions for s in sequences["test"]])
+    best = np.inf
+    for chunk in np.array_split(test, max(1, len(test) // 256)):
+        d = np.linalg.norm(chunk[:, None, :] - train[None, :, :], axis=-1)
+        best = min(best, float(d.min()))
+    return best
+
+
+COURTYARD = TrajectoryConfig(
+    center=(0.0, 0.0), inner=(7.5, 5.5), outer=(12.5, 9.0), exponent=2.5,
+    train_lanes=(0.0, 1 / 3, 2 / 3, 1.0), test_lanes=(1 / 6, 0.5, 5 / 6),
+    train_heights=(1.70, 1.62, 1.76, 1.66), test_heights=(1.68, 1.72, 1.64),
+    train_frames=1000, test_frames=350,
+    wobble=0.08, wobble_cycles=3, yaw_amp=(24.0, 6.0), yaw_period=(30.0, 9.0), inward_bias=0.0,
+    pitch_mean=1.0, pitch_amp=4.0, pitch_period=11.0, roll_amp=2.0, roll_period=8.0, bob=0.025, step=0.75,
+)
+
+ROOM = TrajectoryConfig(
+    center=(0.0, 0.0), inner=(1.35, 1.0), outer=(2.1, 1.5), exponent=2.5,
+    train_lanes=(0.0, 1 / 3, 2 / 3, 1.0), test_lanes=(1 / 6, 0.5, 5 / 6),
+    train_heights=(1.50, 1.56, 1.52, 1.58), test_heights=(1.53, 1.545, 1.555),
+    train_frames=1000, test_frames=350,
+    wobble=0.015, wobble_cycles=2, yaw_amp=(12.0, 4.0), yaw_period=(5.0, 1.6), inward_bias=20.0,
+    pitch_mean=-14.0, pitch_amp=7.0, pitch_period=3.5, roll_amp=2.5, roll_period=2.8, bob=0.01, step=0.6,
+)

@@ -1,0 +1,32 @@
+"""Importing ``datasets`` registers every pose builder with TFDS under its documented name."""
+
+from __future__ import annotations
+
+import tensorflow_datasets as tfds
+
+import datasets  # noqa: F401
+
+
+EXPECTED_CONFIGS = {
+    "cambridge_landmarks": {"kings_college", "old_hospital", "shop_facade", "st_marys_church", "great_court", "street"},
+    "seven_scenes": {"chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs"},
+    "synthetic_scene": {"courtyard", "room"},
+}
+
+
+def test_all_builders_and_configs_are_found_by_name():
+    for name, configs in EXPECTED_CONFIGS.items():
+        assert name in tfds.list_builders(with_community_datasets=False)
+        assert {c.name for c in tfds.builder_cls(name).BUILDER_CONFIGS} == configs
+        for config in configs:
+            builder = tfds.builder(f"{name}/{config}")
+            assert builder.builder_config.name == config
+
+
+def test_every_builder_declares_the_shared_pose_features():
+    from datasets.features import pose_features
+
+    expected = pose_features().get_serialized_info()
+    for name, configs in EXPECTED_CONFIGS.items():
+        builder = tfds.builder(f"{name}/{sorted(configs)[0]}")
+        assert builder.info.features.get_serialized_info() == expected, name

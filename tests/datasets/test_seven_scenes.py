@@ -1,0 +1,200 @@
+"""7-Scenes builder: every config on dummy data in the official nested-zip layouts, poses, bad inputs."""
+
+from __future__ import annotations
+
+import pathlib
+import shutil
+import zipfile
+from unittest import mock
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+import tensorflow_datasets as tfds
+
+from datasets.seven_scenes import dummy_data_generation
+from datasets.seven_scenes import seven_scenes_dataset_builder as seven_scenes
+
+DUMMY = pathlib.Path(dummy_data_generation.DUMMY_DIR)
+
+
+def _graph_session(self, *args, **kwargs):
+    """tf.test.TestCase.test_session: a graph-mode context manager the TFDS harness uses, not a test."""
+    return tfds.testing.DatasetBuilderTestCase.test_session(self, *args, **kwargs)
+
+
+_graph_session.__test__ = False  # keeps pytest from collecting (and skipping) it
+
+
+def _builder_test_case(config_name: str, splits: dict[str, int]) -> type:
+    return type(
+        f"TestSevenScenesDummyData_{config_name}",
+        (tfds.testing.DatasetBuilderTestCase,),
+        {
+            "DATASET_CLASS": seven_scenes.Builder,
+            "BUILDER_CONFIG_NAMES_TO_TEST": [config_name],
+            "SPLITS": splits,
+            "test_session": _graph_session,
+            "__doc__": f"TFDS builder checks of config {config_name} on dummy_data/ (official splits).",
+        },
+    )
+
+
+for _name, _splits in dummy_data_generation.EXPECTED_SPLITS.items():
+    globals()[f"TestSevenScenesDummyData_{_name}"] = _builder_test_case(_name, _splits)
+
+
+def prepare(name: str, data_dir: pathlib.Path, manual_dir: pathlib.Path | None) -> tfds.core.DatasetBuilder:
+    builder = tfds.builder(f"seven_scenes/{name}", data_dir=data_dir)
+    builder.download_and_prepare(download_config=tfds.download.DownloadConfig(manual_dir=manual_dir))
+    return builder
+
+
+def examples(builder: tfds.core.DatasetBuilder, split: str) -> dict[str, dict]:
+    source = builder.as_data_source(split=split)
+    return {source[i]["image_path"].decode(): source[i] for i in range(len(source))}
+
+
+def test_dummy_data_is_what_the_generator_writes(tmp_path, monkeypatch):
+    monkeypatch.setattr(dummy_data_generation, "DUMMY_DIR", tmp_path / "dummy")
+    dummy_data_generation.main()
+    written = sorted(p.relative_to(tmp_path / "dummy") for p in (tmp_path / "dummy").rglob("*") if p.is_file())
+    committed = sorted(p.relative_to(DUMMY) for p in DUMMY.rglob("*") if p.is_file())
+    assert written == committed
+    for path in written:
+        assert (tmp_path / "dummy" / path).read_bytes() == (DUMMY / path).read_bytes(), path
+
+
+def test_pose_files_use_the_official_exponent_notation():
+    assert dummy_data_generation.official_number(0.99935108) == "9.9935108e-001"
+    assert dummy_data_generation.official_number(0.0) == "0.0000000e+000"
+    with zipfile.ZipFile(DUMMY / "chess.zip") as outer:
+        with zipfile.ZipFile(outer.open("chess/seq-01.zip")) as inner:
+            assert "seq-01/Thumbs.db" in inner.namelist()
+            first_row = inner.read("seq-01/frame-000000.pose.txt").decode().splitlines()[0]
+    assert first_row.endswith("\t") and "e-001" in first_row
+
+
+def test_redkitchen_reads_two_digit_sequence_numbers(tmp_path):
+    builder = prepare("redkitchen", tmp_path, DUMMY)
+    assert builder.info.metadata["sequences"]["test"] == ["seq-03", "seq-04", "seq-06", "seq-12", "seq-14"]
+    test = examples(builder, "test")
+    assert {e["sequence"].decode() for e in test.values()} == {"seq-03", "seq-04", "seq-06", "seq-12", "seq-14"}
+    assert "seq-12/frame-000001.color.png" in test
+
+
+@pytest.mark.parametrize("scene", ["chess", "heads", "fire"])  # zip of zips, folder of zips, extracted folders
+def test_poses_match_the_camera_to_world_matrices(tmp_path, scene):
+    builder = prepare(scene, tmp_path, DUMMY)
+    for split in ("train", "test"):
+        for path, example in examples(builder, split).items():
+            sequence, frame = int(path[4:6]), int(path[13:19])
+            matrix = dummy_data_generation.pose_matrix(sequence, frame)
+            w, x, y, z = example["orientation"]
+            assert w >= 0
+            np.testing.assert_allclose(Rotation.from_quat([x, y, z, w]).as_matrix(), matrix[:3, :3], atol=1e-7)
+            np.testing.assert_allclose(example["position"], matrix[:3, 3], atol=1e-7)
+            assert example["image"].shape == (256, 341, 3)
+            assert example["sequence"].decode() == path[:6] and example["frame"] == frame
+
+
+def test_official_url_is_downloaded_when_the_manual_dir_is_empty(tmp_path):
+    extracted = tmp_path / "extracted"
+    shutil.copytree(DUMMY / "heads", extracted / "heads")
+    calls = []
+
+    def fake_download_and_extract(self, url):
+        calls.append(url)
+        return extracted
+
+    with mock.patch.object(tfds.download.DownloadManager, "download_and_extract", fake_download_and_extract):
+        builder = prepare("heads", tmp_path / "data", manual_dir=tmp_path / "empty_manual")
+    assert calls == ["http://download.microsoft.com/download/2/8/5/28564B23-0828-408F-8631-23B1EFF1DAC8/heads.zip"]
+    assert builder.info.splits["train"].num_examples == 2
+
+
+def _copy_heads(tmp_path: pathlib.Path) -> pathlib.Path:
+    scene = tmp_path / "manual" / "heads"
+    shutil.copytree(DUMMY / "heads", scene)
+    return scene
+
+
+def _rewrite_sequence(zip_path: pathlib.Path, edit) -> None:
+    """Rewrites ``zip_path`` with ``edit({name: bytes})`` applied to its members."""
+    with zipfile.ZipFile(zip_path) as archive:
+        files = {info.filename: archive.read(info) for info in archive.infolist()}
+    files = edit(files)
+    with zipfile.ZipFile(zip_path, "w") as archive:
+        for name, data in files.items():
+            archive.writestr(name, data)
+
+
+def test_split_file_naming_a_missing_sequence_is_an_error(tmp_path):
+    scene = _copy_heads(tmp_path)
+    (scene / "TestSplit.txt").write_text("sequence1\nsequence9\n")
+    with pytest.raises(ValueError, match=r"TestSplit\.txt line 2: names sequence 9, but neither .*seq-09\.zip nor "
+                                         r"the folder .*seq-09/ exists"):
+        prepare("heads", tmp_path / "data", tmp_path / "manual")
+
+
+def test_malformed_split_line_is_an_error_naming_file_and_line(tmp_path):
+    scene = _copy_heads(tmp_path)
+    (scene / "TrainSplit.txt").write_text("sequence2\nseq3\n")
+    with pytest.raises(ValueError, match=r"TrainSplit\.txt line 2: expected 'sequence<N>' .*got 'seq3'"):
+        prepare("heads", tmp_path / "data", tmp_path / "manual")
+
+
+def test_zip_of_another_scene_is_an_error_naming_the_zip(tmp_path):
+    manual = tmp_path / "manual"
+    manual.mkdir()
+    shutil.copy(DUMMY / "stairs.zip", manual / "chess.zip")
+    with pytest.raises(ValueError, match=r"chess\.zip: expected the 7-Scenes scene 'chess'.*\['stairs'\].*another"):
+        prepare("chess", tmp_path / "data", manual)
+
+
+def test_sequence_zip_holding_another_sequence_is_an_error(tmp_path):
+    scene = _copy_heads(tmp_path)
+    shutil.copy(scene / "seq-01.zip", scene / "seq-02.zip")
+    with pytest.raises(ValueError, match=r"seq-02\.zip: expected a folder 'seq-02/' .*found \['seq-01'\]"):
+        prepare("heads", tmp_path / "data", tmp_path / "manual")
+
+
+def test_missing_pose_file_is_an_error_naming_the_frame(tmp_path):
+    scene = _copy_heads(tmp_path)
+    _rewrite_sequence(
+        scene / "seq-02.zip", lambda files: {k: v for k, v in files.items() if k != "seq-02/frame-000001.pose.txt"}
+    )
+    with pytest.raises(ValueError, match=r"seq-02\.zip:seq-02/frame-000001\.color\.png: expected its pose file "
+                                         r".*frame-000001\.pose\.txt, missing"):
+        prepare("heads", tmp_path / "data", tmp_path / "manual")
+
+
+def test_malformed_pose_file_is_an_error_naming_the_file(tmp_path):
+    scene = _copy_heads(tmp_path)
+
+    def truncate(files):
+        files["seq-01/frame-000000.pose.txt"] = b"1 0 0 0\n0 1 0 0\n0 0 1 0\n"
+        return files
+
+    _rewrite_sequence(scene / "seq-01.zip", truncate)
+    with pytest.raises(ValueError, match=r"seq-01/frame-000000\.pose\.txt: expected a 4x4 camera-to-world matrix "
+                                         r"\(4 lines of 4 numbers\), got rows of \[4, 4, 4\] numbers"):
+        prepare("heads", tmp_path / "data", tmp_path / "manual")
+
+
+def test_non_finite_pose_is_dropped_logged_and_counted(tmp_path, caplog):
+    scene = _copy_heads(tmp_path)
+
+    def poison(files):
+        files["seq-02/frame-000000.pose.txt"] = b"1 0 0 -inf\n0 1 0 0\n0 0 1 0\n0 0 0 1\n"
+        return files
+
+    _rewrite_sequence(scene / "seq-02.zip", poison)
+    with caplog.at_level("WARNING"):
+        builder = prepare("heads", tmp_path / "data", tmp_path / "manual")
+    assert builder.info.splits["train"].num_examples == 1
+    cleaning = tfds.builder("seven_scenes/heads", data_dir=tmp_path / "data").info.metadata["cleaning"]
+    assert cleaning["train"]["num_dropped"] == 1 and cleaning["test"]["num_dropped"] == 0
+    assert cleaning["train"]["dropped"][0]["image_path"] == "seq-02/frame-000000.color.png"
+    assert "non-finite" in cleaning["train"]["dropped"][0]["reason"]
+    assert any("seq-02/frame-000000.pose.txt" in r.getMessage() for r in caplog.records)

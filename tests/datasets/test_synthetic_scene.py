@@ -1,0 +1,317 @@
+"""Tests of the ``synthetic_scene`` builder, its renderer and its trajectories.
+
+Builds use strided configs (every 80th frame of the real walks, the same poses and pixels as the full
+build) so the whole file runs in about a minute on two cores.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+import tensorflow_datasets as tfds
+from scipy.spatial.transform import Rotation
+
+import datasets.synthetic_scene  # noqa: F401  (registers the builder)
+from datasets.synthetic_scene import camera, renderer, scenes, trajectories
+from datasets.synthetic_scene import synthetic_scene_dataset_builder as ssb
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+STRIDE = 80
+FULL = {"courtyard": ssb.COURTYARD, "room": ssb.ROOM}
+
+
+def strided(name: str) -> ssb.SyntheticSceneConfig:
+    return dataclasses.replace(FULL[name], name=f"{name}_stride{STRIDE}", frame_stride=STRIDE)
+
+
+def build(name: str, data_dir: pathlib.Path) -> tfds.core.DatasetBuilder:
+    builder = ssb.Builder(config=strided(name), data_dir=str(data_dir))
+    builder.download_and_prepare()
+    return builder
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """name -> (data_dir, builder, {split: list of examples}) for both strided configs."""
+    out = {}
+    for name in FULL:
+        data_dir = tmp_path_factory.mktemp(f"tfds_{name}")
+        builder = build(name, data_dir)
+        examples = {split: list(builder.as_data_source(split=split)) for split in ("train", "test")}
+        out[name] = (data_dir, builder, examples)
+    return out
+
+
+def text(value) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def record_files(data_dir: pathlib.Path) -> dict[str, bytes]:
+    files = [*data_dir.rglob("*.tfrecord-*"), *data_dir.rglob("*.array_record-*")]
+    return {p.name: p.read_bytes() for p in sorted(files)}
+
+
+# --- builder -------------------------------------------------------------------------------------------
+
+
+def test_builder_is_registered_with_both_configs_and_a_version():
+    for name in ("courtyard", "room"):
+        builder = tfds.builder(f"synthetic_scene/{name}", data_dir="/nonexistent_synthetic_scene_dir")
+        assert isinstance(builder, ssb.Builder)
+        assert builder.builder_config.name == name
+        assert str(builder.version) == "1.0.0"
+    assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room"]
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_full_configs_have_the_issue_frame_counts_and_aspect(name):
+    config = FULL[name]
+    seqs = trajectories.make_sequences(config.trajectory)
+    n_train = sum(len(s.positions) for s in seqs["train"])
+    n_test = sum(len(s.positions) for s in seqs["test"])
+    assert 1000 <= n_train <= 1500 and 300 <= n_test <= 500
+    assert min(config.width, config.height) == 256
+    aspect = {"courtyard": 16 / 9, "room": 4 / 3}[name]
+    assert abs(config.width / config.height - aspect) < 0.01
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_strided_build_stores_the_walk_poses_with_the_shared_features(built, name):
+    _, builder, examples = built[name]
+    config = strided(name)
+    seqs = trajectories.make_sequences(config.trajectory)
+    for split in ("train", "test"):
+        expected = {(s.name, int(f)): s for s in seqs[split] for f in ssb.kept_frames(config, s)}
+        got = examples[split]
+        assert builder.info.splits[split].num_examples == len(expected) == len(got)
+        assert {(text(e["sequence"]), int(e["frame"])) for e in got} == set(expected)
+        for e in got:
+            seq_name, frame = text(e["sequence"]), int(e["frame"])
+            seq = expected[(seq_name, frame)]
+            assert text(e["image_path"]) == f"{seq_name}/frame{frame:05d}.jpg"
+            assert e["image"].shape == (config.height, config.width, 3) and e["image"].dtype == np.uint8
+            assert e["position"].dtype == np.float64 and e["orientation"].dtype == np.float64
+            np.testing.assert_array_equal(e["position"], seq.positions[frame])
+            np.testing.assert_array_equal(e["orientation"], seq.quaternions[frame])
+            assert abs(np.linalg.norm(e["orientation"]) - 1.0) < 1e-12 and e["orientation"][0] >= 0
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_intrinsics_and_conventions_are_in_the_reloaded_metadata(built, name):
+    data_dir, _, _ = built[name]
+    reloaded = ssb.Builder(config=strided(name), data_dir=str(data_dir))
+    meta = reloaded.info.metadata
+    k = FULL[name].intrinsics
+    assert meta["intrinsics"] == json.loads(json.dumps(k.to_dict()))
+    np.testing.assert_allclose(np.asarray(meta["intrinsics"]["K"]), k.matrix)
+    assert meta["intrinsics"]["width"] == FULL[name].width and meta["intrinsics"]["height"] == 256
+    hfov = 2 * np.degrees(np.arctan(k.width / 2 / k.fx))
+    assert abs(hfov - FULL[name].hfov_deg) < 1e-9
+    assert "+z" in meta["camera_convention"] and "camera-to-world" in meta["camera_convention"]
+    assert meta["renderer_version"] == renderer.RENDERER_VERSION and meta["frame_stride"] == STRIDE
+    assert meta["min_train_test_distance_m"] >= FULL[name].min_train_test_distance
+    assert len(meta["landmarks"]) >= 8
+
+
+def test_two_builds_write_identical_record_files(built, tmp_path):
+    """A second build in a fresh process (new compile, new threads) writes the same bytes."""
+    first_dir, _, _ = built["courtyard"]
+    code = (
+        "import dataclasses, sys; import datasets.synthetic_scene.synthetic_scene_dataset_builder as ssb;"
+        f"c = dataclasses.replace(ssb.COURTYARD, name='courtyard_stride{STRIDE}', frame_stride={STRIDE});"
+        "ssb.Builder(config=c, data_dir=sys.argv[1]).download_and_prepare()"
+    )
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=REPO, check=True, capture_output=True, timeout=600)
+    first, second = record_files(first_dir), record_files(tmp_path)
+    assert len(first) == 4 and first.keys() == second.keys()  # train + test, TFRecord + ArrayRecord
+    for key in first:
+        assert first[key] == second[key], key
+
+
+# --- poses versus renderer -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_stored_images_match_a_fresh_render_of_the_stored_pose(built, name):
+    _, _, examples = built[name]
+    config = strided(name)
+    ex = examples["test"] + examples["train"][:6]
+    positions = np.stack([e["position"] for e in ex])
+    rotations = camera.matrix_from_quaternion(np.stack([e["orientation"] for e in ex]))
+    fresh = np.stack(list(ssb.render_frames(config, positions, rotations))).astype(np.float64)
+    stored = np.stack([e["image"] for e in ex]).astype(np.float64)
+    err = np.abs(fresh - stored)
+    assert err.mean(axis=(1, 2, 3)).max() < 2.5  # JPEG (quality 95) noise only
+    psnr = 10 * np.log10(255.0**2 / ((fresh - stored) ** 2).mean(axis=(1, 2, 3)))
+    assert psnr.min() > 32.0
+    # A 30 cm shift of the camera changes the image far more than JPEG does.
+    moved = np.stack(list(ssb.render_frames(config, positions + [0.3, 0.0, 0.0], rotations))).astype(np.float64)
+    assert np.abs(moved - stored).mean() > 4 * err.mean()
+
+
+def test_orientation_is_camera_to_world_in_the_scipy_convention():
+    rng = np.random.default_rng(0)
+    yaw, pitch, roll = rng.uniform(-np.pi, np.pi, 64), rng.uniform(-1.2, 1.2, 64), rng.uniform(-0.5, 0.5, 64)
+    m = camera.look_rotation(yaw, pitch, roll)
+    q = camera.quaternion_from_matrix(m)
+    assert np.all(q[:, 0] >= 0)
+    np.testing.assert_allclose(Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix(), m, atol=1e-12)
+    np.testing.assert_allclose(camera.matrix_from_quaternion(q), m, atol=1e-12)
+    # Columns: camera right, down, forward in world coordinates (world z up).
+    forward = m[:, :, 2]
+    np.testing.assert_allclose(forward, np.stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)], -1), atol=1e-12)
+    level = camera.look_rotation(np.array(0.0), np.array(0.0), np.array(0.0))
+    np.testing.assert_allclose(level, [[0, 0, 1], [-1, 0, 0], [0, -1, 0]], atol=1e-15)
+    np.testing.assert_allclose(np.linalg.det(m), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_known_landmarks_project_where_the_renderer_sees_them(built, name):
+    """Emblem centres projected with the stored pose and the metadata intrinsics (our own pinhole code,
+    not the renderer's) land on pixels whose rendered ray hits that very point, unless something nearer
+    hides it; never does the ray pass behind the landmark."""
+    _, builder, examples = built[name]
+    config = strided(name)
+    meta = builder.info.metadata
+    k = camera.Intrinsics(**{f: meta["intrinsics"][f] for f in ("width", "height", "fx", "fy", "cx", "cy")})
+    points = np.asarray([l["point"] for l in meta["landmarks"]])
+    faces = np.asarray([l["face"] for l in meta["landmarks"]])
+    ex = examples["train"] + examples["test"]
+    positions = np.stack([e["position"] for e in ex])
+    rotations = camera.matrix_from_quaternion(np.stack([e["orientation"] for e in ex]))
+    _, depth, face_ids = renderer.render(config.scene, k, positions, rotations)
+    seen = hidden = 0
+    for i in range(len(ex)):
+        pc = (points - positions[i]) @ rotations[i]  # camera coordinates, R^T (X - C)
+        uv = np.stack([k.fx * pc[:, 0] / pc[:, 2] + k.cx, k.fy * pc[:, 1] / pc[:, 2] + k.cy], -1)
+        inside = (pc[:, 2] > 0.3) & np.all((uv > 2) & (uv < [k.width - 3, k.height - 3]), axis=-1)
+        for j in np.flatnonzero(inside):
+            col, row = np.round(uv[j]).astype(int)
+            ray_dist = np.linalg.norm(points[j] - positions[i])
+            ray = np.array([(col - k.cx) / k.fx, (row - k.cy) / k.fy, 1.0])
+            ray_world = rotations[i] @ (ray / np.linalg.norm(ray))
+            hit = positions[i] + depth[i, row, col] * ray_world
+            normal_axis = (faces[j] % 6) // 2
+            cos_inc = max(abs(ray_world[normal_axis]), 0.2)
+            tol = 1.0 * ray_dist / k.fx / cos_inc + 1e-3
+            if np.linalg.norm(hit - points[j]) <= tol:
+                assert face_ids[i, row, col] == faces[j]
+                seen += 1
+            else:
+                assert depth[i, row, col] < ray_dist - tol, (i, j)  # occluded, never overshot
+                hidden += 1
+    assert seen >= 5 and seen >= hidden / 2, (seen, hidden)
+
+
+# --- smoothness and trajectories -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_nearby_poses_give_similar_images(name):
+    config = FULL[name]
+    seqs = trajectories.make_sequences(config.trajectory)["train"]
+    seq = seqs[1]
+    frames = np.arange(0, len(seq.positions) - 1, max(1, len(seq.positions) // 4))[:4]
+    scale = 1.0 if name == "courtyard" else 0.15  # metres of a small step
+    base_p, base_r = seq.positions[frames], seq.rotations[frames]
+    poses = [(base_p, base_r)]
+    for f in (0.02, 0.1, 0.5):
+        poses.append((base_p + f * scale * np.array([1.0, 0.6, 0.0]), base_r))
+    for deg in (0.05, 0.25, 1.0):  # turns about the camera's down axis (yaw)
+        poses.append((base_p, base_r @ Rotation.from_rotvec([0.0, np.radians(deg), 0.0]).as_matrix()))
+    poses.append((seq.positions[frames + 1], seq.rotations[frames + 1]))  # the next frame of the walk
+    far = (frames + len(seq.positions) // 2) % len(seq.positions)
+    poses.append((seq.positions[far], seq.rotations[far]))  # half a lap away
+    images = [np.stack(list(ssb.render_frames(config, p, r))).astype(np.float64) for p, r in poses]
+    diff = [np.abs(img - images[0]).mean(axis=(1, 2, 3)) for img in images[1:]]
+    tiny, small, medium, turn_tiny, turn_small, turn_medium, next_frame, far_away = diff
+    assert np.all(tiny < small) and np.all(small < medium)  # grows with the displacement
+    assert np.all(turn_tiny < turn_small) and np.all(turn_small < turn_medium)  # and with the turn
+    assert np.all(tiny < 3.0) and np.all(turn_tiny < 3.0)  # 2 cm or 0.05 deg: a few grey levels
+    assert np.all(next_frame < far_away / 2) and np.all(medium < far_away)
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_test_walks_stay_off_the_training_walks_but_inside_their_coverage(name):
+    config = FULL[name]
+    seqs = trajectories.make_sequences(config.trajectory)
+    gap = trajectories.min_train_test_distance(seqs)
+    assert gap >= config.min_train_test_distance
+    assert ssb.check_trajectories(config, seqs) == gap
+    train = np.concatenate([s.positions for s in seqs["train"]])
+    test = np.concatenate([s.positions for s in seqs["test"]])
+    nearest = np.min(np.linalg.norm(test[:, None] - train[None], axis=-1), axis=1)
+    lane_step = np.max(np.asarray(config.trajectory.outer) - np.asarray(config.trajectory.inner)) / (
+        len(config.trajectory.train_lanes) + len(config.trajectory.test_lanes) - 1)
+    assert nearest.max() < 2.0 * lane_step  # every test camera is between two training lanes
+    # Consecutive frames are close: a walk, not a jump.
+    for s in seqs["train"] + seqs["test"]:
+        steps = np.linalg.norm(np.diff(s.positions, axis=0), axis=-1)
+        assert steps.max() < 3 * np.median(steps) and steps.max() < 0.6
+        angles = np.degrees((Rotation.from_matrix(s.rotations[1:]).inv() * Rotation.from_matrix(s.rotations[:-1])).magnitude())
+        assert angles.max() < 12.0 and np.median(angles) < 5.0  # degrees between consecutive frames
+
+
+def test_cameras_inside_geometry_are_refused():
+    bad = dataclasses.replace(trajectories.COURTYARD, inner=(0.5, 0.5))  # the first lane crosses the monument
+    config = dataclasses.replace(ssb.COURTYARD, name="bad_courtyard", trajectory=bad)
+    with pytest.raises(ValueError, match=r"train_00 frame \d+ is .* m from box \d+, expected >= 1.0 m"):
+        ssb.check_trajectories(config, trajectories.make_sequences(bad))
+    overlap = dataclasses.replace(trajectories.ROOM, test_lanes=(0.0, 0.5, 0.75), test_heights=(1.50, 1.545, 1.555))  # on train_00
+    config = dataclasses.replace(ssb.ROOM, name="bad_room", trajectory=overlap)
+    with pytest.raises(ValueError, match=r"a test camera is 0\.\d+ m from a train camera, expected >= 0.04 m"):
+        ssb.check_trajectories(config, trajectories.make_sequences(overlap))
+
+
+def test_every_wall_and_facade_has_its_own_look():
+    """No symmetric ambiguity: the room's four walls and the courtyard's facades that carry emblems all
+    have different materials, and the emblems come in many different colours."""
+    for name, min_faces in (("courtyard", 9), ("room", 4)):
+        scene = ssb.scene_arrays(name)
+        faces = range(0, 4) if name == "room" else range(6, scene.materials.shape[0])
+        rows = []
+        for f in faces:
+            row = scene.materials[f]
+            has_emblem = row[renderer._EMBLEM0] != renderer.EMBLEM_NONE
+            if (f % 6) // 2 != 2 and row[renderer._SKY] == 0 and (name == "room" or has_emblem):
+                rows.append(row)
+        rows = np.asarray(rows)
+        assert len(rows) >= min_faces
+        assert len(np.unique(rows, axis=0)) == len(rows)
+        emblem_colors = {tuple(l.color) for l in scenes.emblem_landmarks(scene)}
+        assert len(emblem_colors) >= 8
+
+
+def test_renderer_matches_a_direct_ray_box_intersection():
+    """``cast`` agrees with a plain NumPy slab test on random rays (distance and face)."""
+    scene = ssb.scene_arrays("room")
+    rng = np.random.default_rng(1)
+    o = np.tile([[0.3, -1.2, 1.5]], (512, 1)).astype(np.float32)
+    d = rng.normal(size=(512, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    t, face = jax.jit(lambda o, d: renderer.cast(scene, o, d))(o, d)
+    boxes = np.concatenate([scene.boxes])
+    for i in range(len(o)):
+        best, best_face = np.inf, -1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_exit = np.where(d[i] > 0, (scene.enclosure[1] - o[i]) / d[i], (scene.enclosure[0] - o[i]) / d[i])
+        best = t_exit.min()
+        a = int(np.argmin(t_exit))
+        best_face = 2 * a + int(d[i, a] > 0)
+        for kk, (lo, hi) in enumerate(boxes):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t1, t2 = (lo - o[i]) / d[i], (hi - o[i]) / d[i]
+            near, far = np.minimum(t1, t2).max(), np.maximum(t1, t2).min()
+            if near <= far and 0 < near < best:
+                best = near
+                a = int(np.argmax(np.minimum(t1, t2)))
+                best_face = 6 * (kk + 1) + 2 * a + int(d[i, a] < 0)
+        np.testing.assert_allclose(t[i], best, rtol=1e-5, atol=1e-5)
+        assert face[i] == best_face
