@@ -19,6 +19,7 @@ test: $(STAMP)
 ## make bench: the CPU benchmarks (each prints one JSON line last).
 bench: $(STAMP)
 	$(PY) -m benchmarks.motor_ops
+	$(PY) -m benchmarks.input_pipeline
 
 clean-venv:
 	rm -rf $(VENV)
