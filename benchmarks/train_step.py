@@ -1,0 +1,198 @@
+"""Training throughput: our Flax CGA-PoseNet against the authors' Keras model, same machine, same run.
+
+Both sides train the paper's network (Inception v3 from scratch, weights=None; head on the 1000 logits:
+Dense(2048) -> Dense(8); MSE on the 8 motor coefficients; Adam with the notebook's exponential decay) on
+the same random batch (``--batch`` images of ``--resolution`` squared). After warm-up (compilation) the two
+are timed in interleaved rounds (``--rounds`` x ``--steps`` steps each) so that load from other processes
+hits both alike; the per-side figure is the median over rounds of images per second.
+
+The Keras side is the notebook's model compiled with Keras' defaults (a ``tf.function`` graph, oneDNN
+kernels). The notebook itself compiled with ``run_eagerly=True``, which is slower still; we compare with
+the faster setting.
+
+XLA:CPU options (see ``--xla-preset``) must be set before JAX starts, so they are applied at import time
+from the command line. Last line of output: one JSON object
+``{"flax_images_per_s", "keras_images_per_s", "ratio", "batch", "resolution", "device", ...}``.
+
+Run: ``python -m benchmarks.train_step [--batch 8] [--resolution 224] [--dtype float32]``.
+
+Findings on the 2-core AVX-512 CPU this was written on (shared with other jobs, load 5-10; every figure
+is a same-run Flax/Keras ratio, since absolute times moved 2-3x with the load):
+
+- default XLA:CPU (jaxlib 0.10.2: thunk runtime, YNNPACK for convolutions, dots and reductions):
+  ratio 0.51-0.71. A profile (``--xla_cpu_enable_xprof_traceme``) puts ~75 % of the step in
+  convolutions, mostly the backward-filter convolutions of the high-resolution stem (e.g. ConvBN_4,
+  3x3 80->192 on 52x52: ~0.4 s per step for its filter gradient alone), i.e. in the library kernels,
+  not in anything the model code controls.
+- presets: ``ynn_conv_dot`` (reductions back to XLA's emitters) 0.31; ``no_ynn`` 0.41; ``onednn`` and
+  ``xnnpack`` slower than default in Flax-only runs; bfloat16 compute slower too (no gain from
+  avx512_bf16 through these paths).
+- model-side: pooling written as strided slices with a custom max-pool gradient (removes the argmax
+  reduce-window over four activation-sized iotas, ~0.25 s per step) gave ~5 %; convolutions as im2col +
+  one matrix product everywhere (``config.model.conv_impl="matmul"``) were within noise of ``lax.conv``;
+  im2col + matmul for the high-resolution stem only (``--conv-impl auto``) gave +15 % (median of 4
+  interleaved rounds at load ~9; 2 of 4 rounds faster by 15-20 %, 2 within 3 %): promising, not yet
+  the default.
+- XLA's thread pools appear to lose more than TensorFlow's under oversubscription: the ratio was
+  0.71 at load ~5 and 0.51 at load ~10.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+# XLA:CPU flag sets tried (results in the module docstring); "default" is what a plain `import jax` gets.
+XLA_PRESETS = {
+    "default": "",
+    # YNNPACK (XNNPACK's successor) runs convolutions, dots and reductions by default in this jaxlib;
+    # these keep it for convolutions and dots only, or switch it off (XLA's own emitters / Eigen).
+    "ynn_conv_dot": "--xla_cpu_experimental_ynn_fusion_type=individual_convolution,individual_dot",
+    "no_ynn": "--xla_cpu_experimental_ynn_fusion_type=",
+    "onednn": "--xla_cpu_use_onednn=true --xla_cpu_experimental_onednn_custom_call=true",
+    "xnnpack": "--xla_cpu_use_xnnpack=true",
+    "fast_math": "--xla_cpu_enable_fast_math=true",
+}
+
+
+def _parse() -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--resolution", type=int, default=224)
+    p.add_argument("--steps", type=int, default=3, help="timed steps per side per round")
+    p.add_argument("--rounds", type=int, default=4, help="interleaved timing rounds")
+    p.add_argument("--warmup", type=int, default=2, help="untimed steps per side after compilation")
+    p.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"], help="Flax compute dtype")
+    p.add_argument("--width", type=float, default=1.0, help="Flax width multiplier (Keras has 1.0 only)")
+    p.add_argument("--xla-preset", default="default", choices=sorted(XLA_PRESETS))
+    p.add_argument("--conv-impl", default="xla", choices=["xla", "matmul", "auto"], help="config.model.conv_impl")
+    p.add_argument("--skip-keras", action="store_true", help="time the Flax side only (ratio is null)")
+    return p.parse_args()
+
+
+ARGS = _parse() if __name__ == "__main__" else None
+if ARGS is not None and XLA_PRESETS[ARGS.xla_preset]:
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + XLA_PRESETS[ARGS.xla_preset]).strip()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _config(args):
+    import ml_collections
+
+    c = ml_collections.ConfigDict()
+    c.seed = 0
+    c.lam = 200.0
+    c.loss = "motor_mse"
+    c.beta = 1.0
+    c.homoscedastic_init_s_t = 0.0
+    c.homoscedastic_init_s_q = -3.0
+    c.model = ml_collections.ConfigDict(
+        dict(width=args.width, head="paper", dropout=0.0, dtype=args.dtype, num_classes=1000, pretrained_weights="",
+             conv_impl=getattr(args, "conv_impl", "xla"))
+    )
+    c.optimizer = ml_collections.ConfigDict(
+        dict(learning_rate=1e-4, decay_steps=10000, decay_rate=0.9, staircase=True, grad_clip_norm=0.0)
+    )
+    return c
+
+
+def _batch(args):
+    import cga
+
+    rng = np.random.default_rng(0)
+    b, s = args.batch, args.resolution
+    position = rng.normal(0, 10, (b, 3)).astype(np.float32)
+    q = rng.normal(size=(b, 4)).astype(np.float32)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    motor = np.asarray(cga.motor_from_pose(position, q, 200.0).coeffs, np.float32)
+    images = rng.uniform(0, 1, (b, s, s, 3)).astype(np.float32)
+    return {"image": images, "motor": motor, "target_position": position, "orientation": q}
+
+
+class FlaxSide:
+    def __init__(self, args, batch):
+        from posenet.train import create_train_state, train_step
+
+        t0 = time.perf_counter()
+        self.state = create_train_state(jax.random.key(0), _config(args), batch["image"].shape)
+        self.batch = jax.device_put({k: v for k, v in batch.items()})
+        self.step = jax.jit(train_step, donate_argnums=0)
+        self.state, m = self.step(self.state, self.batch)
+        jax.block_until_ready(m["loss"])
+        self.compile_s = time.perf_counter() - t0
+
+    def run(self, n):
+        for _ in range(n):
+            self.state, m = self.step(self.state, self.batch)
+        jax.block_until_ready(m["loss"])
+
+
+class KerasSide:
+    def __init__(self, args, batch):
+        import keras
+
+        t0 = time.perf_counter()
+        keras.utils.set_random_seed(0)
+        s = args.resolution
+        base = keras.applications.InceptionV3(
+            classifier_activation=None, weights=None, input_tensor=keras.Input(shape=(s, s, 3))
+        )
+        x = keras.layers.Dense(2048)(base.layers[-1].output)
+        out = keras.layers.Dense(8)(x)
+        self.model = keras.Model(inputs=base.input, outputs=out)
+        schedule = keras.optimizers.schedules.ExponentialDecay(1e-4, decay_steps=10000, decay_rate=0.9, staircase=True)
+        self.model.compile(optimizer=keras.optimizers.Adam(learning_rate=schedule), loss="mse")
+        self.x, self.y = batch["image"], batch["motor"]
+        self.model.train_on_batch(self.x, self.y)
+        self.compile_s = time.perf_counter() - t0
+
+    def run(self, n):
+        for _ in range(n):
+            loss = self.model.train_on_batch(self.x, self.y)
+        float(np.asarray(loss))
+
+
+def main(args) -> dict:
+    batch = _batch(args)
+    sides = {"flax": FlaxSide(args, batch)}
+    if not args.skip_keras:
+        sides["keras"] = KerasSide(args, batch)
+    for side in sides.values():
+        side.run(args.warmup)
+    rates = {name: [] for name in sides}
+    for r in range(args.rounds):
+        order = list(sides) if r % 2 == 0 else list(sides)[::-1]
+        for name in order:
+            t0 = time.perf_counter()
+            sides[name].run(args.steps)
+            dt = time.perf_counter() - t0
+            rates[name].append(args.batch * args.steps / dt)
+            print(f"round {r} {name}: {1000 * dt / args.steps:.0f} ms/step, {rates[name][-1]:.2f} images/s", flush=True)
+    flax_rate = statistics.median(rates["flax"])
+    keras_rate = statistics.median(rates["keras"]) if "keras" in rates else None
+    device = jax.devices()[0]
+    return {
+        "flax_images_per_s": round(flax_rate, 3),
+        "keras_images_per_s": None if keras_rate is None else round(keras_rate, 3),
+        "ratio": None if keras_rate is None else round(flax_rate / keras_rate, 3),
+        "batch": args.batch,
+        "resolution": args.resolution,
+        "device": f"{device.platform}:{getattr(device, 'device_kind', '')} ({os.cpu_count()} cpus)",
+        "flax_dtype": args.dtype,
+        "flax_conv_impl": args.conv_impl,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "flax_compile_s": round(sides["flax"].compile_s, 1),
+        "keras_build_s": None if "keras" not in sides else round(sides["keras"].compile_s, 1),
+    }
+
+
+if __name__ == "__main__":
+    result = main(ARGS)
+    sys.stdout.flush()
+    print(json.dumps(result))

@@ -1,0 +1,14 @@
+"""posenet: camera pose regression networks in Flax (the CGA-PoseNet paper and its baselines).
+
+Modules (imported explicitly, so that ``import posenet`` stays light):
+
+- :mod:`posenet.inception`: Inception v3, layer for layer ``keras.applications.InceptionV3``;
+- :mod:`posenet.weights`: Keras' ImageNet weight files (legacy HDF5) -> Flax variables, h5py only;
+- :mod:`posenet.model`: ``PoseNet(backbone, head)`` with the "paper", "pooled" and "baseline" heads;
+- :mod:`posenet.losses`: motor MSE (plain and sign-invariant), PoseNet's beta loss, learned homoscedastic;
+- :mod:`posenet.metrics`: standard and paper-compatible per-frame errors and their summaries;
+- :mod:`posenet.train`: ``TrainState``, ``make_optimizer``, ``create_train_state``, ``train_step``,
+  ``eval_step``.
+
+posenet imports :mod:`cga`, never ``datasets`` or ``experiments``.
+"""

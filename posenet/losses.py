@@ -1,0 +1,135 @@
+"""Pose losses: the paper's motor MSE and the PoseNet baselines' weighted losses.
+
+All losses are per example (shape ``(B,)``); the train step averages them over the batch (Keras' "mse"
+is the mean over the 8 coefficients, then over the batch, which :func:`motor_mse` reproduces).
+
+- :func:`motor_mse`: ``mean_k (M^_k - M_k)^2`` over the 8 motor coefficients (CGA-PoseNet).
+- :func:`motor_mse_sign_invariant`: ``min(mse(M^, M), mse(M^, -M))``: M and -M are the same pose.
+- :func:`posenet_beta`: ``||t^ - t||_2 + beta ||q^ - q/|q| ||_2`` (Kendall et al. 2015).
+- :func:`homoscedastic`: ``L_t exp(-s_t) + s_t + L_q exp(-s_q) + s_q`` with the two norms above and
+  learned ``s_t``, ``s_q`` (Kendall & Cipolla 2017; initialised to 0 and -3).
+
+:func:`make_loss` picks one by ``config.loss`` and adapts the network output: a motor head trained with a
+position/quaternion loss is read out with :func:`cga.pose_from_motor`; a (t, q) head trained with a motor
+loss is encoded with :func:`cga.motor_from_pose` (with ``config.lam``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping
+
+import jax.numpy as jnp
+
+from posenet.model import Output, outputs_to_motor, outputs_to_pose_raw
+
+LOSSES = ("motor_mse", "motor_mse_sign_invariant", "posenet_beta", "homoscedastic")
+
+
+def motor_mse(pred: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
+    """Mean squared difference of motor coefficients. ``pred``, ``target``: ``(*B, 8)`` -> ``(*B,)``."""
+    return jnp.mean(jnp.square(pred - target), axis=-1)
+
+
+def motor_mse_sign_invariant(pred: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
+    """``min(motor_mse(pred, target), motor_mse(pred, -target))``, ``(*B, 8)`` -> ``(*B,)``."""
+    return jnp.minimum(motor_mse(pred, target), motor_mse(pred, -target))
+
+
+def position_distance(t_pred: jnp.ndarray, t: jnp.ndarray) -> jnp.ndarray:
+    """``||t^ - t||_2``, ``(*B, 3)`` -> ``(*B,)``, in the units of the targets."""
+    return _safe_norm(t_pred - t)
+
+
+def quaternion_distance(q_pred: jnp.ndarray, q: jnp.ndarray) -> jnp.ndarray:
+    """``||q^ - q/|q| ||_2`` (PoseNet's orientation term), ``(*B, 4)`` -> ``(*B,)``; ``q^`` not normalised."""
+    q_unit = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+    return _safe_norm(q_pred - q_unit)
+
+
+def posenet_beta(t_pred, q_pred, t, q, beta: float) -> jnp.ndarray:
+    """PoseNet's loss ``||t^ - t||_2 + beta ||q^ - q/|q| ||_2`` per example ``(*B,)``."""
+    return position_distance(t_pred, t) + beta * quaternion_distance(q_pred, q)
+
+
+def homoscedastic(t_pred, q_pred, t, q, s_t, s_q) -> jnp.ndarray:
+    """Learned-weight loss ``L_t exp(-s_t) + s_t + L_q exp(-s_q) + s_q`` per example ``(*B,)``.
+
+    ``L_t = ||t^ - t||_2``, ``L_q = ||q^ - q/|q| ||_2``; ``s_t``, ``s_q`` scalars (log variances, trained).
+    """
+    l_t = position_distance(t_pred, t)
+    l_q = quaternion_distance(q_pred, q)
+    return l_t * jnp.exp(-s_t) + s_t + l_q * jnp.exp(-s_q) + s_q
+
+
+def _safe_norm(x: jnp.ndarray) -> jnp.ndarray:
+    """Euclidean norm over the last axis with a finite gradient at 0 (where the norm is 0)."""
+    sq = jnp.sum(jnp.square(x), axis=-1)
+    nonzero = sq > 0
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseLoss:
+    """A loss chosen by name, callable on network outputs and a batch.
+
+    Attributes:
+      name: one of :data:`LOSSES`.
+      lam: 1D-Up radius (config.lam) for converting between motors and poses.
+      beta: weight of the orientation term of ``posenet_beta``.
+      init_s_t, init_s_q: initial log variances of ``homoscedastic``.
+
+    ``loss(loss_params, outputs, batch)`` -> ``(per_example (B,), parts)``: ``parts`` maps names to
+    per-example ``(B,)`` terms (``"position"``, ``"orientation"`` for pose losses, ``"motor_mse"`` for motor
+    losses). Batch keys read: ``"motor"`` ``(B, 8)`` for motor losses; ``"target_position"`` ``(B, 3)``
+    (normalised position) and ``"orientation"`` ``(B, 4)`` (wxyz) for pose losses.
+    """
+
+    name: str
+    lam: float
+    beta: float = 1.0
+    init_s_t: float = 0.0
+    init_s_q: float = -3.0
+
+    def __post_init__(self):
+        if self.name not in LOSSES:
+            raise ValueError(f"config.loss must be one of {LOSSES}, got {self.name!r}")
+
+    @property
+    def uses_motor(self) -> bool:
+        return self.name in ("motor_mse", "motor_mse_sign_invariant")
+
+    def init_params(self) -> dict[str, jnp.ndarray]:
+        """Trainable loss parameters: ``{"s_t", "s_q"}`` (float32 scalars) for homoscedastic, else ``{}``."""
+        if self.name == "homoscedastic":
+            return {"s_t": jnp.asarray(self.init_s_t, jnp.float32), "s_q": jnp.asarray(self.init_s_q, jnp.float32)}
+        return {}
+
+    def __call__(
+        self, loss_params: Mapping[str, jnp.ndarray], outputs: Output, batch: Mapping[str, Any]
+    ) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
+        if self.uses_motor:
+            pred = outputs_to_motor(outputs, self.lam).coeffs
+            target = jnp.asarray(batch["motor"], pred.dtype)
+            fn = motor_mse if self.name == "motor_mse" else motor_mse_sign_invariant
+            per_example = fn(pred, target)
+            return per_example, {"motor_mse": motor_mse(pred, target)}
+        t_pred, q_pred = outputs_to_pose_raw(outputs, self.lam)
+        t = jnp.asarray(batch["target_position"], t_pred.dtype)
+        q = jnp.asarray(batch["orientation"], q_pred.dtype)
+        parts = {"position": position_distance(t_pred, t), "orientation": quaternion_distance(q_pred, q)}
+        if self.name == "posenet_beta":
+            return posenet_beta(t_pred, q_pred, t, q, self.beta), parts
+        return homoscedastic(t_pred, q_pred, t, q, loss_params["s_t"], loss_params["s_q"]), parts
+
+
+def make_loss(config: Any) -> PoseLoss:
+    """The loss named by ``config.loss``, with ``config.lam``, ``config.beta``,
+    ``config.homoscedastic_init_s_t`` and ``config.homoscedastic_init_s_q``."""
+    return PoseLoss(
+        name=config.loss,
+        lam=float(config.lam),
+        beta=float(config.get("beta", 1.0)),
+        init_s_t=float(config.get("homoscedastic_init_s_t", 0.0)),
+        init_s_q=float(config.get("homoscedastic_init_s_q", -3.0)),
+    )

@@ -1,0 +1,85 @@
+"""Shared helpers for the posenet tests: configs, a tiny backbone, random batches."""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import pytest
+
+import cga
+
+LAM = 10.0
+
+
+def make_config(loss="motor_mse", head="paper", width=0.125, lr=1e-3, num_classes=16, **optimizer):
+    c = ml_collections.ConfigDict()
+    c.seed = 0
+    c.lam = LAM
+    c.loss = loss
+    c.beta = 10.0
+    c.homoscedastic_init_s_t = 0.0
+    c.homoscedastic_init_s_q = -3.0
+    c.model = ml_collections.ConfigDict(
+        dict(width=width, head=head, dropout=0.0, dtype="float32", num_classes=num_classes, pretrained_weights="")
+    )
+    opt = dict(learning_rate=lr, decay_steps=1000, decay_rate=0.9, staircase=True, grad_clip_norm=0.0)
+    opt.update(optimizer)
+    c.optimizer = ml_collections.ConfigDict(opt)
+    return c
+
+
+class TinyBackbone(nn.Module):
+    """A one-convolution stand-in for Inception v3: ``(B, H, W, 3) -> (B, features)``."""
+
+    features: int = 16
+
+    @nn.compact
+    def __call__(self, x, train: bool):
+        x = nn.Conv(self.features, (3, 3), strides=(2, 2), use_bias=False)(x)
+        x = nn.BatchNorm(use_running_average=not train, use_scale=False, momentum=0.9)(x)
+        return jnp.mean(nn.relu(x), axis=(1, 2))
+
+
+def random_batch(batch=4, size=75, seed=0, lam=LAM):
+    """A batch in the pipeline's format with random poses (positions ~ N(0, 1)) and images."""
+    rng = np.random.default_rng(seed)
+    position = rng.normal(size=(batch, 3)).astype(np.float32)
+    q = rng.normal(size=(batch, 4)).astype(np.float32)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return {
+        "image": rng.uniform(-1, 1, (batch, size, size, 3)).astype(np.float32),
+        "motor": np.asarray(cga.motor_from_pose(position, q, lam).coeffs, np.float32),
+        "target_position": position,
+        "position": position,
+        "orientation": q,
+    }
+
+
+@pytest.fixture(name="make_config")
+def _make_config_fixture():
+    """:func:`make_config`: a ConfigDict with the fields posenet reads (tiny width by default)."""
+    return make_config
+
+
+@pytest.fixture(name="random_batch")
+def _random_batch_fixture():
+    """:func:`random_batch`: a random batch in the pipeline's format."""
+    return random_batch
+
+
+@pytest.fixture(name="tiny_backbone")
+def _tiny_backbone_fixture():
+    """:class:`TinyBackbone`."""
+    return TinyBackbone
+
+
+@pytest.fixture
+def fast_compile():
+    """Compile with most XLA optimisations off (these tests are compile-bound, not run-bound)."""
+    old = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", old)

@@ -1,0 +1,148 @@
+"""Inception v3 structure and the PoseNet heads (shapes and dtypes via eval_shape: no compilation)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cga
+from posenet.inception import InceptionV3, inception_v3_graph, scaled_filters
+from posenet.model import PoseNet, build_posenet, fast_init, outputs_to_pose
+
+
+def _shapes(module, image_shape, **kwargs):
+    def run():
+        variables = module.init(jax.random.key(0), jnp.zeros(image_shape), train=False)
+        return variables, module.apply(variables, jnp.zeros(image_shape), train=False, **kwargs)
+
+    return jax.eval_shape(run)
+
+
+def test_inception_outputs_follow_keras_shapes():
+    _, logits = _shapes(InceptionV3(include_top=True, num_classes=7), (2, 299, 299, 3))
+    assert logits.shape == (2, 7)
+    _, fmap = _shapes(InceptionV3(include_top=False), (2, 299, 299, 3))
+    assert fmap.shape == (2, 8, 8, 2048)  # Keras' mixed10 at 299
+    _, fmap = _shapes(InceptionV3(include_top=False), (1, 224, 224, 3))
+    assert fmap.shape == (1, 5, 5, 2048)
+    _, pooled = _shapes(InceptionV3(include_top=False, pooling="max"), (1, 75, 75, 3))
+    assert pooled.shape == (1, 2048)
+
+
+def test_inception_has_the_keras_parameter_count():
+    # keras.applications.InceptionV3(weights=None).count_params() == 23,851,784 (21,802,784 without top);
+    # our BN has beta only as params and mean/var as batch_stats, like Keras' trainable/non-trainable split.
+    variables, _ = _shapes(InceptionV3(include_top=True), (1, 299, 299, 3))
+    count = sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(variables))
+    assert count == 23_851_784
+    nodes, _ = inception_v3_graph(include_top=True)
+    assert sum(n.kind == "conv" for n in nodes) == 94
+
+
+def test_width_multiplier_scales_every_layer():
+    variables, pooled = _shapes(InceptionV3(include_top=False, pooling="avg", width=0.25), (1, 75, 75, 3))
+    assert pooled.shape == (1, 512)
+    kernels = {k: v["conv"]["kernel"].shape for k, v in variables["params"].items()}
+    assert kernels["ConvBN_0"] == (3, 3, 3, scaled_filters(32, 0.25))
+    assert kernels["ConvBN_93"][-1] == scaled_filters(192, 0.25)
+
+
+def test_bfloat16_computes_in_bfloat16_with_float32_parameters():
+    variables, out = _shapes(InceptionV3(include_top=True, dtype="bfloat16", width=0.25), (1, 75, 75, 3))
+    assert out.dtype == jnp.float32
+    assert {x.dtype for x in jax.tree_util.tree_leaves(variables)} == {jnp.dtype("float32")}
+    hlo = jax.jit(
+        lambda v, x: InceptionV3(include_top=True, dtype="bfloat16", width=0.25).apply(v, x, train=False)
+    ).lower(variables, jnp.zeros((1, 75, 75, 3))).as_text()
+    assert "bf16" in hlo and "convolution" in hlo
+
+
+def test_inception_rejects_bad_inputs():
+    with pytest.raises(ValueError, match=">= 75"):
+        _shapes(InceptionV3(), (1, 64, 64, 3))
+    with pytest.raises(ValueError, match="pooling"):
+        _shapes(InceptionV3(include_top=False, pooling="sum"), (1, 75, 75, 3))
+    with pytest.raises(ValueError, match="model dtype"):
+        _shapes(InceptionV3(dtype="float16"), (1, 75, 75, 3))
+
+
+@pytest.mark.parametrize("head", ["paper", "pooled", "baseline"])
+def test_heads_output_motor_or_position_and_quaternion(head, make_config):
+    model = build_posenet(make_config(head=head, width=0.125, num_classes=1000).model)
+    assert model.backbone.include_top == (head == "paper")
+    variables, out = _shapes(model, (3, 75, 75, 3))
+    if head == "baseline":
+        t, q = out
+        assert t.shape == (3, 3) and q.shape == (3, 4)
+    else:
+        assert isinstance(out, cga.Motor) and out.coeffs.shape == (3, 8) and out.coeffs.dtype == jnp.float32
+    if head == "paper":  # the authors' head: Dense(2048) on the 1000 logits, then Dense(8)
+        assert variables["params"]["hidden"]["kernel"].shape == (1000, 2048)
+        assert variables["params"]["motor"]["kernel"].shape == (2048, 8)
+    if head == "pooled":
+        assert variables["params"]["motor"]["kernel"].shape == (256, 8)
+
+
+def test_unknown_head_is_rejected(make_config):
+    with pytest.raises(ValueError, match="config.model.head"):
+        build_posenet(make_config(head="mlp").model)
+
+
+def test_fast_init_follows_glorot_uniform_and_batchnorm_defaults(tiny_backbone):
+    model = PoseNet(backbone=tiny_backbone(features=64), head="pooled")
+    v = fast_init(model, jax.random.key(3), (2, 16, 16, 3))
+    kernel = np.asarray(v["params"]["backbone"]["Conv_0"]["kernel"])  # (3, 3, 3, 64)
+    limit = np.sqrt(6.0 / (27 + 576))
+    assert kernel.shape == (3, 3, 3, 64)
+    assert np.abs(kernel).max() <= limit and np.abs(kernel).max() > 0.95 * limit
+    assert np.std(kernel) == pytest.approx(limit / np.sqrt(3), rel=0.1)
+    np.testing.assert_array_equal(v["batch_stats"]["backbone"]["BatchNorm_0"]["var"], 1.0)
+    np.testing.assert_array_equal(v["batch_stats"]["backbone"]["BatchNorm_0"]["mean"], 0.0)
+    np.testing.assert_array_equal(v["params"]["motor"]["bias"], 0.0)
+    other = fast_init(model, jax.random.key(4), (2, 16, 16, 3))
+    assert not np.allclose(other["params"]["motor"]["kernel"], v["params"]["motor"]["kernel"])
+
+
+def test_outputs_to_pose_normalises_and_fixes_sign():
+    t, q = outputs_to_pose((jnp.ones((1, 3)), jnp.array([[-2.0, 0.0, 0.0, 0.0]])), 10.0)
+    np.testing.assert_allclose(q, [[1.0, 0.0, 0.0, 0.0]])
+    m = cga.motor_from_pose(jnp.array([[1.0, 2.0, 3.0]]), jnp.array([[-0.6, 0.0, 0.0, 0.8]]), 10.0)
+    t, q = outputs_to_pose(m, 10.0)
+    np.testing.assert_allclose(t, [[1.0, 2.0, 3.0]], atol=1e-5)
+    np.testing.assert_allclose(q, [[0.6, 0.0, 0.0, -0.8]], atol=1e-6)
+
+
+def test_slice_pools_equal_reduce_window_pools_and_gradients():
+    import flax.linen as nn
+
+    from posenet.inception import avg_pool_3x3_same, max_pool_3x3_s2
+
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 9, 8, 3)), jnp.float32)
+    x = jnp.maximum(x, 0.2)  # ties, as after a ReLU
+    ref_max = lambda v: nn.max_pool(v, (3, 3), strides=(2, 2), padding="VALID")  # noqa: E731
+    ref_avg = lambda v: nn.avg_pool(v, (3, 3), strides=(1, 1), padding="SAME", count_include_pad=False)  # noqa: E731
+    np.testing.assert_array_equal(max_pool_3x3_s2(x), ref_max(x))
+    np.testing.assert_allclose(avg_pool_3x3_same(x), ref_avg(x), rtol=1e-6)
+    for ours, ref in ((max_pool_3x3_s2, ref_max), (avg_pool_3x3_same, ref_avg)):
+        g_ours = jax.grad(lambda v: jnp.sum(jnp.sin(ours(v))))(x)
+        g_ref = jax.grad(lambda v: jnp.sum(jnp.sin(ref(v))))(x)
+        np.testing.assert_allclose(g_ours, g_ref, rtol=1e-6, atol=1e-7)
+    # The max-pool gradient reaches one element per window, like TensorFlow's.
+    g = jax.grad(lambda v: jnp.sum(max_pool_3x3_s2(v)))(jnp.zeros((1, 3, 3, 1)))
+    assert float(jnp.sum(g)) == 1.0 and float(g[0, 0, 0, 0]) == 1.0
+
+
+@pytest.mark.parametrize("kernel,strides,padding", [((1, 1), (1, 1), "SAME"), ((3, 3), (2, 2), "VALID"),
+                                                    ((1, 7), (1, 1), "SAME"), ((5, 5), (1, 1), "SAME")])
+def test_matmul_convolution_equals_xla_convolution(kernel, strides, padding):
+    import flax.linen as nn
+
+    from posenet.inception import MatmulConv
+
+    x = jnp.asarray(np.random.default_rng(1).normal(size=(2, 11, 10, 4)), jnp.float32)
+    ours = MatmulConv(6, kernel, strides, padding)
+    variables = ours.init(jax.random.key(0), x)
+    ref = nn.Conv(6, kernel, strides=strides, padding=padding, use_bias=False)
+    np.testing.assert_allclose(ours.apply(variables, x), ref.apply(variables, x), rtol=1e-5, atol=1e-5)

@@ -1,0 +1,125 @@
+"""Optimiser schedule and clipping, train and eval steps."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from posenet import losses
+from posenet.model import PoseNet
+from posenet.train import create_train_state, eval_step, make_learning_rate_schedule, make_optimizer, train_step
+
+
+def test_notebook_schedule_decays_by_ten_percent_every_ten_thousand_steps(make_config):
+    lr = make_learning_rate_schedule(make_config(lr=1e-4, decay_steps=10000, decay_rate=0.9, staircase=True))
+    np.testing.assert_allclose([lr(0), lr(9999), lr(10000), lr(25000)], [1e-4, 1e-4, 9e-5, 8.1e-5], rtol=1e-5)
+
+
+def test_smooth_schedule_expresses_the_papers_decay_rate(make_config):
+    lr = make_learning_rate_schedule(make_config(lr=1e-4, decay_steps=100, decay_rate=0.99, staircase=False))
+    np.testing.assert_allclose([lr(50), lr(300)], [1e-4 * 0.99**0.5, 1e-4 * 0.99**3], rtol=1e-5)
+    constant = make_learning_rate_schedule(make_config(lr=3e-4, decay_steps=0))
+    assert float(constant(10**6)) == pytest.approx(3e-4)
+
+
+def test_gradient_clipping_bounds_the_gradient_seen_by_adam(make_config):
+    # One huge gradient, then a small opposite one. Without clipping Adam's momentum keeps moving along
+    # the huge one; with clipping at norm 1 both have norm 1 and the second step reverses direction.
+    params = jnp.zeros(2)
+    g1, g2 = jnp.array([600.0, 800.0]), jnp.array([-0.6, -0.8])
+
+    def second_update(tx):
+        state = tx.init(params)
+        _, state = tx.update(g1, state, params)
+        update, _ = tx.update(g2, state, params)
+        return np.asarray(update)
+
+    plain = second_update(make_optimizer(make_config(lr=1e-3)))
+    clipped = second_update(make_optimizer(make_config(lr=1e-3, grad_clip_norm=1.0)))
+    assert np.all(plain < 0) and np.all(clipped > 0)
+
+
+def _tiny_state(config, tiny_backbone, head, batch):
+    model = PoseNet(backbone=tiny_backbone(), head=head)
+    return create_train_state(jax.random.key(0), config, batch["image"].shape, model=model)
+
+
+def _losses_after(state, batch, steps):
+    step = jax.jit(train_step, donate_argnums=0)
+    history = []
+    for _ in range(steps):
+        state, metrics = step(state, batch)
+        history.append({k: float(v) for k, v in metrics.items()})
+    return state, history
+
+
+@pytest.mark.parametrize("loss", losses.LOSSES)
+@pytest.mark.parametrize("head", ["pooled", "baseline"])
+def test_train_steps_lower_the_loss(loss, head, make_config, random_batch, tiny_backbone):
+    batch = random_batch(batch=8, size=16)
+    state = _tiny_state(make_config(loss=loss, lr=1e-2), tiny_backbone, head, batch)
+    state, history = _losses_after(state, batch, 25)
+    if loss == "homoscedastic":  # can go negative: compare differences, not ratios
+        assert history[-1]["loss"] < history[0]["loss"] - 0.5
+    else:
+        assert history[-1]["loss"] < 0.7 * history[0]["loss"]
+    assert int(state.step) == 25
+    expected = {"loss", "learning_rate", "grad_norm"}
+    expected |= {"loss_motor_mse"} if loss.startswith("motor") else {"loss_position", "loss_orientation"}
+    expected |= {"s_t", "s_q"} if loss == "homoscedastic" else set()
+    assert set(history[0]) == expected
+    if loss == "homoscedastic":  # the learned log variances move
+        assert history[-1]["s_q"] != pytest.approx(-3.0, abs=1e-3)
+
+
+def test_padded_frames_do_not_count(make_config, random_batch, tiny_backbone):
+    batch = random_batch(batch=4, size=16)
+    state = _tiny_state(make_config(loss="motor_mse"), tiny_backbone, "pooled", batch)
+    garbage = {k: v.copy() for k, v in batch.items()}
+    garbage["motor"][3] = 100.0
+    garbage["mask"] = np.array([1, 1, 1, 0], np.float32)
+    batch["mask"] = np.array([1, 1, 1, 0], np.float32)
+    _, clean = jax.jit(train_step)(state, batch)
+    _, masked = jax.jit(train_step)(state, garbage)
+    assert float(masked["loss"]) == pytest.approx(float(clean["loss"]), rel=1e-6)
+
+
+def test_full_inception_train_step_lowers_the_loss_and_eval_step_reads_out_poses(
+    make_config, random_batch, fast_compile
+):
+    batch = random_batch(batch=4, size=75)
+    config = make_config(loss="motor_mse", head="paper", width=0.125, lr=3e-4)
+    state = create_train_state(jax.random.key(0), config, batch["image"].shape)
+    stats_before = np.asarray(state.batch_stats["backbone"]["ConvBN_0"]["bn"]["mean"])
+    state, history = _losses_after(state, batch, 8)
+    assert min(h["loss"] for h in history[-3:]) < history[0]["loss"]
+    assert history[0]["learning_rate"] == pytest.approx(3e-4)
+    assert not np.allclose(np.asarray(state.batch_stats["backbone"]["ConvBN_0"]["bn"]["mean"]), stats_before)
+
+    out = jax.jit(eval_step)(state, batch)
+    assert out["pred_motor"].shape == (4, 8) and out["loss"].shape == (4,)
+    assert out["pred_position"].shape == (4, 3)
+    q = np.asarray(out["pred_orientation"])
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, rtol=1e-5)
+    assert np.all(q[:, 0] >= 0)
+    per_example = losses.motor_mse(out["pred_motor"], batch["motor"])
+    np.testing.assert_allclose(out["loss"], per_example, rtol=1e-5)
+
+
+def test_pretrained_weights_need_width_one(make_config, tmp_path):
+    config = make_config(width=0.5)
+    config.model.pretrained_weights = str(tmp_path)
+    with pytest.raises(ValueError, match="width 1.0"):
+        create_train_state(jax.random.key(0), config, (1, 75, 75, 3))
+
+
+def test_train_state_is_a_pytree_of_arrays_with_static_functions(make_config, random_batch, tiny_backbone):
+    batch = random_batch(batch=2, size=16)
+    state = _tiny_state(make_config(loss="homoscedastic"), tiny_backbone, "baseline", batch)
+    leaves = jax.tree_util.tree_leaves(state)
+    assert all(isinstance(x, jax.Array) for x in leaves)
+    assert set(state.loss_params) == {"s_t", "s_q"}
+    assert isinstance(state.tx, optax.GradientTransformation)

@@ -1,0 +1,167 @@
+"""Keras parity of the Flax Inception v3 and the legacy-HDF5 weight loader."""
+
+from __future__ import annotations
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from posenet.inception import InceptionV3, inception_v3_graph, keras_layer_order
+from posenet.weights import WEIGHTS_FILE, WEIGHTS_FILE_NO_TOP, WEIGHTS_URL, load_keras_inception_v3
+
+import keras  # noqa: E402  (tensorflow-cpu with Keras 3 is a project dependency)
+from keras.src.legacy.saving import legacy_h5_format  # noqa: E402
+
+SIZE = 139  # >= 75 (Keras' minimum); gives a 3x3 final feature map, so the 3x3 convs mix real pixels
+NUM_CLASSES = 10
+
+
+def _randomise_batchnorm(model, rng):
+    """Random BN betas and moving statistics, so that a BN layer loaded in the wrong place shows."""
+    for layer in model.layers:
+        if isinstance(layer, keras.layers.BatchNormalization):
+            beta, mean, var = layer.get_weights()
+            layer.set_weights([
+                rng.normal(0, 0.1, beta.shape).astype(np.float32),
+                rng.normal(0, 0.1, mean.shape).astype(np.float32),
+                rng.uniform(0.5, 1.5, var.shape).astype(np.float32),
+            ])
+
+
+def _text(value):
+    return value.decode("utf8") if isinstance(value, bytes) else str(value)
+
+
+def _write_legacy_h5(model, path):
+    with h5py.File(path, "w") as f:
+        legacy_h5_format.save_weights_to_hdf5_group(f, model)
+
+
+@pytest.fixture(scope="module")
+def keras_models(tmp_path_factory):
+    """Keras InceptionV3 (weights=None, fixed seed) with and without the top, their legacy weight files
+    and their outputs on random images."""
+    keras.utils.set_random_seed(0)
+    rng = np.random.default_rng(0)
+    images = rng.uniform(-1, 1, (2, SIZE, SIZE, 3)).astype(np.float32)
+    out = {"images": images}
+    tmp = tmp_path_factory.mktemp("keras_weights")
+    for include_top in (True, False):
+        model = keras.applications.InceptionV3(
+            include_top=include_top,
+            weights=None,
+            input_shape=(SIZE, SIZE, 3),
+            pooling=None if include_top else "avg",
+            classes=NUM_CLASSES,
+            classifier_activation=None,
+        )
+        _randomise_batchnorm(model, rng)
+        path = tmp / (WEIGHTS_FILE if include_top else WEIGHTS_FILE_NO_TOP)
+        _write_legacy_h5(model, path)
+        out[include_top] = {
+            "path": path,
+            "output": np.asarray(model(images, training=False)),
+            "order": [layer.name for layer in model.layers if layer.weights],
+        }
+        del model
+    return out
+
+
+def _flax_output(variables, images, include_top, conv_impl="xla"):
+    model = InceptionV3(include_top=include_top, pooling=None if include_top else "avg", num_classes=NUM_CLASSES,
+                        conv_impl=conv_impl)
+    return np.asarray(jax.jit(lambda v, x: model.apply(v, x, train=False))(variables, jnp.asarray(images)))
+
+
+@pytest.mark.parametrize("include_top,conv_impl", [(True, "xla"), (False, "xla"), (False, "auto")],
+                         ids=["logits", "pooled_features", "pooled_features_matmul_stem"])
+def test_flax_inception_matches_keras_with_loaded_weights(keras_models, include_top, conv_impl):
+    variables = load_keras_inception_v3(keras_models[include_top]["path"], include_top=include_top,
+                                        num_classes=NUM_CLASSES)
+    ours = _flax_output(variables, keras_models["images"], include_top, conv_impl)
+    ref = keras_models[include_top]["output"]
+    assert ours.shape == ref.shape == (2, NUM_CLASSES if include_top else 2048)
+    assert np.max(np.abs(ours - ref)) <= 1e-4 * np.max(np.abs(ref))
+
+
+def test_keras_layer_order_is_reproduced_from_the_architecture(keras_models):
+    # Keras names the i-th Conv2D of a fresh model conv2d_i (creation order); our ConvBN_i is the same
+    # layer, so map Keras' depth-sorted order onto creation indices and compare with ours.
+    names = keras_models[True]["order"]
+
+    def index(name):
+        tail = name.rsplit("_", 1)[-1]
+        return int(tail) if tail.isdigit() else 0
+
+    offset_conv = min(index(n) for n in names if n.startswith("conv2d"))
+    offset_bn = min(index(n) for n in names if n.startswith("batch_normalization"))
+    theirs = []
+    for n in names:
+        if n.startswith("conv2d"):
+            theirs.append(f"ConvBN_{index(n) - offset_conv}/conv")
+        elif n.startswith("batch_normalization"):
+            theirs.append(f"ConvBN_{index(n) - offset_bn}/bn")
+        else:
+            theirs.append(n)
+    nodes, output = inception_v3_graph(include_top=True, num_classes=NUM_CLASSES)
+    ours = ["/".join(nodes[i].flax_path) for i in keras_layer_order(nodes, output) if nodes[i].flax_path]
+    assert ours == theirs
+
+
+def test_loaded_variables_have_the_structure_of_flax_init(keras_models):
+    variables = load_keras_inception_v3(keras_models[False]["path"], include_top=False)
+    shapes = jax.eval_shape(
+        lambda: InceptionV3(include_top=False, pooling="avg").init(
+            jax.random.key(0), jnp.zeros((1, 75, 75, 3)), train=False)
+    )
+    assert jax.tree_util.tree_structure(variables) == jax.tree_util.tree_structure(shapes)
+    for a, b in zip(jax.tree_util.tree_leaves(variables), jax.tree_util.tree_leaves(shapes)):
+        assert a.shape == b.shape and a.dtype == np.float32
+
+
+def test_missing_file_error_names_file_location_and_url(tmp_path):
+    with pytest.raises(FileNotFoundError) as err:
+        load_keras_inception_v3(tmp_path, include_top=True)
+    message = str(err.value)
+    assert WEIGHTS_FILE in message and str(tmp_path) in message and WEIGHTS_URL in message
+
+
+def test_default_location_is_the_keras_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("KERAS_HOME", str(tmp_path))
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    with pytest.raises(FileNotFoundError) as err:
+        load_keras_inception_v3("imagenet", include_top=False)
+    assert str(tmp_path / "models" / WEIGHTS_FILE_NO_TOP) in str(err.value)
+    assert str(tmp_path / "home" / ".keras" / "models" / WEIGHTS_FILE_NO_TOP) in str(err.value)
+
+
+def test_file_without_top_rejected_for_model_with_top(keras_models):
+    with pytest.raises(ValueError, match="lack the classifier"):
+        load_keras_inception_v3(keras_models[False]["path"], include_top=True)
+
+
+def test_wrong_shape_is_reported_with_layer_and_expectation(keras_models, tmp_path):
+    bad = tmp_path / "bad.h5"
+    with h5py.File(keras_models[False]["path"], "r") as src, h5py.File(bad, "w") as dst:
+        for key, value in src.attrs.items():
+            dst.attrs[key] = value
+        for name in src:
+            src.copy(src[name], dst, name)
+        # Swap the kernel of the first conv layer for one with too many output channels.
+        names = [_text(n) for n in src.attrs["layer_names"]]
+        first = [n for n in names if len(dst[n].attrs["weight_names"])][0]
+        weight = _text(dst[first].attrs["weight_names"][0])
+        del dst[first][weight]
+        dst[first].create_dataset(weight, data=np.zeros((3, 3, 3, 33), np.float32))
+    with pytest.raises(ValueError, match=r"layer #0 .*\(3, 3, 3, 33\).*\(3, 3, 3, 32\)"):
+        load_keras_inception_v3(bad, include_top=False)
+
+
+def test_non_legacy_file_is_rejected(tmp_path):
+    path = tmp_path / "new_format.weights.h5"
+    with h5py.File(path, "w") as f:
+        f.create_group("layers")
+    with pytest.raises(ValueError, match="not a legacy Keras HDF5 weight file"):
+        load_keras_inception_v3(path, include_top=True)
