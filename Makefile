@@ -20,6 +20,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m benchmarks.motor_ops
 	$(PY) -m benchmarks.input_pipeline
+	$(PY) -m benchmarks.train_step
 
 clean-venv:
 	rm -rf $(VENV)
