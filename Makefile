@@ -4,13 +4,18 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: test bench clean-venv
+.PHONY: demo test bench clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
+
+## make demo: build synthetic_scene/courtyard, train CGA-PoseNet on the CPU, evaluate, print the results
+## table, the mean-pose baseline and where the figures are (everything under runs/demo).
+demo: $(STAMP)
+	$(PY) -m experiments.demo --workdir=runs/demo
 
 ## make test: create .venv on first use, install the project with its test extra, run pytest.
 test: $(STAMP)

@@ -1,0 +1,108 @@
+"""Default hyperparameters for CGA-PoseNet (Pepe & Lasenby), every field commented.
+
+Scene configs (``configs/kings.py`` ...) start from :func:`get_config` and change only what the paper
+changes per scene (the dataset and ``lam``, paper Table 2). Any field can be overridden on the command
+line, e.g. ``--config.batch_size=32 --config.optimizer.learning_rate=3e-4``.
+
+Units: positions in metres, angles in degrees, learning rates per optimiser step.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+# Where keras.applications keeps its downloaded legacy HDF5 weight files.
+KERAS_TOP_WEIGHTS = "~/.keras/models/inception_v3_weights_tf_dim_ordering_tf_kernels.h5"
+KERAS_NOTOP_WEIGHTS = "~/.keras/models/inception_v3_weights_tf_dim_ordering_tf_kernels_notop.h5"
+
+
+def get_config() -> ml_collections.ConfigDict:
+    """Returns the paper's training setup (section 4.2) on a placeholder dataset."""
+    config = ml_collections.ConfigDict()
+
+    # ---- run ----
+    config.seed = 0  # Seeds parameter init, dropout, data shuffling and augmentation (one int for all).
+
+    # ---- data ----
+    config.dataset = "cambridge_landmarks/kings_college"  # TFDS name "<builder>/<config>".
+    config.data_dir = ml_collections.config_dict.placeholder(str)  # TFDS data dir (None: TFDS default, ~/tensorflow_datasets or $TFDS_DATA_DIR).
+    config.manual_dir = ml_collections.config_dict.placeholder(str)  # Folder holding manually downloaded zips/extracted scenes (None: TFDS default).
+    config.lam = 200.0  # lam of the 1D-Up translator T_t = (lam + t e4)/sqrt(lam^2+|t|^2), metres (Table 2).
+    config.image_size = 224  # Network input side S in pixels (the paper: 224x224).
+    config.preprocessing = "inception"  # "inception": [-1, 1], random (train) / centre (eval) crop, what the
+    #                                    ImageNet weights expect; "paper": the notebook's squash-resize to SxS
+    #                                    and per-image min-max to [0, 1], no crop.
+    config.color_jitter = 0.0  # Strength of training-time brightness/contrast/saturation jitter; 0.0 = off.
+    config.position_normalization = "none"  # "none" | "center" | "center_scale": positions are encoded as
+    #                                         (t - mean)/scale with training-set statistics before motors
+    #                                         are built; the paper regresses raw positions ("none").
+    config.max_train_frames = 0  # Subsample the training split to at most this many frames; 0 = all.
+    config.validation_mode = "last_fraction"  # "last_fraction": the last `validation_fraction` of the
+    #                                           training split (Keras validation_split, as the notebook);
+    #                                           "sequences": the sequences in `validation_sequences`.
+    config.validation_fraction = 0.2  # Share of the training split held out for validation/early stopping.
+    config.validation_sequences = ()  # Sequence names held out when validation_mode == "sequences".
+    config.batch_size = 64  # Global training batch (all devices, all hosts); must divide by device count.
+    config.eval_batch_size = 64  # Global evaluation batch; the last partial batch is padded and masked.
+    config.num_epochs = 100  # Training epochs over the (post-validation-split) training set.
+    config.num_train_steps = -1  # Stop after this many steps; -1 = num_epochs * steps_per_epoch.
+    config.num_workers = 2  # grain worker processes for decoding/augmentation; 0 = in the main process.
+
+    # ---- model (read by posenet.create_train_state) ----
+    config.model = ml_collections.ConfigDict()
+    config.model.width = 1.0  # Inception v3 channel multiplier; 1.0 = Inception v3, 0.1-0.25 for CPU runs.
+    config.model.head = "paper"  # "paper": Dense(2048, linear) -> Dense(8) on the 1000 logits (notebook);
+    #                              "pooled": global average pool, dropout, Dense(8);
+    #                              "baseline": position (3) + quaternion (4) output for the PoseNet losses.
+    config.model.dropout = 0.0  # Dropout rate before the last Dense layer ("pooled"/"baseline" heads).
+    config.model.dtype = "float32"  # Compute dtype: "float32" or "bfloat16" (parameters stay float32).
+    config.model.num_classes = 1000  # Logits of the backbone's top (the "paper" head sits on them).
+    config.model.pretrained_weights = ""  # Keras legacy HDF5 ImageNet weights (KERAS_TOP_WEIGHTS for the
+    #                                       "paper" head, KERAS_NOTOP_WEIGHTS otherwise); "" = random init.
+
+    # ---- loss ----
+    config.loss = "motor_mse"  # "motor_mse" (paper) | "motor_mse_sign_invariant" (min over +M, -M) |
+    #                            "posenet_beta" (Kendall 2015) | "homoscedastic" (Kendall 2017).
+    config.beta = 500.0  # Weight of the quaternion term of "posenet_beta".
+    config.homoscedastic_init_s_t = 0.0  # Initial log-variance s_t of the position term ("homoscedastic").
+    config.homoscedastic_init_s_q = -3.0  # Initial log-variance s_q of the rotation term ("homoscedastic").
+
+    # ---- optimiser: Adam with optax.exponential_decay ----
+    config.optimizer = ml_collections.ConfigDict()
+    config.optimizer.learning_rate = 1e-4  # Initial learning rate (paper 4.2).
+    config.optimizer.decay_steps = 10000  # Transition steps of the decay; 0 = one epoch (steps_per_epoch).
+    config.optimizer.decay_rate = 0.9  # lr = lr0 * rate^(step/decay_steps). Notebook: 0.9 every 10000
+    #                                    steps, staircase. Paper text "decay rate 0.99": decay_rate=0.99,
+    #                                    decay_steps=0 (per epoch), staircase=True.
+    config.optimizer.staircase = True  # Integer (staircase) exponent instead of a smooth decay.
+    config.optimizer.grad_clip_norm = 0.0  # Clip gradients to this global norm; 0.0 = off.
+    config.optimizer.adam_epsilon = 1e-7  # Adam's epsilon (Keras' default, the authors' optimiser).
+
+    # ---- early stopping, checkpoints, logging ----
+    config.early_stopping_patience = 20  # Stop after this many evaluations (epochs) without a lower val loss.
+    config.restore_best = True  # At the end, return (and evaluate by default) the best-validation weights.
+    config.checkpoint_keep = 3  # Latest checkpoints kept (the best-validation one is kept separately).
+    config.checkpoint_every_steps = 0  # Also checkpoint every this many steps; 0 = at evaluations only.
+    config.log_every_steps = 50  # Fetch metrics to the host and write them every this many steps.
+    config.eval_every_epochs = 1  # Validate (and checkpoint) every this many epochs; 0 = no validation
+    #                               (no early stopping, no best checkpoint: evaluation uses the latest).
+    config.progress_bar = True  # tqdm bar with step, epoch, loss, images/s and ETA (process 0 only).
+
+    # ---- evaluation ----
+    config.eval_checkpoint = "best"  # Default checkpoint for experiments.evaluate: "best" | "latest" | STEP.
+    config.paper_decode_with_gt_norm = True  # Paper-compatible metrics decode the predicted point with the
+    #                                          ground-truth |x|^2, as the authors' notebook does (this is
+    #                                          what the paper's numbers used); False: exact decoding.
+
+    # ---- lambda analysis (experiments.lambda_analysis) ----
+    config.lambda_analysis = ml_collections.ConfigDict()
+    config.lambda_analysis.lams = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0)  # Grid (m).
+    config.lambda_analysis.depths = (10.0, 30.0)  # Distances (m) of points in front of the camera.
+    config.lambda_analysis.forward_axis = 2  # Camera-frame axis looking forward (2 = +z, as OpenCV/SfM).
+    config.lambda_analysis.tolerance = 0.05  # Recommended lam: smallest grid lam whose median distortion at
+    #                                          the largest depth is <= tolerance * depth.
+
+    # ---- compilation (speed of short runs; results unchanged) ----
+    config.compilation_cache_dir = ""  # Persistent XLA compilation cache dir; "" = off.
+    config.disable_most_optimizations = False  # jax_disable_most_optimizations (faster compile, slower run).
+    return config

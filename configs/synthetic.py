@@ -1,0 +1,42 @@
+"""CPU demo: CGA-PoseNet on the rendered ``synthetic_scene/courtyard`` (no download, random init).
+
+A narrow Inception v3 (width 0.25) on the whole frame squashed to 139x139 so that training finishes in
+minutes on 2 CPU cores; the loss (motor MSE), the motor labels and the evaluation are the paper's.
+Used by ``make demo`` (``python -m experiments.demo``).
+
+Validation: the last 10 % of the canonically ordered training frames is the end of the outermost walk,
+a region no other training frame covers, so its loss measures extrapolation and bottoms out early; the
+demo therefore evaluates the last checkpoint (``eval_checkpoint = "latest"``) and keeps validation for
+monitoring only (``early_stopping_patience`` larger than the run).
+"""
+
+from configs import default
+
+
+def get_config():
+    """Returns the demo config."""
+    config = default.get_config()
+    config.dataset = "synthetic_scene/courtyard"
+    config.lam = 10.0
+    config.position_normalization = "center"
+    config.image_size = 139
+    config.preprocessing = "paper"  # the whole frame squashed (a 139x139 crop of 455x256 sees too little)
+    config.batch_size = 32
+    config.eval_batch_size = 64
+    config.num_epochs = 30
+    config.num_workers = 1
+    config.validation_fraction = 0.1
+    config.model.width = 0.25
+    config.model.head = "pooled"
+    config.model.dropout = 0.0
+    config.model.pretrained_weights = ""
+    config.loss = "motor_mse"
+    config.optimizer.learning_rate = 1e-3
+    config.optimizer.decay_steps = 0  # per epoch
+    config.optimizer.decay_rate = 0.95
+    config.optimizer.staircase = False
+    config.early_stopping_patience = 1000
+    config.eval_checkpoint = "latest"
+    config.log_every_steps = 20
+    config.checkpoint_keep = 2
+    return config

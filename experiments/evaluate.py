@@ -1,0 +1,35 @@
+"""``python -m experiments.evaluate --workdir=DIR [--checkpoint=best|latest|STEP] [--split=test]``.
+
+Runs the trained network of a workdir on the test split and writes, into the workdir (or
+``--output_dir``): ``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/fig*.png``.
+Prints the Markdown table and where the files are.
+"""
+
+from __future__ import annotations
+
+import os
+
+from absl import app, flags
+
+from experiments import evaluation, sharding
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "Directory of an experiments.train run.")
+_CHECKPOINT = flags.DEFINE_string("checkpoint", None, "best | latest | STEP (default: config.eval_checkpoint).")
+_SPLIT = flags.DEFINE_string("split", "test", "TFDS split to evaluate.")
+_OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (default: the workdir).")
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments {argv[1:]}")
+    sharding.maybe_initialize_distributed()
+    results = evaluation.evaluate(_WORKDIR.value, _CHECKPOINT.value, _SPLIT.value, _OUTPUT.value)
+    print(results["table_markdown"])
+    out = _OUTPUT.value or _WORKDIR.value
+    print(f"results: {os.path.join(out, 'results.json')}; per-frame: {os.path.join(out, 'predictions.csv')}")
+    print(f"figures: {os.path.join(out, 'figures')}/")
+
+
+if __name__ == "__main__":
+    flags.mark_flags_as_required(["workdir"])
+    app.run(main)

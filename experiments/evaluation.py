@@ -1,0 +1,173 @@
+"""Evaluation of a trained workdir: metrics of both kinds, the mean-pose baseline, files and figures.
+
+``evaluate(workdir, checkpoint, split)`` restores a checkpoint, predicts every frame of the split (padded
+batches, padding masked out, nothing dropped), decodes positions to world metres, and writes
+``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/``. Single process (multi-host
+training runs are evaluated afterwards by one process).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import jax
+import numpy as np
+from absl import logging
+
+import cga
+from configs import scenes
+from experiments import checkpointing, data as data_lib, plots, poses as poses_lib, reporting, sharding, train_lib
+from posenet import metrics, train as posenet_train
+
+FIGURES_DIR = "figures"
+
+
+def standard_summary(position_err: np.ndarray, rotation_err: np.ndarray) -> dict:
+    """``posenet.metrics.summarize`` with result keys named ``<stat>_position_m`` / ``<stat>_rotation_deg``."""
+    raw = metrics.summarize(position_err, rotation_err)
+    out = {"num_frames": int(raw.pop("count")), "num_nonfinite": int(raw.pop("nonfinite"))}
+    for key, value in raw.items():
+        if key.startswith("position_"):
+            out[f"{key[len('position_'):]}_position_m"] = value
+        elif key.startswith("rotation_"):
+            out[f"{key[len('rotation_'):]}_rotation_deg"] = value
+        else:
+            out[key] = value
+    return out
+
+
+def mean_pose_errors(train_position, train_orientation, gt_position, gt_orientation):
+    """Standard per-frame errors of always predicting the training mean pose (see poses.mean_pose)."""
+    t, q = poses_lib.mean_pose(train_position, train_orientation)
+    n = len(gt_position)
+    pos = np.asarray(metrics.position_error(np.broadcast_to(t, (n, 3)), gt_position))
+    rot = np.asarray(metrics.rotation_error(np.broadcast_to(q, (n, 4)), gt_orientation))
+    return pos, rot, t, q
+
+
+def predict_split(p_eval, state, batches, mesh) -> dict[str, np.ndarray]:
+    """Runs ``p_eval`` over padded batches; returns the real frames' arrays (host), in batch order."""
+    keep = {"pred_motor", "pred_position", "pred_orientation", "loss"}
+    collected: dict[str, list] = {}
+    for batch in batches:
+        out = sharding.to_host(p_eval(state, sharding.global_batch(batch, mesh)))
+        real = np.asarray(batch["mask"]) > 0
+        for key in keep:
+            collected.setdefault(key, []).append(np.asarray(out[key])[real])
+        for key in ("position", "orientation", "target_position", "motor"):
+            collected.setdefault(key, []).append(np.asarray(batch[key])[real])
+        collected.setdefault("image_path", []).append(np.asarray(batch["image_path"], dtype=object)[real])
+    return {k: np.concatenate(v) for k, v in collected.items()}
+
+
+def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "test",
+             output_dir: str | None = None) -> dict:
+    """Evaluates ``workdir``'s ``checkpoint`` ("best", "latest" or a step; default config.eval_checkpoint).
+
+    Returns the results dict (also written as ``results.json``) with an extra ``table_markdown`` entry.
+
+    Raises:
+      ValueError: no such checkpoint, or not a training workdir.
+    """
+    if jax.process_count() > 1:
+        raise ValueError("experiments.evaluate runs in one process: start it without --coordinator_address")
+    config = train_lib.load_run_config(workdir)
+    train_lib.configure_jax(config)
+    out_dir = output_dir or workdir
+    os.makedirs(out_dir, exist_ok=True)
+    which = checkpoint if checkpoint is not None else config.get("eval_checkpoint", "best")
+
+    mesh = sharding.make_mesh()
+    data = data_lib.build(config)
+    saved_norm = os.path.join(workdir, train_lib.NORMALIZATION_FILE)
+    if os.path.exists(saved_norm):
+        with open(saved_norm) as f:
+            saved = data_lib.pipeline.PositionNormalization.from_dict(f.read())
+        if not (np.allclose(saved.mean, data.normalization.mean) and np.isclose(saved.scale, data.normalization.scale)):
+            raise ValueError(f"{saved_norm} differs from the training split's statistics: was the dataset rebuilt?")
+
+    repl = sharding.replicated(mesh)
+    state = train_lib.template_state(config)
+    state = jax.device_put(state, repl)
+    ckpt = checkpointing.Checkpointer(workdir, config.checkpoint_keep)
+    if which == "best" and ckpt.best_step() is None and ckpt.latest_step() is not None:
+        logging.warning("%s has no best-validation checkpoint (trained without validation): using the latest",
+                        workdir)
+        which = "latest"
+    restored = ckpt.restore(state, which)
+    if restored is None:
+        raise ValueError(f"no {which!r} checkpoint in {workdir}")
+    state, _, step = restored
+    ckpt.close()
+
+    p_eval = jax.jit(posenet_train.eval_step, in_shardings=(repl, sharding.batch_sharded(mesh)))
+    t0 = time.perf_counter()
+    pred = predict_split(p_eval, state, data.eval_batches(split), mesh)
+    elapsed = time.perf_counter() - t0
+    n = len(pred["image_path"])
+    norm = data.normalization
+    gt_t, gt_q = pred["position"].astype(np.float64), pred["orientation"].astype(np.float64)
+    pred_t = norm.decode(pred["pred_position"].astype(np.float64))
+    pred_q = pred["pred_orientation"].astype(np.float64)
+
+    pos_err = np.asarray(metrics.position_error(pred_t, gt_t), np.float64)
+    rot_err = np.asarray(metrics.rotation_error(pred_q, gt_q), np.float64)
+    decode = "ground_truth_norm" if config.get("paper_decode_with_gt_norm", True) else "exact"
+    paper = metrics.paper_compatible_errors(
+        pred["pred_motor"], pred["target_position"], pred["orientation"], float(config.lam), decode=decode
+    )
+    paper_pos = np.asarray(paper["position"], np.float64) * norm.scale  # target units -> metres
+    paper_rot = np.asarray(paper["rotation"], np.float64)
+
+    train = data_lib.train_poses(config)
+    base_pos, base_rot, base_t, base_q = mean_pose_errors(train.position, train.orientation, gt_t, gt_q)
+
+    key = scenes.scene_key_of_dataset(config.dataset)
+    title = scenes.SCENES[key].title if key else config.dataset
+    results = {
+        "dataset": config.dataset,
+        "split": split,
+        "checkpoint": str(which),
+        "checkpoint_step": int(step),
+        "num_test_frames": int(n),
+        "lam": float(config.lam),
+        "loss": config.loss,
+        "mean_eval_loss": float(np.mean(pred["loss"])),
+        "standard": {
+            "metric": "position ||t^ - t||_2 (m); rotation 2 arccos|<q^, q>| (deg), geodesic",
+            **standard_summary(pos_err, rot_err),
+        },
+        "paper": {
+            "metric": "paper-compatible (authors' notebook): position mean over axes |t^ - t| (m); rotation "
+                      f"arccos(<R R^~>_0) (deg, half angle); decode={decode}. Comparison with the paper only.",
+            **standard_summary(paper_pos, paper_rot),
+        },
+        "mean_pose_baseline": {
+            "metric": "standard; constant prediction = training mean position and chordal mean rotation",
+            "position": base_t.tolist(),
+            "orientation": base_q.tolist(),
+            **standard_summary(base_pos, base_rot),
+        },
+        "paper_table1": dict(zip(("median_position_m", "median_rotation_deg"), reporting.PAPER_TABLE1[config.dataset]))
+        if config.dataset in reporting.PAPER_TABLE1 else None,
+        "eval_seconds": elapsed,
+    }
+    table = reporting.table1_row(title, config.dataset, results)
+    reporting.write_results(out_dir, results)
+    reporting.write_predictions(
+        out_dir, list(pred["image_path"]), gt_t, gt_q, pred_t, pred_q, pred["pred_motor"],
+        {
+            "position_error_m": pos_err,
+            "rotation_error_deg": rot_err,
+            "paper_position_error_m": paper_pos,
+            "paper_rotation_error_deg": paper_rot,
+        },
+    )
+    reporting.write_table_row(out_dir, table)
+    gt_rotor = np.asarray(cga.rotor_from_quaternion(gt_q.astype(np.float32)).coeffs)
+    pred_rotor = np.asarray(cga.rotor_from_quaternion(pred_q.astype(np.float32)).coeffs)
+    plots.write_all(os.path.join(out_dir, FIGURES_DIR), title, gt_t, pred_t, gt_rotor, pred_rotor, pos_err, rot_err)
+    logging.info("evaluated %s step %d on %d %s frames in %.1f s", workdir, step, n, split, elapsed)
+    results["table_markdown"] = table
+    return results

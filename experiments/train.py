@@ -1,0 +1,37 @@
+"""``python -m experiments.train --config=configs/kings.py --workdir=DIR [--config.FIELD=VALUE ...]``.
+
+Trains CGA-PoseNet (or a baseline) and leaves checkpoints, TensorBoard events and the run's config in
+``--workdir``; rerunning the same command resumes where it stopped. ``--evaluate`` runs
+``experiments.evaluate`` on the test split afterwards. Multi-host: add ``--coordinator_address=HOST:PORT
+--num_processes=N --process_id=I`` (or ``--distributed`` on a cluster JAX detects by itself).
+"""
+
+from __future__ import annotations
+
+import jax
+from absl import app, flags, logging
+from ml_collections import config_flags
+
+from experiments import evaluation, sharding, train_lib
+
+_CONFIG = config_flags.DEFINE_config_file("config", None, "Training config file.", lock_config=True)
+_WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and results.")
+_EVALUATE = flags.DEFINE_bool("evaluate", False, "Evaluate the best checkpoint on the test split afterwards.")
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments {argv[1:]}")
+    sharding.maybe_initialize_distributed()
+    train_lib.train_and_evaluate(_CONFIG.value, _WORKDIR.value)
+    if _EVALUATE.value and jax.process_count() > 1:
+        logging.warning("--evaluate skipped in a multi-process run: run experiments.evaluate in one process")
+    elif _EVALUATE.value:
+        results = evaluation.evaluate(_WORKDIR.value)
+        print(results["table_markdown"])
+    logging.info("done: %s", _WORKDIR.value)
+
+
+if __name__ == "__main__":
+    flags.mark_flags_as_required(["config", "workdir"])
+    app.run(main)

@@ -1,0 +1,76 @@
+"""A process killed (SIGKILL) in the middle of a checkpoint write leaves a readable latest checkpoint."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+
+from experiments import checkpointing
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+# The child keeps writing checkpoints whose arrays are filled with their step number; 16 MiB each so a
+# write takes long enough to be interrupted.
+CHILD = textwrap.dedent(
+    """
+    import sys, numpy as np
+    from experiments import checkpointing
+    ckpt = checkpointing.Checkpointer(sys.argv[1], keep=2)
+    step = 0
+    while True:
+        step += 1
+        state = {"w": np.full((4, 1024, 1024), step, np.float32), "step": np.asarray(step)}
+        ckpt.save(step, state, {"step": step})
+        ckpt.wait()
+        if step == 1:
+            print("saved", flush=True)
+    """
+)
+
+
+def _tmp_dirs(directory: str) -> list[str]:
+    try:
+        return [n for n in os.listdir(directory) if "tmp" in n]
+    except FileNotFoundError:
+        return []
+
+
+def test_kill_during_checkpoint_write_leaves_readable_latest(tmp_path):
+    workdir = str(tmp_path / "run")
+    ckdir = os.path.join(workdir, checkpointing.LATEST_DIR)
+    env = dict(os.environ, PYTHONPATH=REPO, JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, workdir], cwd=REPO, env=env, stdout=subprocess.PIPE)
+    try:
+        assert proc.stdout.readline().strip() == b"saved"
+        deadline = time.monotonic() + 60
+        seen_tmp = []
+        while time.monotonic() < deadline and not seen_tmp:
+            seen_tmp = _tmp_dirs(ckdir)
+        assert seen_tmp, "never observed a checkpoint write in progress"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    # The write was interrupted: its temporary directory is still there.
+    assert _tmp_dirs(ckdir), "the kill did not interrupt a write"
+
+    ckpt = checkpointing.Checkpointer(workdir, keep=2, asynchronous=False)
+    step = ckpt.latest_step()
+    assert step is not None and step >= 1
+    template = {"w": np.zeros((4, 1024, 1024), np.float32), "step": np.asarray(0)}
+    state, meta, restored_step = ckpt.restore(template, "latest")
+    assert restored_step == step and meta == {"step": step}
+    np.testing.assert_array_equal(np.asarray(state["w"]), np.full((4, 1024, 1024), step, np.float32))
+    # The next run can keep checkpointing in the same directory.
+    ckpt.save(step + 1, template, {"step": step + 1})
+    ckpt.wait()
+    assert ckpt.latest_step() == step + 1
+    ckpt.close()

@@ -1,0 +1,52 @@
+"""Lambda analysis: distortion of points moved through spherical space, coefficient sizes, the lam rule."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from configs import shop
+from experiments import lambda_analysis, poses
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+SHOP_TRAIN = os.path.join(REPO, "tests", "fixtures", "cambridge_landmarks", "ShopFacade", "dataset_train.txt")
+
+
+def test_distortion_vanishes_for_camera_at_origin_and_for_the_camera_centre():
+    q = np.array([[0.9, 0.1, -0.3, 0.2]])
+    q /= np.linalg.norm(q)
+    # A camera at the world origin: the motor is a pure rotor, which moves points exactly.
+    at_origin = lambda_analysis.distortion_and_coefficients(np.zeros((1, 3)), q, [1.0, 10.0], [5.0, 30.0])
+    np.testing.assert_allclose(at_origin["distortion_median_m"], 0.0, atol=1e-9)
+    # Depth 0 is the camera centre itself, which the translator maps exactly to t (T e4 T~ = up(t)).
+    centre = lambda_analysis.distortion_and_coefficients(np.array([[30.0, -4.0, 2.0]]), q, [1.0, 10.0], [0.0])
+    np.testing.assert_allclose(centre["distortion_median_m"], 0.0, atol=1e-9)
+
+
+def test_translation_coefficients_scale_like_t_over_lam():
+    t = np.array([[3.0, 0.0, 0.0]])
+    q = np.array([[1.0, 0.0, 0.0, 0.0]])
+    result = lambda_analysis.distortion_and_coefficients(t, q, [1000.0], [10.0])
+    coeff = dict(zip(result["coefficient_names"], result["coefficient_median_abs"][0]))
+    # T_t = (lam + t e4)/sqrt(lam^2 + t^2): |e14| = 3/sqrt(1000^2 + 9).
+    np.testing.assert_allclose(coeff["e14"], 3.0 / np.sqrt(1000.0**2 + 9.0), rtol=1e-9)
+    np.testing.assert_allclose(coeff["1"], 1000.0 / np.sqrt(1000.0**2 + 9.0), rtol=1e-9)
+
+
+def test_shop_labels_distortion_matches_the_issue_scale_and_falls_with_lam(tmp_path):
+    config = shop.get_config()
+    result = lambda_analysis.run(config, str(tmp_path), SHOP_TRAIN)
+    lams = result["lams"]
+    at30 = np.asarray(result["distortion_median_m"])[:, result["depths"].index(30.0)]
+    # Shop Facade at the paper's lam = 10: points 30 m away land about 13-15 m off their Euclidean image.
+    assert 10.0 < at30[lams.index(10.0)] < 20.0
+    assert at30[lams.index(200.0)] < 0.5
+    assert np.all(np.diff(at30) <= 1e-12), "distortion must not grow with lam"
+    rec = result["recommendation"]
+    i = lams.index(rec["lam"])
+    assert at30[i] <= 0.05 * 30.0 and (i == 0 or at30[i - 1] > 0.05 * 30.0)
+    with open(tmp_path / "lambda_analysis.json") as f:
+        assert json.load(f)["num_poses"] == len(poses.read_cambridge_labels(SHOP_TRAIN)["position"]) == 231
+    assert (tmp_path / "lambda_analysis.png").stat().st_size > 10_000

@@ -1,0 +1,212 @@
+"""Training runs on the tiny scene: exact resume after SIGKILL, NaN stop, 4 devices, 2 processes, reports.
+
+All runs share one config (tests/experiments/tiny_config.py: 12 steps of batch 8) and one persistent
+compilation cache, so only the first run of each device layout compiles.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from conftest import BACKGROUND_STEPS, dump, make_config, run_child, subprocess_env
+from experiments import checkpointing, evaluation, train_lib
+
+TOTAL_STEPS = 12
+
+# Child: trains with the JSON config of argv[1] in argv[2] and SIGKILLs itself when asked for batch argv[3]
+# (mid-epoch, possibly while an asynchronous checkpoint write is in flight).
+KILL_CHILD = textwrap.dedent(
+    """
+    import json, os, signal, sys
+    import ml_collections
+    import tiny_config  # registers tiny_pose_scene
+    from experiments import data, train_lib
+
+    kill_at = int(sys.argv[3])
+    original = data.Data.train_iterator
+
+    class SelfKilling:
+        def __init__(self, it):
+            self.it, self.n = it, 0
+        def __iter__(self):
+            return self
+        def __next__(self):
+            self.n += 1
+            if self.n == kill_at:
+                os.kill(os.getpid(), signal.SIGKILL)
+            return next(self.it)
+        def get_state(self):
+            return self.it.get_state()
+        def set_state(self, state):
+            self.it.set_state(state)
+
+    data.Data.train_iterator = lambda self: SelfKilling(original(self))
+    train_lib.train_and_evaluate(ml_collections.ConfigDict(json.loads(sys.argv[1])), sys.argv[2])
+    """
+)
+
+
+def _checkpoint(workdir: str, step: int | str):
+    """``(state tree as numpy, meta)`` of a checkpoint of ``workdir``."""
+    config = train_lib.load_run_config(workdir)
+    ckpt = checkpointing.Checkpointer(workdir, keep=config.checkpoint_keep, asynchronous=False)
+    state, meta, _ = ckpt.restore(train_lib.template_state(config), step)
+    ckpt.close()
+    return jax.tree.map(np.asarray, checkpointing.state_to_tree(state)), meta
+
+
+def _max_abs_diff(a, b) -> float:
+    return max(float(np.max(np.abs(x.astype(np.float64) - y.astype(np.float64))))
+               for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)) if x.size)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tiny_env, tmp_path_factory):
+    """Workdir of one uninterrupted 12-step run."""
+    workdir = str(tmp_path_factory.mktemp("uninterrupted"))
+    train_lib.train_and_evaluate(make_config(tiny_env), workdir)
+    return workdir
+
+
+def test_killed_then_resumed_run_is_bitwise_identical_to_uninterrupted(tiny_env, uninterrupted, tmp_path):
+    workdir = str(tmp_path / "killed")
+    config = make_config(tiny_env)
+    proc = run_child(KILL_CHILD, [dump(config), workdir, "8"], subprocess_env())
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-4000:]
+    killed_at = checkpointing.Checkpointer(workdir, keep=10).latest_step()
+    assert killed_at in (4, 6), f"latest checkpoint after the kill: {killed_at}"
+
+    train_lib.train_and_evaluate(config, workdir)  # the same command again resumes
+
+    resumed, resumed_meta = _checkpoint(workdir, TOTAL_STEPS)
+    reference, reference_meta = _checkpoint(uninterrupted, TOTAL_STEPS)
+    assert jax.tree.structure(resumed) == jax.tree.structure(reference)
+    for path, a in jax.tree_util.tree_leaves_with_path(resumed):
+        b = reference
+        for key in path:
+            b = b[key.key]
+        assert a.dtype == b.dtype and np.array_equal(a, b), f"differs at {jax.tree_util.keystr(path)}"
+    assert resumed_meta == reference_meta
+    assert int(resumed["step"]) == TOTAL_STEPS
+    best = checkpointing.Checkpointer(workdir, keep=10)
+    assert best.best_step() == reference_meta["best_step"]
+
+
+def test_end_to_end_train_then_evaluate_writes_reports(uninterrupted):
+    results = evaluation.evaluate(uninterrupted)
+    with open(os.path.join(uninterrupted, "results.json")) as f:
+        saved = json.load(f)
+    assert saved["dataset"] == "tiny_pose_scene" and saved["num_test_frames"] == 12
+    assert saved["checkpoint_step"] == checkpointing.Checkpointer(uninterrupted, keep=10).best_step()
+    for kind in ("standard", "paper", "mean_pose_baseline"):
+        for key in ("median_position_m", "median_rotation_deg"):
+            assert np.isfinite(saved[kind][key]) and saved[kind][key] >= 0, (kind, key)
+    assert {"mean_position_m", "mean_rotation_deg", "within_10m_10deg", "p95_position_m"} <= set(saved["standard"])
+    with open(os.path.join(uninterrupted, "predictions.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 12 and len({r["image_path"] for r in rows}) == 12
+    errors = np.array([float(r["position_error_m"]) for r in rows])
+    np.testing.assert_allclose(np.median(errors), saved["standard"]["median_position_m"], rtol=1e-4)
+    table = open(os.path.join(uninterrupted, "table1_row.md")).read()
+    assert table == results["table_markdown"] and "| tiny_pose_scene |" in table
+    figures = sorted(os.listdir(os.path.join(uninterrupted, "figures")))
+    assert len(figures) == 5 and all(f.endswith(".png") for f in figures)
+    events = [f for f in os.listdir(uninterrupted) if f.startswith("events.out.tfevents")]
+    assert events, "no TensorBoard event file"
+
+
+def test_nonfinite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint(tiny_env, tmp_path, monkeypatch):
+    from experiments import data
+
+    original = data.Data.train_iterator
+
+    class Poisoned:
+        def __init__(self, it):
+            self.it, self.n = it, 0
+
+        def __iter__(self):
+            return self
+
+        def __next__(self):
+            self.n += 1
+            batch = next(self.it)
+            if self.n == 5:
+                batch = dict(batch, image=np.full_like(batch["image"], np.nan))
+            return batch
+
+        def get_state(self):
+            return self.it.get_state()
+
+        def set_state(self, state):
+            self.it.set_state(state)
+
+    monkeypatch.setattr(data.Data, "train_iterator", lambda self: Poisoned(original(self)))
+    workdir = str(tmp_path / "nan")
+    with pytest.raises(train_lib.NonFiniteLossError, match="at step 5"):
+        train_lib.train_and_evaluate(make_config(tiny_env), workdir)
+    ckpt = checkpointing.Checkpointer(workdir, keep=10)
+    assert ckpt.latest_step() == 4
+    state, _ = _checkpoint(workdir, "latest")
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(state) if x.dtype.kind == "f")
+
+
+def _logged(workdir: str, tag: str) -> dict[int, float]:
+    """``{step: value}`` of a scalar in the TensorBoard event files of ``workdir``."""
+    import tensorflow as tf
+
+    values = {}
+    for name in sorted(os.listdir(workdir)):
+        if name.startswith("events.out.tfevents"):
+            for event in tf.compat.v1.train.summary_iterator(os.path.join(workdir, name)):
+                for v in event.summary.value:
+                    if v.tag == tag:
+                        values[event.step] = float(tf.make_ndarray(v.tensor))
+    return values
+
+
+def _assert_same_training(workdir: str, reference: str) -> None:
+    """The run in ``workdir`` computed what the 1-device ``reference`` run computed.
+
+    Step 1 starts from the same parameters on the same global batch, so its loss (forward pass with
+    BatchNorm statistics over the global batch) agrees to float32 round-off accumulated over ~95
+    BatchNorm layers (observed 1.6e-5 to 2.2e-5 relative; a wrong batch or per-device statistics move it
+    by percents). Later steps are only
+    compared loosely: at this tiny width and 75x75 input the last Inception blocks normalise 1x1 maps
+    over 8 frames, and their gradients amplify round-off so much that merely switching XLA's
+    optimisations changes the step-1 gradient norm by ~1 % on one device.
+    """
+    loss, ref = _logged(workdir, "train/loss"), _logged(reference, "train/loss")
+    assert sorted(loss) == list(range(1, BACKGROUND_STEPS + 1)), loss
+    np.testing.assert_allclose(loss[1], ref[1], rtol=1e-4)
+    np.testing.assert_allclose(loss[2], ref[2], rtol=0.1)
+    params, _ = _checkpoint(workdir, BACKGROUND_STEPS)
+    one, _ = _checkpoint(reference, BACKGROUND_STEPS)
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(params))
+    assert jax.tree.structure(params) == jax.tree.structure(one)
+
+
+def test_four_cpu_devices_match_one_device(tiny_env, uninterrupted):
+    proc, workdir = tiny_env["four_devices"]
+    out, err = proc.communicate(timeout=400)
+    assert proc.returncode == 0 and "devices 4" in out, err[-4000:]
+    _assert_same_training(workdir, uninterrupted)
+
+
+def test_two_process_distributed_run_trains_and_writes_one_checkpoint(tiny_env, uninterrupted):
+    procs, workdir = tiny_env["distributed"]
+    for p in procs:
+        _, err = p.communicate(timeout=400)
+        assert p.returncode == 0, err[-4000:]
+    ckpt = checkpointing.Checkpointer(workdir, keep=10)
+    assert ckpt.all_steps() == [BACKGROUND_STEPS]
+    _, meta = _checkpoint(workdir, BACKGROUND_STEPS)
+    assert meta["finished"]
+    _assert_same_training(workdir, uninterrupted)
