@@ -173,24 +173,10 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
         )
 
     def _scene_tree(self, dl_manager: tfds.download.DownloadManager) -> sources.Tree:
-        scene = self.builder_config.scene
-        try:
-            manual = dl_manager.manual_dir
-        except AssertionError:  # TFDS raises it when the manual dir is missing or empty.
-            manual = None
-        if manual is not None:
-            if (manual / f"{scene}.zip").exists():
-                return scene_tree_from_zip(manual / f"{scene}.zip", scene)
-            if (manual / scene).is_dir():
-                return scene_tree_from_dir(manual / scene, scene)
-        url = self.builder_config.url
-        try:
-            extracted = dl_manager.download_and_extract(url)
-        except Exception as err:
-            raise RuntimeError(
-                f"Could not download {url} ({type(err).__name__}: {err}). {self.MANUAL_DOWNLOAD_INSTRUCTIONS}"
-            ) from err
-        return scene_tree_from_dir(extracted, scene)
+        config = self.builder_config
+        return sources.locate_scene(
+            dl_manager, config.scene, config.url, self.MANUAL_DOWNLOAD_INSTRUCTIONS, scene_tree_from_zip, scene_tree_from_dir
+        )
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
         config = self.builder_config
