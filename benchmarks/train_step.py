@@ -69,7 +69,9 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"], help="Flax compute dtype")
     p.add_argument("--width", type=float, default=1.0, help="Flax width multiplier (Keras has 1.0 only)")
     p.add_argument("--xla-preset", default="default", choices=sorted(XLA_PRESETS))
-    p.add_argument("--conv-impl", default="xla", choices=["xla", "matmul", "auto"], help="config.model.conv_impl")
+    p.add_argument("--conv-impl", default="auto", choices=["xla", "matmul", "auto"], help="config.model.conv_impl")
+    p.add_argument("--keras-policy", default="float32", choices=["float32", "mixed_bfloat16"],
+                   help="Keras dtype policy (mixed_bfloat16: bfloat16 compute, float32 variables)")
     p.add_argument("--skip-keras", action="store_true", help="time the Flax side only (ratio is null)")
     return p.parse_args()
 
@@ -94,7 +96,7 @@ def _config(args):
     c.homoscedastic_init_s_q = -3.0
     c.model = ml_collections.ConfigDict(
         dict(width=args.width, head="paper", dropout=0.0, dtype=args.dtype, num_classes=1000, pretrained_weights="",
-             conv_impl=getattr(args, "conv_impl", "xla"))
+             conv_impl=getattr(args, "conv_impl", "auto"))
     )
     c.optimizer = ml_collections.ConfigDict(
         dict(learning_rate=1e-4, decay_steps=10000, decay_rate=0.9, staircase=True, grad_clip_norm=0.0)
@@ -139,12 +141,13 @@ class KerasSide:
 
         t0 = time.perf_counter()
         keras.utils.set_random_seed(0)
+        keras.mixed_precision.set_global_policy(args.keras_policy)
         s = args.resolution
         base = keras.applications.InceptionV3(
             classifier_activation=None, weights=None, input_tensor=keras.Input(shape=(s, s, 3))
         )
         x = keras.layers.Dense(2048)(base.layers[-1].output)
-        out = keras.layers.Dense(8)(x)
+        out = keras.layers.Dense(8, dtype="float32")(x)  # float32 outputs for the loss, as Keras advises
         self.model = keras.Model(inputs=base.input, outputs=out)
         schedule = keras.optimizers.schedules.ExponentialDecay(1e-4, decay_steps=10000, decay_rate=0.9, staircase=True)
         self.model.compile(optimizer=keras.optimizers.Adam(learning_rate=schedule), loss="mse")
@@ -186,6 +189,7 @@ def main(args) -> dict:
         "device": f"{device.platform}:{getattr(device, 'device_kind', '')} ({os.cpu_count()} cpus)",
         "flax_dtype": args.dtype,
         "flax_conv_impl": args.conv_impl,
+        "keras_policy": args.keras_policy,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "flax_compile_s": round(sides["flax"].compile_s, 1),
         "keras_build_s": None if "keras" not in sides else round(sides["keras"].compile_s, 1),

@@ -30,6 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from posenet.conv import conv2d_as_matmul, conv_geometry
+
 # Keras defaults that the pretrained weights were trained with.
 BN_EPSILON = 1e-3
 BN_MOMENTUM = 0.99
@@ -132,21 +134,27 @@ def inception_v3_body(ops: Any, x: Any) -> Any:
 
 
 CONV_IMPLS = ("xla", "matmul", "auto")
-AUTO_MATMUL_MIN_SIZE = 50  # "auto": im2col + matmul for inputs at least this large (the stem), lax.conv after
 
 
-def _same_padding(k: int) -> tuple[int, int]:
-    """TensorFlow's "SAME" padding for stride 1: ``k - 1`` in total, the extra one after."""
-    return (k - 1) // 2, k // 2
+def resolve_conv_impl(conv_impl: str, backend: Optional[str] = None) -> str:
+    """``"auto"`` -> ``"matmul"`` on the CPU backend (where XLA's convolution kernels are slow, see
+    :mod:`posenet.conv`) and ``"xla"`` (cuDNN & co.) elsewhere; ``"xla"``/``"matmul"`` unchanged.
+    ``backend`` defaults to ``jax.default_backend()``."""
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
+    if conv_impl != "auto":
+        return conv_impl
+    return "matmul" if (backend or jax.default_backend()) == "cpu" else "xla"
 
 
 class MatmulConv(nn.Module):
-    """A bias-free 2-D convolution computed as shifted slices (im2col) times a matrix.
+    """A bias-free 2-D convolution computed as matrix products (:func:`posenet.conv.conv2d_as_matmul`).
 
-    Same parameter (``kernel`` ``(kh, kw, c_in, c_out)``) and same result as ``nn.Conv(use_bias=False)``
-    with TensorFlow padding semantics, but lowered to a single matrix product whose gradients are matrix
-    products too: on XLA:CPU this avoids the slow backward-filter convolutions (see
-    ``benchmarks/train_step.py``). A 1x1 convolution is a plain matrix product. Input ``(B, H, W, c_in)``.
+    Same parameter (``kernel`` ``(kh, kw, c_in, c_out)``, float32) and same result as
+    ``nn.Conv(use_bias=False)`` with TensorFlow padding semantics, but the forward pass and both gradients
+    are matrix products: on XLA:CPU this avoids its slow convolution kernels (see
+    ``benchmarks/train_step.py``). ``dtype`` is the products' operand dtype; they accumulate in float32 and
+    the output ``(B, H', W', filters)`` is float32. Input ``(B, H, W, c_in)``.
     """
 
     filters: int
@@ -158,31 +166,9 @@ class MatmulConv(nn.Module):
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
         kh, kw = self.kernel_size
-        sh, sw = self.strides
-        c_in = x.shape[-1]
-        kernel = self.param("kernel", _KERNEL_INIT, (kh, kw, c_in, self.filters), jnp.float32)
-        kernel = kernel.astype(self.dtype)
-        x = x.astype(self.dtype)
-        if self.padding == "SAME":
-            if (sh, sw) != (1, 1):
-                raise ValueError("MatmulConv supports SAME padding with stride 1 only (as Inception v3 uses)")
-            x = jnp.pad(x, ((0, 0), _same_padding(kh), _same_padding(kw), (0, 0)))
-        elif self.padding != "VALID":
-            raise ValueError(f"padding must be 'SAME' or 'VALID', got {self.padding!r}")
-        h_out = (x.shape[1] - kh) // sh + 1
-        w_out = (x.shape[2] - kw) // sw + 1
-        if (kh, kw, sh, sw) == (1, 1, 1, 1):
-            patches = x
-        else:
-            patches = jnp.concatenate(
-                [
-                    x[:, i : i + sh * (h_out - 1) + 1 : sh, j : j + sw * (w_out - 1) + 1 : sw, :]
-                    for i in range(kh)
-                    for j in range(kw)
-                ],
-                axis=-1,
-            )
-        return jnp.matmul(patches, kernel.reshape(kh * kw * c_in, self.filters))
+        kernel = self.param("kernel", _KERNEL_INIT, (kh, kw, x.shape[-1], self.filters), jnp.float32)
+        geom = conv_geometry(x.shape[1:3], self.kernel_size, self.strides, self.padding, resolve_dtype(self.dtype))
+        return conv2d_as_matmul(x, kernel, geom)
 
 
 def _pool_windows(h: int, w: int) -> tuple[int, int, list[tuple[int, int]]]:
@@ -267,8 +253,12 @@ class ConvBN(nn.Module):
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, train: bool) -> jnp.ndarray:
+        act_dtype = self.dtype
         if self.conv_impl == "matmul":
+            # Products in ``dtype`` accumulated in float32; BatchNorm and ReLU then run in float32, which
+            # XLA:CPU executes natively (it emulates bfloat16 elementwise arithmetic with converts).
             x = MatmulConv(self.filters, self.kernel_size, self.strides, self.padding, self.dtype, name="conv")(x)
+            act_dtype = jnp.float32
         else:
             x = nn.Conv(
                 self.filters,
@@ -286,7 +276,7 @@ class ConvBN(nn.Module):
             momentum=BN_MOMENTUM,
             epsilon=BN_EPSILON,
             use_scale=False,
-            dtype=self.dtype,
+            dtype=act_dtype,
             param_dtype=jnp.float32,
             name="bn",
         )(x)
@@ -306,11 +296,8 @@ class _FlaxOps:
     def conv(self, x, filters, kh, kw, strides=(1, 1), padding="SAME"):
         name = f"ConvBN_{self.count}"
         self.count += 1
-        impl = self.conv_impl
-        if impl == "auto":
-            impl = "matmul" if min(x.shape[1:3]) >= AUTO_MATMUL_MIN_SIZE and (kh, kw) != (1, 1) else "xla"
         return ConvBN(
-            scaled_filters(filters, self.width), (kh, kw), strides, padding, self.dtype, impl, name=name
+            scaled_filters(filters, self.width), (kh, kw), strides, padding, self.dtype, self.conv_impl, name=name
         )(x, self.train)
 
     def max_pool(self, x):
@@ -334,11 +321,14 @@ class InceptionV3(nn.Module):
       num_classes: classifier outputs with the top.
       width: channel multiplier; 1.0 is Inception v3 (and the only width pretrained weights exist for).
       dtype: compute dtype, ``"float32"``/``"bfloat16"`` or a jnp dtype; parameters stay float32 and the
-        returned array is float32.
-      conv_impl: ``"xla"`` (``lax.conv``, the default), ``"matmul"`` (:class:`MatmulConv`: im2col by
-        shifted slices and one matrix product; same parameters and results) or ``"auto"`` (matmul for
-        the non-1x1 convolutions on inputs >= ``AUTO_MATMUL_MIN_SIZE`` pixels, i.e. the stem, lax.conv
-        elsewhere). A performance option only (see benchmarks/train_step.py).
+        returned array is float32. With ``conv_impl="xla"`` every layer computes in ``dtype``; with
+        ``"matmul"`` only the convolutions' matrix products take ``dtype`` operands (accumulated in
+        float32) and BatchNorm, ReLU and pooling run in float32 (bfloat16 mixed precision as XLA:CPU
+        runs it natively).
+      conv_impl: ``"xla"`` (``lax.conv``), ``"matmul"`` (:class:`MatmulConv`: im2col and matrix products
+        forward and backward; same parameters and results) or ``"auto"`` (the default: ``"matmul"`` on
+        CPU, ``"xla"`` on GPU/TPU, see :func:`resolve_conv_impl`). A performance option only (see
+        benchmarks/train_step.py).
 
     ``__call__(images, train)``: ``images`` ``(B, H, W, 3)`` float, H, W >= 75, preprocessed as the weights
     expect (Keras' Inception preprocessing: RGB in ``[-1, 1]``); ``train`` selects batch statistics (and
@@ -352,7 +342,7 @@ class InceptionV3(nn.Module):
     num_classes: int = 1000
     width: float = 1.0
     dtype: Any = jnp.float32
-    conv_impl: str = "xla"
+    conv_impl: str = "auto"
 
     @nn.compact
     def __call__(self, images: jnp.ndarray, train: bool) -> jnp.ndarray:
@@ -364,11 +354,11 @@ class InceptionV3(nn.Module):
             )
         if self.pooling not in (None, "avg", "max"):
             raise ValueError(f"pooling must be None, 'avg' or 'max', got {self.pooling!r}")
-        if self.conv_impl not in CONV_IMPLS:
-            raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {self.conv_impl!r}")
+        conv_impl = resolve_conv_impl(self.conv_impl)
         dtype = resolve_dtype(self.dtype)
-        ops = _FlaxOps(self.width, dtype, train, self.conv_impl)
-        x = inception_v3_body(ops, images.astype(dtype))
+        ops = _FlaxOps(self.width, dtype, train, conv_impl)
+        act_dtype = jnp.float32 if conv_impl == "matmul" else dtype  # see ConvBN
+        x = inception_v3_body(ops, images.astype(act_dtype))
         if self.include_top:
             x = jnp.mean(x.astype(jnp.float32), axis=(1, 2))
             x = nn.Dense(

@@ -178,15 +178,18 @@ def _assert_same_training(workdir: str, reference: str) -> None:
     Step 1 starts from the same parameters on the same global batch, so its loss (forward pass with
     BatchNorm statistics over the global batch) agrees to float32 round-off accumulated over ~95
     BatchNorm layers (observed 1.6e-5 to 2.2e-5 relative; a wrong batch or per-device statistics move it
-    by percents). Later steps are only
-    compared loosely: at this tiny width and 75x75 input the last Inception blocks normalise 1x1 maps
-    over 8 frames, and their gradients amplify round-off so much that merely switching XLA's
-    optimisations changes the step-1 gradient norm by ~1 % on one device.
+    by percents). Its gradient is checked through the logged global gradient norm, which a missing
+    or doubled all-reduce, or a loss averaged per device, would change by a factor: at this tiny width
+    and 75x75 input the last Inception blocks normalise 1x1 maps over 8 frames, so round-off alone moves
+    it by up to ~1 % (observed 0.14 % between 1 and 4 devices). Later losses are not compared: Adam's
+    first update is nearly ``lr * sign(g)``, so the round-off flips the sign of near-zero gradient
+    components and the step-2 loss of two correct runs differs by up to ~20 %.
     """
     loss, ref = _logged(workdir, "train/loss"), _logged(reference, "train/loss")
     assert sorted(loss) == list(range(1, BACKGROUND_STEPS + 1)), loss
     np.testing.assert_allclose(loss[1], ref[1], rtol=1e-4)
-    np.testing.assert_allclose(loss[2], ref[2], rtol=0.1)
+    grad_norm, ref_grad_norm = _logged(workdir, "train/grad_norm"), _logged(reference, "train/grad_norm")
+    np.testing.assert_allclose(grad_norm[1], ref_grad_norm[1], rtol=3e-2)
     params, _ = _checkpoint(workdir, BACKGROUND_STEPS)
     one, _ = _checkpoint(reference, BACKGROUND_STEPS)
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(params))

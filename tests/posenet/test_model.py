@@ -49,14 +49,32 @@ def test_width_multiplier_scales_every_layer():
     assert kernels["ConvBN_93"][-1] == scaled_filters(192, 0.25)
 
 
-def test_bfloat16_computes_in_bfloat16_with_float32_parameters():
-    variables, out = _shapes(InceptionV3(include_top=True, dtype="bfloat16", width=0.25), (1, 75, 75, 3))
+@pytest.mark.parametrize("conv_impl,product", [("xla", "convolution"), ("matmul", "dot_general")])
+def test_bfloat16_computes_in_bfloat16_with_float32_parameters(conv_impl, product):
+    model = InceptionV3(include_top=True, dtype="bfloat16", width=0.25, conv_impl=conv_impl)
+    variables, out = _shapes(model, (1, 75, 75, 3))
     assert out.dtype == jnp.float32
     assert {x.dtype for x in jax.tree_util.tree_leaves(variables)} == {jnp.dtype("float32")}
-    hlo = jax.jit(
-        lambda v, x: InceptionV3(include_top=True, dtype="bfloat16", width=0.25).apply(v, x, train=False)
-    ).lower(variables, jnp.zeros((1, 75, 75, 3))).as_text()
-    assert "bf16" in hlo and "convolution" in hlo
+    hlo = jax.jit(lambda v, x: model.apply(v, x, train=False)).lower(variables, jnp.zeros((1, 75, 75, 3))).as_text()
+    products = [line for line in hlo.splitlines() if f"stablehlo.{product}" in line]
+    assert len(products) >= 94  # every convolution
+    # The types at the end of each line: "(operand types) -> result type".
+    operand_types = [line.rsplit(": (", 1)[1].rsplit("->", 1)[0] for line in products]
+    result_types = [line.rsplit("->", 1)[1] for line in products]
+    assert sum("xbf16>" in t and "xf32>" not in t for t in operand_types) >= 94  # bfloat16 operands
+    # "xla" computes in bfloat16; "matmul" accumulates and returns float32 (mixed precision).
+    bf16_results = sum("xbf16>" in t for t in result_types)
+    assert bf16_results >= 94 if conv_impl == "xla" else bf16_results <= 1  # (the classifier Dense)
+
+
+def test_auto_conv_impl_is_matmul_on_cpu_and_xla_elsewhere():
+    from posenet.inception import resolve_conv_impl
+
+    assert resolve_conv_impl("auto", "cpu") == "matmul"
+    assert resolve_conv_impl("auto", "gpu") == "xla" and resolve_conv_impl("auto", "tpu") == "xla"
+    assert resolve_conv_impl("xla", "cpu") == "xla" and resolve_conv_impl("matmul", "gpu") == "matmul"
+    with pytest.raises(ValueError, match="conv_impl must be one of"):
+        resolve_conv_impl("cudnn", "cpu")
 
 
 def test_inception_rejects_bad_inputs():

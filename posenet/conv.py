@@ -1,0 +1,139 @@
+"""2-D convolution as matrix products, with a hand-written gradient (for XLA:CPU).
+
+On XLA:CPU a ``lax.conv`` runs in a convolution kernel that reaches only 15-50 GFLOP/s on the shapes of
+Inception v3's stem (and on most backward-filter convolutions), while a matrix product of the same size
+runs at ~150 GFLOP/s in float32 and ~280 GFLOP/s with bfloat16 operands on an AVX512-BF16 CPU (see
+``benchmarks/train_step.py``). :func:`conv2d_as_matmul` therefore writes a bias-free convolution as
+
+- forward: ``patches (B, H', W', kh*kw*C_in) @ kernel (kh*kw*C_in, C_out)``, the patches gathered by
+  ``kh*kw`` shifted (strided) slices of the padded input (im2col); a 1x1 stride-1 convolution is the input
+  itself times the kernel;
+- backward, by a custom VJP with three matrix products and no convolution:
+  ``d kernel = patches^T @ g`` and ``d patches = g @ kernel^T``, scattered back onto the input by
+  ``kh*kw`` interior-padded adds (col2im).
+
+``operand_dtype`` is the dtype of the three products' operands; they accumulate and return float32 (with
+``bfloat16``, XLA:CPU runs them with the AVX512-BF16 dot instructions, and without a float32 result type
+it would instead upcast the whole product to float32). Inputs and outputs are float32-or-whatever the
+caller passes; the result is always float32 and the input gradient has the input's dtype.
+
+Padding follows TensorFlow: ``"VALID"``, or ``"SAME"`` for stride 1 (``k - 1`` pixels in total, the
+extra one after), which is all Inception v3 uses. Layout NHWC, kernel HWIO.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class ConvGeometry(NamedTuple):
+    """Static description of one convolution (hashable: it is a non-differentiable argument)."""
+
+    kh: int
+    kw: int
+    sh: int
+    sw: int
+    pad_h: tuple[int, int]
+    pad_w: tuple[int, int]
+    operand_dtype: Any
+    in_h: int  # input height and width (before padding)
+    in_w: int
+
+
+def same_padding(k: int) -> tuple[int, int]:
+    """TensorFlow's "SAME" padding for stride 1: ``k - 1`` in total, the extra one after."""
+    return (k - 1) // 2, k // 2
+
+
+def conv_geometry(input_hw, kernel_size, strides, padding: str, operand_dtype=jnp.float32) -> ConvGeometry:
+    """Validate a convolution's settings (``input_hw``: the input's ``(H, W)``) and return its
+    :class:`ConvGeometry`."""
+    kh, kw = (int(k) for k in kernel_size)
+    sh, sw = (int(s) for s in strides)
+    if padding == "SAME":
+        if (sh, sw) != (1, 1):
+            raise ValueError("conv2d_as_matmul supports SAME padding with stride 1 only (as Inception v3 uses)")
+        pad_h, pad_w = same_padding(kh), same_padding(kw)
+    elif padding == "VALID":
+        pad_h, pad_w = (0, 0), (0, 0)
+    else:
+        raise ValueError(f"padding must be 'SAME' or 'VALID', got {padding!r}")
+    in_h, in_w = (int(n) for n in input_hw)
+    if in_h + sum(pad_h) < kh or in_w + sum(pad_w) < kw:
+        raise ValueError(f"input {in_h}x{in_w} is smaller than the {kh}x{kw} kernel")
+    return ConvGeometry(kh, kw, sh, sw, pad_h, pad_w, jnp.dtype(operand_dtype), in_h, in_w)
+
+
+def _output_size(padded: int, k: int, s: int) -> int:
+    return (padded - k) // s + 1
+
+
+def _patches(x: jnp.ndarray, geom: ConvGeometry) -> jnp.ndarray:
+    """``(B, H, W, C)`` -> ``(B, H', W', kh*kw*C)`` im2col patches in ``operand_dtype`` (tap-major).
+
+    The slices are gathered in the input's dtype and converted once at the end: XLA:CPU computes a
+    bfloat16 concatenate through float32, so converting first would cost two extra passes."""
+    if geom.pad_h != (0, 0) or geom.pad_w != (0, 0):
+        x = jnp.pad(x, ((0, 0), geom.pad_h, geom.pad_w, (0, 0)))
+    if (geom.kh, geom.kw, geom.sh, geom.sw) == (1, 1, 1, 1):
+        return x.astype(geom.operand_dtype)
+    h_out = _output_size(x.shape[1], geom.kh, geom.sh)
+    w_out = _output_size(x.shape[2], geom.kw, geom.sw)
+    taps = [
+        x[:, i : i + geom.sh * (h_out - 1) + 1 : geom.sh, j : j + geom.sw * (w_out - 1) + 1 : geom.sw, :]
+        for i in range(geom.kh)
+        for j in range(geom.kw)
+    ]
+    return (taps[0] if len(taps) == 1 else jnp.concatenate(taps, axis=-1)).astype(geom.operand_dtype)
+
+
+def _matmul(a: jnp.ndarray, b: jnp.ndarray, contract_a, contract_b) -> jnp.ndarray:
+    return jax.lax.dot_general(a, b, ((contract_a, contract_b), ((), ())), preferred_element_type=jnp.float32)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def conv2d_as_matmul(x: jnp.ndarray, kernel: jnp.ndarray, geom: ConvGeometry) -> jnp.ndarray:
+    """Bias-free convolution of ``x`` ``(B, H, W, C_in)`` with ``kernel`` ``(kh, kw, C_in, C_out)``.
+
+    Same values as ``lax.conv_general_dilated`` with TensorFlow padding (up to float rounding and, with
+    bfloat16 operands, their rounding). Returns float32 ``(B, H', W', C_out)``. ``geom``: from
+    :func:`conv_geometry`. Differentiable in ``x`` and ``kernel`` (by matrix products, see the module).
+    """
+    return _forward(x, kernel, geom)[0]
+
+
+def _forward(x, kernel, geom):
+    patches = _patches(x, geom)
+    w = kernel.reshape(-1, kernel.shape[-1]).astype(geom.operand_dtype)
+    if x.shape[1:3] != (geom.in_h, geom.in_w):
+        raise ValueError(f"input spatial size {x.shape[1:3]} differs from the geometry's {(geom.in_h, geom.in_w)}")
+    return _matmul(patches, w, (3,), (0,)), (patches, w, jnp.zeros((0,), x.dtype), jnp.zeros((0,), kernel.dtype))
+
+
+def _backward(geom, residuals, g):
+    patches, w, x_dtype_marker, kernel_dtype_marker = residuals
+    g = g.astype(geom.operand_dtype)
+    d_kernel = _matmul(patches, g, (0, 1, 2), (0, 1, 2))  # (K, C_out)
+    h, wd = geom.in_h, geom.in_w
+    c_in = w.shape[0] // (geom.kh * geom.kw)
+    d_patches = _matmul(g, w, (3,), (1,))  # (B, H', W', K)
+    hp, wp = h + sum(geom.pad_h), wd + sum(geom.pad_w)
+    h_out, w_out = d_patches.shape[1], d_patches.shape[2]
+    zero = jnp.zeros((), d_patches.dtype)
+    dx_padded = None
+    for t, (i, j) in enumerate((i, j) for i in range(geom.kh) for j in range(geom.kw)):
+        tap = d_patches[..., t * c_in : (t + 1) * c_in]
+        span_h, span_w = geom.sh * (h_out - 1) + 1, geom.sw * (w_out - 1) + 1
+        pads = [(0, 0, 0), (i, hp - i - span_h, geom.sh - 1), (j, wp - j - span_w, geom.sw - 1), (0, 0, 0)]
+        tap = jax.lax.pad(tap, zero, pads)
+        dx_padded = tap if dx_padded is None else dx_padded + tap
+    dx = dx_padded[:, geom.pad_h[0] : geom.pad_h[0] + h, geom.pad_w[0] : geom.pad_w[0] + wd, :]
+    d_kernel = d_kernel.reshape(geom.kh, geom.kw, c_in, -1)
+    return dx.astype(x_dtype_marker.dtype), d_kernel.astype(kernel_dtype_marker.dtype)
+
+
+conv2d_as_matmul.defvjp(_forward, _backward)

@@ -1,0 +1,93 @@
+"""posenet.conv: convolution as matrix products equals lax.conv, values and both gradients."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from posenet.conv import conv2d_as_matmul, conv_geometry
+
+CASES = [((1, 1), (1, 1), "SAME"), ((3, 3), (1, 1), "SAME"), ((3, 3), (2, 2), "VALID"),
+         ((3, 3), (1, 1), "VALID"), ((1, 7), (1, 1), "SAME"), ((7, 1), (1, 1), "SAME"), ((5, 5), (1, 1), "SAME")]
+
+
+def _reference(x, kernel, strides, padding):
+    return jax.lax.conv_general_dilated(x, kernel, strides, padding, dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                        precision=jax.lax.Precision.HIGHEST)
+
+
+def _inputs(kernel_size, seed=0, shape=(2, 11, 10, 4), c_out=6):
+    rng = np.random.default_rng(seed)
+    x = jnp.asarray(rng.normal(size=shape), jnp.float32)
+    kernel = jnp.asarray(rng.normal(size=(*kernel_size, shape[-1], c_out)), jnp.float32)
+    return x, kernel
+
+
+@pytest.mark.parametrize("kernel_size,strides,padding", CASES)
+def test_matmul_convolution_and_its_gradients_equal_lax_conv(kernel_size, strides, padding):
+    x, kernel = _inputs(kernel_size)
+    geom = conv_geometry(x.shape[1:3], kernel_size, strides, padding)
+    ours = conv2d_as_matmul(x, kernel, geom)
+    ref = _reference(x, kernel, strides, padding)
+    assert ours.shape == ref.shape and ours.dtype == jnp.float32
+    np.testing.assert_allclose(ours, ref, rtol=1e-5, atol=1e-5)
+    # A non-uniform cotangent, so that every tap and every output pixel is weighted differently.
+    cotangent = jnp.asarray(np.random.default_rng(1).normal(size=ref.shape), jnp.float32)
+    _, vjp_ours = jax.vjp(lambda a, b: conv2d_as_matmul(a, b, geom), x, kernel)
+    _, vjp_ref = jax.vjp(lambda a, b: _reference(a, b, strides, padding), x, kernel)
+    for g_ours, g_ref in zip(vjp_ours(cotangent), vjp_ref(cotangent)):
+        assert g_ours.shape == g_ref.shape and g_ours.dtype == g_ref.dtype
+        np.testing.assert_allclose(g_ours, g_ref, rtol=1e-4, atol=1e-4)
+
+
+def test_stride_two_gradient_reaches_only_sampled_pixels():
+    # 3x3 stride 2 "VALID" on a 8x8 input samples rows/cols 0..6: row and column 7 get no gradient.
+    x, kernel = _inputs((3, 3), shape=(1, 8, 8, 2), c_out=3)
+    geom = conv_geometry(x.shape[1:3], (3, 3), (2, 2), "VALID")
+    dx = jax.grad(lambda a: jnp.sum(conv2d_as_matmul(a, kernel, geom)))(x)
+    assert np.all(np.asarray(dx)[:, 7, :, :] == 0) and np.all(np.asarray(dx)[:, :, 7, :] == 0)
+    assert np.all(np.asarray(dx)[:, :7, :7, :] != 0)
+
+
+def test_bfloat16_operands_accumulate_in_float32():
+    x, kernel = _inputs((3, 3), shape=(2, 9, 9, 16), c_out=8)
+    geom = conv_geometry(x.shape[1:3], (3, 3), (1, 1), "SAME", jnp.bfloat16)
+    ours = conv2d_as_matmul(x, kernel, geom)
+    assert ours.dtype == jnp.float32
+    # Exactly the float32 convolution of the bfloat16-rounded operands (products of two bf16 are exact in f32).
+    ref = _reference(x.astype(jnp.bfloat16).astype(jnp.float32), kernel.astype(jnp.bfloat16).astype(jnp.float32),
+                     (1, 1), "SAME")
+    np.testing.assert_allclose(ours, ref, rtol=1e-5, atol=1e-4)
+    dx, dk = jax.grad(lambda a, b: jnp.sum(conv2d_as_matmul(a, b, geom) ** 2), argnums=(0, 1))(x, kernel)
+    dx_ref, dk_ref = jax.grad(lambda a, b: jnp.sum(_reference(a, b, (1, 1), "SAME") ** 2), argnums=(0, 1))(x, kernel)
+    assert dx.dtype == jnp.float32 and dk.dtype == jnp.float32
+    for g, r in ((dx, dx_ref), (dk, dk_ref)):
+        assert float(jnp.linalg.norm(g - r) / jnp.linalg.norm(r)) < 2e-2  # bfloat16 has an 8-bit mantissa
+
+
+def test_matmul_convolution_is_jit_and_vmap_friendly():
+    x, kernel = _inputs((3, 3))
+    geom = conv_geometry(x.shape[1:3], (3, 3), (1, 1), "SAME")
+    f = jax.jit(conv2d_as_matmul, static_argnums=2)
+    np.testing.assert_allclose(f(x, kernel, geom), conv2d_as_matmul(x, kernel, geom), rtol=1e-6, atol=1e-6)
+    stacked = jax.vmap(lambda k: conv2d_as_matmul(x, k, geom))(jnp.stack([kernel, 2 * kernel]))
+    np.testing.assert_allclose(stacked[1], 2 * stacked[0], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    (dict(input_hw=(8, 8), kernel_size=(3, 3), strides=(2, 2), padding="SAME"), "SAME padding with stride 1"),
+    (dict(input_hw=(8, 8), kernel_size=(3, 3), strides=(1, 1), padding="FULL"), "padding must be"),
+    (dict(input_hw=(2, 8), kernel_size=(3, 3), strides=(1, 1), padding="VALID"), "smaller than the 3x3 kernel"),
+])
+def test_bad_geometry_is_rejected_with_a_clear_message(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        conv_geometry(**kwargs)
+
+
+def test_input_of_another_size_than_the_geometry_is_rejected():
+    x, kernel = _inputs((3, 3))
+    geom = conv_geometry((12, 12), (3, 3), (1, 1), "SAME")
+    with pytest.raises(ValueError, match="differs from the geometry"):
+        conv2d_as_matmul(x, kernel, geom)
