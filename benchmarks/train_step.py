@@ -16,25 +16,29 @@ from the command line. Last line of output: one JSON object
 
 Run: ``python -m benchmarks.train_step [--batch 8] [--resolution 224] [--dtype float32]``.
 
-Findings on the 2-core AVX-512 CPU this was written on (shared with other jobs, load 5-10; every figure
-is a same-run Flax/Keras ratio, since absolute times moved 2-3x with the load):
+Findings on the 2-core AVX-512 (AVX512-BF16) CPU this was written on. Every figure is a same-run
+ratio or a same-session time, since absolute times moved 2-3x with the load from other jobs.
 
-- default XLA:CPU (jaxlib 0.10.2: thunk runtime, YNNPACK for convolutions, dots and reductions):
-  ratio 0.51-0.71. A profile (``--xla_cpu_enable_xprof_traceme``) puts ~75 % of the step in
-  convolutions, mostly the backward-filter convolutions of the high-resolution stem (e.g. ConvBN_4,
-  3x3 80->192 on 52x52: ~0.4 s per step for its filter gradient alone), i.e. in the library kernels,
-  not in anything the model code controls.
-- presets: ``ynn_conv_dot`` (reductions back to XLA's emitters) 0.31; ``no_ynn`` 0.41; ``onednn`` and
-  ``xnnpack`` slower than default in Flax-only runs; bfloat16 compute slower too (no gain from
-  avx512_bf16 through these paths).
-- model-side: pooling written as strided slices with a custom max-pool gradient (removes the argmax
-  reduce-window over four activation-sized iotas, ~0.25 s per step) gave ~5 %; convolutions as im2col +
-  one matrix product everywhere (``config.model.conv_impl="matmul"``) were within noise of ``lax.conv``;
-  im2col + matmul for the high-resolution stem only (``--conv-impl auto``) gave +15 % (median of 4
-  interleaved rounds at load ~9; 2 of 4 rounds faster by 15-20 %, 2 within 3 %): promising, not yet
-  the default.
-- XLA's thread pools appear to lose more than TensorFlow's under oversubscription: the ratio was
-  0.71 at load ~5 and 0.51 at load ~10.
+- ``lax.conv`` (``--conv-impl xla``; jaxlib 0.10.2: thunk runtime, YNNPACK for convolutions, dots and
+  reductions): 1.7-1.95 s per batch-8 step at 224x224, ratio 0.51-0.71. A profile
+  (``--xla_cpu_enable_xprof_traceme``) puts ~75 % of the step in convolution kernels, and per
+  convolution they reach only 15-50 GFLOP/s on the stem (3x3 with 32-80 input channels) and on most
+  backward-filter convolutions (including the 1x1 ones), against ~150 GFLOP/s for a float32 matrix
+  product of the same size (the same for XLA and TensorFlow) and ~280 GFLOP/s with bfloat16 operands
+  accumulated in float32. The step computes 146.5 GFLOP of convolutions.
+- XLA flag sets (``--xla-preset``): none helped (``ynn_conv_dot`` 0.31, ``no_ynn`` 0.41; ``onednn``,
+  ``xnnpack`` slower); bfloat16 through ``lax.conv`` is slower still: XLA:CPU upcasts bfloat16
+  convolutions, dots without a float32 result type, and elementwise ops to float32 with converts.
+- Pooling as strided slices with a custom max-pool gradient (no argmax reduce-window): ~5 %.
+- Convolutions as matrix products (``posenet.conv``: im2col, and a custom VJP whose filter and input
+  gradients are matrix products too; ``--conv-impl matmul``, the CPU default ``auto`` at width 1):
+  1.39-1.55 s per step in float32 (ratio ~0.64 against a Keras step of 0.95 s), and 1.00-1.10 s with
+  ``--dtype bfloat16`` (mixed precision: bfloat16 operands, float32 accumulation, float32 BatchNorm;
+  ratio 0.96 against float32 Keras). What remains is the im2col copies and the transposed copies XLA
+  makes for the filter-gradient products (their contraction runs over the batch and pixels), ~25 %.
+  Choosing the implementation per layer was slower than either everywhere.
+- At width 0.25 (the demo's network) ``lax.conv`` is faster (0.31 s vs 0.40 s per batch-32 step at
+  139x139): with 8-96 channels the copies dominate; hence ``auto`` = matmul from width 0.5 only.
 """
 
 from __future__ import annotations

@@ -54,11 +54,12 @@ def get_config() -> ml_collections.ConfigDict:
     config.model.head = "paper"  # "paper": Dense(2048, linear) -> Dense(8) on the 1000 logits (notebook);
     #                              "pooled": global average pool, dropout, Dense(8);
     #                              "baseline": position (3) + quaternion (4) output for the PoseNet losses.
-    config.model.dropout = 0.0  # Dropout rate before the last Dense layer ("pooled"/"baseline" heads).
+    config.model.dropout = 0.0  # Dropout rate on the head's input features (every head; 0 = none, as the paper).
     config.model.dtype = "float32"  # Compute dtype: "float32" or "bfloat16" (parameters stay float32;
     # on CPU with conv_impl "matmul" only the convolutions' products take bfloat16 operands).
     config.model.conv_impl = "auto"  # Convolutions: "xla" (lax.conv), "matmul" (im2col matrix products,
-    # forward and backward, faster on XLA:CPU) or "auto" (matmul on CPU, xla on GPU/TPU).
+    # forward and backward, faster on XLA:CPU at width >= 0.5) or "auto" (matmul on CPU from width 0.5,
+    # xla otherwise; see posenet.inception.resolve_conv_impl).
     config.model.num_classes = 1000  # Logits of the backbone's top (the "paper" head sits on them).
     config.model.pretrained_weights = ""  # Keras legacy HDF5 ImageNet weights (KERAS_TOP_WEIGHTS for the
     #                                       "paper" head, KERAS_NOTOP_WEIGHTS otherwise); "" = random init.

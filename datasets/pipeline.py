@@ -597,7 +597,8 @@ def make_eval_dataset(
     read_threads: int = 2,
     prefetch_batches: int = 2,
 ) -> tuple[grain.IterDataset, PoseTable]:
-    """Padded evaluation batches of ``subset`` (``"test"`` or ``"validation"``) for this process.
+    """Padded evaluation batches of ``subset`` (``"test"``, ``"validation"`` or ``"train"``: the training
+    frames as :func:`select_frames` gives them, evaluated like the test set) for this process.
 
     Process ``p`` of ``P`` gets the ``p``-th contiguous chunk of the frames (canonical order); every process
     yields the same number of batches of ``config.eval_batch_size // P`` (static shapes), the missing
@@ -607,8 +608,8 @@ def make_eval_dataset(
       ``(dataset, frames)``: a re-iterable grain ``IterDataset`` and the :class:`PoseTable` of this process's
       real frames, in the order they appear in the batches.
     """
-    if subset not in ("test", "validation"):
-        raise ValueError(f"subset: expected 'test' or 'validation', got {subset!r}")
+    if subset not in SUBSETS:
+        raise ValueError(f"subset: expected one of {SUBSETS}, got {subset!r}")
     process_index, process_count = _process(process_index, process_count)
     table = select_frames(config, subset)
     if len(table) == 0:

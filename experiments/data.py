@@ -40,7 +40,7 @@ class Data:
         return iter(dataset)
 
     def eval_batches(self, subset: str) -> Iterator[dict]:
-        """Padded, masked batches of ``"validation"`` or ``"test"`` for this process."""
+        """Padded, masked batches of ``"test"``, ``"validation"`` or ``"train"`` for this process."""
         dataset, _ = self.eval_dataset(subset)
         return iter(dataset)
 

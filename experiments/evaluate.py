@@ -15,7 +15,9 @@ from experiments import evaluation, sharding
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory of an experiments.train run.")
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "best | latest | STEP (default: config.eval_checkpoint).")
-_SPLIT = flags.DEFINE_string("split", "test", "TFDS split to evaluate.")
+_SPLIT = flags.DEFINE_enum("split", "test", ["test", "validation", "train"],
+                           "Frames to evaluate: the test split, the held-out validation frames, or the "
+                           "training frames (no augmentation; to tell under- from overfitting).")
 _OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (default: the workdir).")
 
 

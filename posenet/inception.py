@@ -136,15 +136,26 @@ def inception_v3_body(ops: Any, x: Any) -> Any:
 CONV_IMPLS = ("xla", "matmul", "auto")
 
 
-def resolve_conv_impl(conv_impl: str, backend: Optional[str] = None) -> str:
-    """``"auto"`` -> ``"matmul"`` on the CPU backend (where XLA's convolution kernels are slow, see
-    :mod:`posenet.conv`) and ``"xla"`` (cuDNN & co.) elsewhere; ``"xla"``/``"matmul"`` unchanged.
-    ``backend`` defaults to ``jax.default_backend()``."""
+AUTO_MATMUL_MIN_WIDTH = 0.5  # "auto" on CPU: matrix products from this width multiplier up
+
+
+def resolve_conv_impl(conv_impl: str, width: float = 1.0, backend: Optional[str] = None) -> str:
+    """``"auto"`` -> ``"matmul"`` on the CPU backend for networks of ``width >= AUTO_MATMUL_MIN_WIDTH``
+    and ``"xla"`` otherwise; ``"xla"``/``"matmul"`` are returned unchanged. ``backend`` defaults to
+    ``jax.default_backend()``.
+
+    Measured on a 2-core AVX-512 CPU (``benchmarks/train_step.py``, float32 train step): width 1.0 at
+    224x224, batch 8: matmul 1.39-1.55 s, lax.conv 1.72-1.95 s; width 0.5 at 139x139, batch 32: about
+    equal (0.87-1.0 s); width 0.25 at 139x139, batch 32: matmul 0.40 s, lax.conv 0.31 s (with 8-96
+    channels the im2col copies cost more than XLA's convolution kernels lose). Mixing the two per layer
+    was slower than either. On GPU/TPU, ``lax.conv`` (cuDNN, ...) is the fast path.
+    """
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
     if conv_impl != "auto":
         return conv_impl
-    return "matmul" if (backend or jax.default_backend()) == "cpu" else "xla"
+    on_cpu = (backend or jax.default_backend()) == "cpu"
+    return "matmul" if on_cpu and width >= AUTO_MATMUL_MIN_WIDTH else "xla"
 
 
 class MatmulConv(nn.Module):
@@ -296,8 +307,9 @@ class _FlaxOps:
     def conv(self, x, filters, kh, kw, strides=(1, 1), padding="SAME"):
         name = f"ConvBN_{self.count}"
         self.count += 1
+        impl = self.conv_impl
         return ConvBN(
-            scaled_filters(filters, self.width), (kh, kw), strides, padding, self.dtype, self.conv_impl, name=name
+            scaled_filters(filters, self.width), (kh, kw), strides, padding, self.dtype, impl, name=name
         )(x, self.train)
 
     def max_pool(self, x):
@@ -327,7 +339,7 @@ class InceptionV3(nn.Module):
         runs it natively).
       conv_impl: ``"xla"`` (``lax.conv``), ``"matmul"`` (:class:`MatmulConv`: im2col and matrix products
         forward and backward; same parameters and results) or ``"auto"`` (the default: ``"matmul"`` on
-        CPU, ``"xla"`` on GPU/TPU, see :func:`resolve_conv_impl`). A performance option only (see
+        CPU from width 0.5 up, ``"xla"`` otherwise, see :func:`resolve_conv_impl`). A performance option only (see
         benchmarks/train_step.py).
 
     ``__call__(images, train)``: ``images`` ``(B, H, W, 3)`` float, H, W >= 75, preprocessed as the weights
@@ -354,7 +366,7 @@ class InceptionV3(nn.Module):
             )
         if self.pooling not in (None, "avg", "max"):
             raise ValueError(f"pooling must be None, 'avg' or 'max', got {self.pooling!r}")
-        conv_impl = resolve_conv_impl(self.conv_impl)
+        conv_impl = resolve_conv_impl(self.conv_impl, self.width)
         dtype = resolve_dtype(self.dtype)
         ops = _FlaxOps(self.width, dtype, train, conv_impl)
         act_dtype = jnp.float32 if conv_impl == "matmul" else dtype  # see ConvBN

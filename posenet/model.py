@@ -33,7 +33,7 @@ HEADS = ("paper", "pooled", "baseline")
 PAPER_HIDDEN = 2048  # the authors' Dense(2048) on the logits
 BASELINE_HIDDEN = 2048  # PoseNet's fully connected layer before the regressors
 MOTOR_SIZE = 8
-DEFAULT_CONV_IMPL = "auto"  # matmul convolutions on CPU, lax.conv elsewhere: posenet.inception.resolve_conv_impl
+DEFAULT_CONV_IMPL = "auto"  # see posenet.inception.resolve_conv_impl
 
 _KERNEL_INIT = nn.initializers.glorot_uniform()  # Keras' default, as in the authors' head
 

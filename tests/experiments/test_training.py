@@ -123,6 +123,19 @@ def test_end_to_end_train_then_evaluate_writes_reports(uninterrupted):
     assert events, "no TensorBoard event file"
 
 
+def test_training_frames_can_be_evaluated_like_the_test_set(uninterrupted, tmp_path):
+    # 48 frames, 25 % held out for validation: the 36 training frames, every one once, none of the test's.
+    out = str(tmp_path / "train_eval")
+    results = evaluation.evaluate(uninterrupted, split="train", output_dir=out)
+    assert results["split"] == "train" and results["num_test_frames"] == 36
+    with open(os.path.join(out, "predictions.csv")) as f:
+        paths = [r["image_path"] for r in csv.DictReader(f)]
+    with open(os.path.join(uninterrupted, "predictions.csv")) as f:
+        test_paths = {r["image_path"] for r in csv.DictReader(f)}
+    assert len(set(paths)) == 36 and not set(paths) & test_paths
+    assert not os.path.exists(os.path.join(out, "checkpoints"))  # the run itself is untouched
+
+
 def test_nonfinite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint(tiny_env, tmp_path, monkeypatch):
     from experiments import data
 

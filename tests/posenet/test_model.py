@@ -70,11 +70,12 @@ def test_bfloat16_computes_in_bfloat16_with_float32_parameters(conv_impl, produc
 def test_auto_conv_impl_is_matmul_on_cpu_and_xla_elsewhere():
     from posenet.inception import resolve_conv_impl
 
-    assert resolve_conv_impl("auto", "cpu") == "matmul"
-    assert resolve_conv_impl("auto", "gpu") == "xla" and resolve_conv_impl("auto", "tpu") == "xla"
-    assert resolve_conv_impl("xla", "cpu") == "xla" and resolve_conv_impl("matmul", "gpu") == "matmul"
+    assert resolve_conv_impl("auto", 1.0, "cpu") == "matmul" and resolve_conv_impl("auto", 0.5, "cpu") == "matmul"
+    assert resolve_conv_impl("auto", 0.25, "cpu") == "xla"  # narrow networks: im2col costs more than it saves
+    assert resolve_conv_impl("auto", 1.0, "gpu") == "xla" and resolve_conv_impl("auto", 1.0, "tpu") == "xla"
+    assert resolve_conv_impl("xla", 1.0, "cpu") == "xla" and resolve_conv_impl("matmul", 0.25, "gpu") == "matmul"
     with pytest.raises(ValueError, match="conv_impl must be one of"):
-        resolve_conv_impl("cudnn", "cpu")
+        resolve_conv_impl("cudnn", 1.0, "cpu")
 
 
 def test_inception_rejects_bad_inputs():
