@@ -32,11 +32,12 @@ ratio or a same-session time, since absolute times moved 2-3x with the load from
 - Pooling as strided slices with a custom max-pool gradient (no argmax reduce-window): ~5 %.
 - Convolutions as matrix products (``posenet.conv``: im2col, and a custom VJP whose filter and input
   gradients are matrix products too; ``--conv-impl matmul``, the CPU default ``auto`` at width 1):
-  1.39-1.55 s per step in float32 (ratio ~0.64 against a Keras step of 0.95 s), and 1.00-1.10 s with
-  ``--dtype bfloat16`` (mixed precision: bfloat16 operands, float32 accumulation, float32 BatchNorm;
-  ratio 0.96 against float32 Keras). What remains is the im2col copies and the transposed copies XLA
-  makes for the filter-gradient products (their contraction runs over the batch and pixels), ~25 %.
-  Choosing the implementation per layer was slower than either everywhere.
+  1.39-1.75 s per step in float32, 1.00-1.25 s with ``--dtype bfloat16`` (mixed precision: bfloat16
+  operands, float32 accumulation, float32 BatchNorm). Final same-run ratios (4 interleaved rounds):
+  float32 vs Keras float32 **0.65** (Keras 1.05-1.16 s); bfloat16 vs Keras float32 0.94; bfloat16 vs
+  Keras ``--keras-policy mixed_bfloat16`` (0.79-0.81 s) 0.65. What remains is the im2col copies and the
+  transposed copies XLA makes for the filter-gradient products (their contraction runs over the batch
+  and pixels), ~25 % of the step. Choosing the implementation per layer was slower than either everywhere.
 - At width 0.25 (the demo's network) ``lax.conv`` is faster (0.31 s vs 0.40 s per batch-32 step at
   139x139): with 8-96 channels the copies dominate; hence ``auto`` = matmul from width 0.5 only.
 """
