@@ -124,15 +124,20 @@ def test_end_to_end_train_then_evaluate_writes_reports(uninterrupted):
 
 
 def test_training_frames_can_be_evaluated_like_the_test_set(uninterrupted, tmp_path):
-    # 48 frames, 25 % held out for validation: the 36 training frames, every one once, none of the test's.
+    from datasets import pipeline
+
+    # 48 frames, 25 % held out for validation: the 36 training frames, every one once, with their own poses.
     out = str(tmp_path / "train_eval")
     results = evaluation.evaluate(uninterrupted, split="train", output_dir=out)
     assert results["split"] == "train" and results["num_test_frames"] == 36
+    train = pipeline.select_frames(train_lib.load_run_config(uninterrupted), "train")
+    position = dict(zip(train.image_path, train.position))
     with open(os.path.join(out, "predictions.csv")) as f:
-        paths = [r["image_path"] for r in csv.DictReader(f)]
-    with open(os.path.join(uninterrupted, "predictions.csv")) as f:
-        test_paths = {r["image_path"] for r in csv.DictReader(f)}
-    assert len(set(paths)) == 36 and not set(paths) & test_paths
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 36 and {r["image_path"] for r in rows} == set(position)
+    for r in rows:
+        gt = [float(r[k]) for k in ("gt_x", "gt_y", "gt_z")]
+        np.testing.assert_allclose(gt, position[r["image_path"]], rtol=1e-5, atol=1e-5)
     assert not os.path.exists(os.path.join(out, "checkpoints"))  # the run itself is untouched
 
 
