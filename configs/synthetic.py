@@ -11,7 +11,8 @@ monitoring only (``early_stopping_patience`` larger than the run) and holds out 
 
 Batch 16 (1830 steps): at the same wall time it beat batch 32 (3.07 m / 8.8 deg against 3.45 m / 13.4 deg
 median test error); batch 8 gave the same as 16 (3.04 m / 9.2 deg), head dropout 0.3 with colour jitter
-0.2 did not help (2.97 m / 11.6 deg), nor did a head on the unpooled 3x3 feature map (5.1-5.4 m, overfit).
+0.2 did not help (2.97 m / 11.6 deg), nor did a head on the unpooled 3x3 feature map (5.1-5.4 m, overfit);
+160x160 inputs gave 2.91 m / 10.1 deg for 25 % more training time.
 """
 
 from configs import default
