@@ -39,7 +39,9 @@ ratio or a same-session time, since absolute times moved 2-3x with the load from
   transposed copies XLA makes for the filter-gradient products (their contraction runs over the batch
   and pixels), ~25 % of the step. Choosing the implementation per layer was slower than either everywhere.
 - At width 0.25 (the demo's network) ``lax.conv`` is faster (0.31 s vs 0.40 s per batch-32 step at
-  139x139): with 8-96 channels the copies dominate; hence ``auto`` = matmul from width 0.5 only.
+  139x139): with 8-96 channels the copies dominate; hence ``auto`` = matmul in float32 from width 0.5
+  only. In bfloat16 matmul wins at width 0.25 too (batch 16, 139x139: 94 images/s against 79 for float32
+  ``lax.conv`` and 51 for bfloat16 ``lax.conv``), so ``auto`` picks it for bfloat16 at any width.
 """
 
 from __future__ import annotations

@@ -58,8 +58,8 @@ def get_config() -> ml_collections.ConfigDict:
     config.model.dtype = "float32"  # Compute dtype: "float32" or "bfloat16" (parameters stay float32;
     # on CPU with conv_impl "matmul" only the convolutions' products take bfloat16 operands).
     config.model.conv_impl = "auto"  # Convolutions: "xla" (lax.conv), "matmul" (im2col matrix products,
-    # forward and backward, faster on XLA:CPU at width >= 0.5) or "auto" (matmul on CPU from width 0.5,
-    # xla otherwise; see posenet.inception.resolve_conv_impl).
+    # forward and backward, faster on XLA:CPU at width >= 0.5 or in bfloat16) or "auto" (matmul on CPU
+    # in bfloat16 or from width 0.5, xla otherwise; see posenet.inception.resolve_conv_impl).
     config.model.num_classes = 1000  # Logits of the backbone's top (the "paper" head sits on them).
     config.model.pretrained_weights = ""  # Keras legacy HDF5 ImageNet weights (KERAS_TOP_WEIGHTS for the
     #                                       "paper" head, KERAS_NOTOP_WEIGHTS otherwise); "" = random init.
@@ -81,6 +81,9 @@ def get_config() -> ml_collections.ConfigDict:
     config.optimizer.staircase = True  # Integer (staircase) exponent instead of a smooth decay.
     config.optimizer.grad_clip_norm = 0.0  # Clip gradients to this global norm; 0.0 = off.
     config.optimizer.adam_epsilon = 1e-7  # Adam's epsilon (Keras' default, the authors' optimiser).
+    config.optimizer.ema_decay = 0.0  # Exponential moving average of the parameters, decay per step (e.g.
+    #                                   0.995); validation, checkpoints' evaluation and test use the average.
+    #                                   0.0 = off (the paper). Warm-up: min(decay, (1+step)/(10+step)).
 
     # ---- early stopping, checkpoints, logging ----
     config.early_stopping_patience = 20  # Stop after this many evaluations (epochs) without a lower val loss.

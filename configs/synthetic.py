@@ -13,6 +13,11 @@ Batch 16 (1830 steps): at the same wall time it beat batch 32 (3.07 m / 8.8 deg 
 median test error); batch 8 gave the same as 16 (3.04 m / 9.2 deg), head dropout 0.3 with colour jitter
 0.2 did not help (2.97 m / 11.6 deg), nor did a head on the unpooled 3x3 feature map (5.1-5.4 m, overfit);
 160x160 inputs gave 2.91 m / 10.1 deg for 25 % more training time.
+
+Parameter averaging (``optimizer.ema_decay = 0.995``, about 200 steps): the training trajectory is
+unchanged (bitwise, same seed), and evaluating the average instead of the last parameters gave 2.77 m /
+9.3 deg against 3.07 m / 8.8 deg. Twice the training (60 epochs, 19 min, without the average) gave only
+2.63 m / 7.1 deg, so the 5x position bar is out of reach of more epochs within the demo's 15 minutes.
 """
 
 from configs import default
@@ -40,6 +45,7 @@ def get_config():
     config.optimizer.decay_steps = 0  # per epoch
     config.optimizer.decay_rate = 0.95
     config.optimizer.staircase = False
+    config.optimizer.ema_decay = 0.995  # evaluate the moving average of the parameters (see above)
     config.early_stopping_patience = 1000
     config.eval_checkpoint = "latest"
     config.log_every_steps = 20

@@ -139,23 +139,30 @@ CONV_IMPLS = ("xla", "matmul", "auto")
 AUTO_MATMUL_MIN_WIDTH = 0.5  # "auto" on CPU: matrix products from this width multiplier up
 
 
-def resolve_conv_impl(conv_impl: str, width: float = 1.0, backend: Optional[str] = None) -> str:
-    """``"auto"`` -> ``"matmul"`` on the CPU backend for networks of ``width >= AUTO_MATMUL_MIN_WIDTH``
-    and ``"xla"`` otherwise; ``"xla"``/``"matmul"`` are returned unchanged. ``backend`` defaults to
-    ``jax.default_backend()``.
+def resolve_conv_impl(
+    conv_impl: str, width: float = 1.0, backend: Optional[str] = None, dtype: Any = "float32"
+) -> str:
+    """``"auto"`` -> ``"matmul"`` on the CPU backend for bfloat16 compute at any width and for float32
+    networks of ``width >= AUTO_MATMUL_MIN_WIDTH``, and ``"xla"`` otherwise (always off the CPU);
+    ``"xla"``/``"matmul"`` are returned unchanged. ``backend`` defaults to ``jax.default_backend()``;
+    ``dtype``: the compute dtype (``"float32"``/``"bfloat16"`` or a dtype).
 
-    Measured on a 2-core AVX-512 CPU (``benchmarks/train_step.py``, float32 train step): width 1.0 at
-    224x224, batch 8: matmul 1.39-1.55 s, lax.conv 1.72-1.95 s; width 0.5 at 139x139, batch 32: about
-    equal (0.87-1.0 s); width 0.25 at 139x139, batch 32: matmul 0.40 s, lax.conv 0.31 s (with 8-96
-    channels the im2col copies cost more than XLA's convolution kernels lose). Mixing the two per layer
-    was slower than either. On GPU/TPU, ``lax.conv`` (cuDNN, ...) is the fast path.
+    Measured on a 2-core AVX-512 CPU (``benchmarks/train_step.py``, train step): width 1.0 at 224x224,
+    batch 8, float32: matmul 1.39-1.55 s, lax.conv 1.72-1.95 s; width 0.5 at 139x139, batch 32: about equal
+    (0.87-1.0 s); width 0.25 at 139x139, batch 16 (images/s): float32 lax.conv 79, matmul 72 (with 8-96
+    channels the im2col copies cost more than XLA's convolution kernels lose); bfloat16 matmul 94, lax.conv
+    51 (XLA:CPU upcasts bfloat16 convolutions through converts). Mixing the two per layer was slower than
+    either. On GPU/TPU, ``lax.conv`` (cuDNN, ...) is the fast path.
     """
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
     if conv_impl != "auto":
         return conv_impl
-    on_cpu = (backend or jax.default_backend()) == "cpu"
-    return "matmul" if on_cpu and width >= AUTO_MATMUL_MIN_WIDTH else "xla"
+    if (backend or jax.default_backend()) != "cpu":
+        return "xla"
+    if resolve_dtype(dtype) == jnp.bfloat16:
+        return "matmul"
+    return "matmul" if width >= AUTO_MATMUL_MIN_WIDTH else "xla"
 
 
 class MatmulConv(nn.Module):
@@ -339,7 +346,7 @@ class InceptionV3(nn.Module):
         runs it natively).
       conv_impl: ``"xla"`` (``lax.conv``), ``"matmul"`` (:class:`MatmulConv`: im2col and matrix products
         forward and backward; same parameters and results) or ``"auto"`` (the default: ``"matmul"`` on
-        CPU from width 0.5 up, ``"xla"`` otherwise, see :func:`resolve_conv_impl`). A performance option only (see
+        CPU in bfloat16 or from width 0.5 up, ``"xla"`` otherwise, see :func:`resolve_conv_impl`). A performance option only (see
         benchmarks/train_step.py).
 
     ``__call__(images, train)``: ``images`` ``(B, H, W, 3)`` float, H, W >= 75, preprocessed as the weights
@@ -366,8 +373,8 @@ class InceptionV3(nn.Module):
             )
         if self.pooling not in (None, "avg", "max"):
             raise ValueError(f"pooling must be None, 'avg' or 'max', got {self.pooling!r}")
-        conv_impl = resolve_conv_impl(self.conv_impl, self.width)
         dtype = resolve_dtype(self.dtype)
+        conv_impl = resolve_conv_impl(self.conv_impl, self.width, dtype=dtype)
         ops = _FlaxOps(self.width, dtype, train, conv_impl)
         act_dtype = jnp.float32 if conv_impl == "matmul" else dtype  # see ConvBN
         x = inception_v3_body(ops, images.astype(act_dtype))

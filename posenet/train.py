@@ -44,8 +44,10 @@ class TrainState:
       loss_params: trainable loss parameters (``{"s_t", "s_q"}`` for homoscedastic, else ``{}``).
       opt_state: optax state over ``{"model": params, "loss": loss_params}``.
       rng: PRNG key; dropout in step ``n`` uses ``fold_in(rng, n)``.
+      ema_params: exponential moving average of ``params`` (same tree) when ``ema_decay > 0``, else ``{}``.
       apply_fn, tx, loss_fn, learning_rate_fn: static (not arrays): the model's ``apply``, the optimiser,
         the :class:`PoseLoss`, and the learning-rate schedule ``step -> lr``.
+      ema_decay: static float, the EMA's decay per step (``config.optimizer.ema_decay``; 0 = no EMA).
     """
 
     step: jnp.ndarray
@@ -54,15 +56,23 @@ class TrainState:
     loss_params: Any
     opt_state: Any
     rng: jax.Array
+    ema_params: Any
     apply_fn: Callable = struct.field(pytree_node=False)
     tx: optax.GradientTransformation = struct.field(pytree_node=False)
     loss_fn: PoseLoss = struct.field(pytree_node=False)
     learning_rate_fn: Callable = struct.field(pytree_node=False)
+    ema_decay: float = struct.field(pytree_node=False, default=0.0)
 
     @property
     def variables(self) -> dict:
-        """``{"params", "batch_stats"}`` for ``apply_fn``."""
+        """``{"params", "batch_stats"}`` for ``apply_fn``: the parameters being trained."""
         return {"params": self.params, "batch_stats": self.batch_stats}
+
+    @property
+    def eval_variables(self) -> dict:
+        """The variables inference uses: ``ema_params`` when the EMA is on, else :attr:`variables`."""
+        params = self.ema_params if self.ema_decay > 0 else self.params
+        return {"params": params, "batch_stats": self.batch_stats}
 
 
 def make_learning_rate_schedule(config: Any) -> optax.Schedule:
@@ -99,6 +109,23 @@ def make_optimizer(config: Any) -> optax.GradientTransformation:
     if clip > 0:
         return optax.chain(optax.clip_by_global_norm(clip), adam)
     return adam
+
+
+def ema_decay_from_config(config: Any) -> float:
+    """``config.optimizer.ema_decay`` (absent = 0, no EMA), validated to lie in ``[0, 1)``."""
+    decay = float(config.optimizer.get("ema_decay", 0.0) or 0.0)
+    if not 0.0 <= decay < 1.0:
+        raise ValueError(f"config.optimizer.ema_decay must be in [0, 1) (0 = off), got {decay}")
+    return decay
+
+
+def ema_update(ema_params: Any, params: Any, step: jnp.ndarray, decay: float) -> Any:
+    """One EMA step after optimiser step ``step`` (0-based): ``ema <- d ema + (1 - d) params`` with
+    ``d = min(decay, (1 + step) / (10 + step))``, the warm-up of TensorFlow's ExponentialMovingAverage
+    (``num_updates``), so that the average is not dominated by the random initialisation early on."""
+    step = jnp.asarray(step, jnp.float32)
+    d = jnp.minimum(jnp.float32(decay), (1.0 + step) / (10.0 + step))
+    return jax.tree_util.tree_map(lambda e, p: d * e + (1.0 - d) * p, ema_params, params)
 
 
 def _image_shape(image_shape) -> tuple[int, int, int, int]:
@@ -152,6 +179,7 @@ def create_train_state(rng: jax.Array, config: Any, image_shape, model: Any = No
     tx = make_optimizer(config)
     params = variables["params"]
     opt_state = tx.init({"model": params, "loss": loss_params})
+    ema_decay = ema_decay_from_config(config)
     return TrainState(
         step=jnp.zeros((), jnp.int32),
         params=params,
@@ -159,10 +187,12 @@ def create_train_state(rng: jax.Array, config: Any, image_shape, model: Any = No
         loss_params=loss_params,
         opt_state=opt_state,
         rng=state_rng,
+        ema_params=jax.tree_util.tree_map(jnp.copy, params) if ema_decay > 0 else {},
         apply_fn=model.apply,
         tx=tx,
         loss_fn=loss_fn,
         learning_rate_fn=make_learning_rate_schedule(config),
+        ema_decay=ema_decay,
     )
 
 
@@ -213,8 +243,12 @@ def train_step(state: TrainState, batch: Mapping[str, Any]) -> tuple[TrainState,
     }
     for k, v in state.loss_params.items():
         metrics[k] = jnp.asarray(v, jnp.float32)
+    ema_params = state.ema_params
+    if state.ema_decay > 0:
+        ema_params = ema_update(ema_params, trainable["model"], state.step, state.ema_decay)
     new_state = state.replace(
         step=state.step + 1,
+        ema_params=ema_params,
         params=trainable["model"],
         batch_stats=batch_stats,
         loss_params=trainable["loss"],
@@ -224,9 +258,9 @@ def train_step(state: TrainState, batch: Mapping[str, Any]) -> tuple[TrainState,
 
 
 def predict(state: TrainState, images: jnp.ndarray):
-    """Network outputs in inference mode (running BatchNorm statistics): a :class:`cga.Motor` or
-    ``(t, q)``, for images ``(B, S, S, 3)``."""
-    return state.apply_fn(state.variables, images, train=False)
+    """Network outputs in inference mode (running BatchNorm statistics; the EMA parameters when
+    ``state.ema_decay > 0``): a :class:`cga.Motor` or ``(t, q)``, for images ``(B, S, S, 3)``."""
+    return state.apply_fn(state.eval_variables, images, train=False)
 
 
 def eval_step(state: TrainState, batch: Mapping[str, Any]) -> dict[str, jnp.ndarray]:

@@ -27,6 +27,7 @@ def test_scene_config_has_paper_lam_and_settings(name):
     assert (config.batch_size, config.num_epochs, config.image_size) == (64, 100, 224)
     assert config.early_stopping_patience == 20
     assert config.optimizer.learning_rate == 1e-4
+    assert config.optimizer.ema_decay == 0.0  # the paper evaluates the trained weights, no averaging
     assert config.loss == "motor_mse" and config.model.head == "paper"
     assert config.model.pretrained_weights == default.KERAS_TOP_WEIGHTS
     indoor = config.dataset.startswith("seven_scenes/")

@@ -89,6 +89,7 @@ def test_killed_then_resumed_run_is_bitwise_identical_to_uninterrupted(tiny_env,
     resumed, resumed_meta = _checkpoint(workdir, TOTAL_STEPS)
     reference, reference_meta = _checkpoint(uninterrupted, TOTAL_STEPS)
     assert jax.tree.structure(resumed) == jax.tree.structure(reference)
+    assert jax.tree.structure(resumed["ema_params"]) == jax.tree.structure(resumed["params"])  # EMA resumed too
     for path, a in jax.tree_util.tree_leaves_with_path(resumed):
         b = reference
         for key in path:

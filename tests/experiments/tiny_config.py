@@ -34,6 +34,7 @@ def get_config():
     config.optimizer.decay_steps = 0
     config.optimizer.decay_rate = 0.5
     config.optimizer.staircase = False
+    config.optimizer.ema_decay = 0.9  # so that resume, sharding and reports cover the parameter average
     config.checkpoint_every_steps = 2
     config.checkpoint_keep = 10
     config.log_every_steps = 1

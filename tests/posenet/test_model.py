@@ -67,11 +67,13 @@ def test_bfloat16_computes_in_bfloat16_with_float32_parameters(conv_impl, produc
     assert bf16_results >= 94 if conv_impl == "xla" else bf16_results <= 1  # (the classifier Dense)
 
 
-def test_auto_conv_impl_is_matmul_on_cpu_and_xla_elsewhere():
+def test_auto_conv_impl_is_matmul_on_cpu_for_wide_or_bfloat16_networks_and_xla_elsewhere():
     from posenet.inception import resolve_conv_impl
 
     assert resolve_conv_impl("auto", 1.0, "cpu") == "matmul" and resolve_conv_impl("auto", 0.5, "cpu") == "matmul"
     assert resolve_conv_impl("auto", 0.25, "cpu") == "xla"  # narrow networks: im2col costs more than it saves
+    assert resolve_conv_impl("auto", 0.25, "cpu", "bfloat16") == "matmul"  # lax.conv upcasts bfloat16 on CPU
+    assert resolve_conv_impl("auto", 0.25, "gpu", "bfloat16") == "xla"
     assert resolve_conv_impl("auto", 1.0, "gpu") == "xla" and resolve_conv_impl("auto", 1.0, "tpu") == "xla"
     assert resolve_conv_impl("xla", 1.0, "cpu") == "xla" and resolve_conv_impl("matmul", 0.25, "gpu") == "matmul"
     with pytest.raises(ValueError, match="conv_impl must be one of"):

@@ -10,7 +10,15 @@ import pytest
 
 from posenet import losses
 from posenet.model import PoseNet
-from posenet.train import create_train_state, eval_step, make_learning_rate_schedule, make_optimizer, train_step
+from posenet.train import (
+    create_train_state,
+    ema_update,
+    eval_step,
+    make_learning_rate_schedule,
+    make_optimizer,
+    predict,
+    train_step,
+)
 
 
 def test_notebook_schedule_decays_by_ten_percent_every_ten_thousand_steps(make_config):
@@ -123,3 +131,47 @@ def test_train_state_is_a_pytree_of_arrays_with_static_functions(make_config, ra
     assert all(isinstance(x, jax.Array) for x in leaves)
     assert set(state.loss_params) == {"s_t", "s_q"}
     assert isinstance(state.tx, optax.GradientTransformation)
+
+
+def test_ema_update_follows_the_warmed_up_decay():
+    # d = min(decay, (1 + step) / (10 + step)): 0.1 at step 0, 0.9 = decay from step 80 on.
+    ema, params = {"w": jnp.array([1.0, -2.0])}, {"w": jnp.array([3.0, 4.0])}
+    np.testing.assert_allclose(ema_update(ema, params, 0, 0.9)["w"], [0.1 * 1 + 0.9 * 3, 0.1 * -2 + 0.9 * 4], rtol=1e-6)
+    np.testing.assert_allclose(ema_update(ema, params, 10, 0.9)["w"], [0.55 * 1 + 0.45 * 3, 0.55 * -2 + 0.45 * 4], rtol=1e-6)
+    np.testing.assert_allclose(ema_update(ema, params, 500, 0.9)["w"], [0.9 * 1 + 0.1 * 3, 0.9 * -2 + 0.1 * 4], rtol=1e-6)
+
+
+def test_train_step_keeps_the_moving_average_of_the_parameters(make_config, random_batch, tiny_backbone):
+    batch = random_batch(batch=4, size=16)
+    state = _tiny_state(make_config(head="pooled", ema_decay=0.5), tiny_backbone, "pooled", batch)
+    expected = jax.tree_util.tree_map(np.asarray, state.params)
+    step = jax.jit(train_step, donate_argnums=0)
+    for k in range(3):
+        state, _ = step(state, batch)
+        d = min(0.5, (1 + k) / (10 + k))
+        expected = jax.tree_util.tree_map(lambda e, p: d * e + (1 - d) * np.asarray(p), expected, state.params)
+    jax.tree_util.tree_map(lambda e, a: np.testing.assert_allclose(a, e, rtol=1e-5, atol=1e-7), expected, state.ema_params)
+    moved = jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda a, b: float(jnp.max(jnp.abs(a - b))), state.ema_params, state.params))
+    assert max(moved) > 0  # the average lags behind the trained parameters
+
+
+def test_inference_reads_the_average_when_it_is_on_and_the_parameters_otherwise(make_config, random_batch, tiny_backbone):
+    batch = random_batch(batch=4, size=16)
+    plain = _tiny_state(make_config(head="pooled"), tiny_backbone, "pooled", batch)
+    assert plain.ema_params == {} and plain.ema_decay == 0.0
+    averaged = _tiny_state(make_config(head="pooled", ema_decay=0.99), tiny_backbone, "pooled", batch)
+    shifted = jax.tree_util.tree_map(lambda p: p + 0.5, averaged.params)
+    averaged = averaged.replace(ema_params=shifted)
+    with_ema = np.asarray(predict(averaged, batch["image"]).coeffs)
+    with_shifted = np.asarray(predict(plain.replace(params=shifted), batch["image"]).coeffs)
+    with_params = np.asarray(predict(plain, batch["image"]).coeffs)
+    np.testing.assert_allclose(with_ema, with_shifted, rtol=1e-6)
+    assert np.max(np.abs(with_ema - with_params)) > 1e-3
+    out = eval_step(averaged, batch)
+    np.testing.assert_allclose(np.asarray(out["pred_motor"]), with_ema, rtol=1e-6)
+
+
+@pytest.mark.parametrize("decay", [1.0, -0.1])
+def test_ema_decay_outside_zero_one_is_rejected(make_config, decay):
+    with pytest.raises(ValueError, match=r"config.optimizer.ema_decay must be in \[0, 1\)"):
+        create_train_state(jax.random.key(0), make_config(ema_decay=decay), (1, 75, 75, 3))
