@@ -64,7 +64,8 @@ class Checkpointer:
     """Latest-N and best-by-validation checkpoints of one run.
 
     Args:
-      workdir: the run's directory.
+      workdir: the run's directory, absolute or relative to the current directory (orbax needs absolute
+        paths; it is made absolute here, once).
       keep: how many of the latest checkpoints to keep (>= 1).
       asynchronous: write arrays in a background thread (the step's device->host copy is synchronous).
     """
@@ -72,7 +73,7 @@ class Checkpointer:
     def __init__(self, workdir: str, keep: int = 3, asynchronous: bool = True):
         if keep < 1:
             raise ValueError(f"checkpoint_keep must be >= 1, got {keep}")
-        self.workdir = os.fspath(workdir)
+        self.workdir = os.path.abspath(os.fspath(workdir))
 
         def manager(sub: str, max_to_keep: int) -> ocp.CheckpointManager:
             options = ocp.CheckpointManagerOptions(

@@ -72,9 +72,10 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
     """
     if jax.process_count() > 1:
         raise ValueError("experiments.evaluate runs in one process: start it without --coordinator_address")
+    workdir = os.path.abspath(workdir)
     config = train_lib.load_run_config(workdir)
     train_lib.configure_jax(config)
-    out_dir = output_dir or workdir
+    out_dir = os.path.abspath(output_dir) if output_dir else workdir
     os.makedirs(out_dir, exist_ok=True)
     which = checkpoint if checkpoint is not None else config.get("eval_checkpoint", "best")
 

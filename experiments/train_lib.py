@@ -198,6 +198,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str):
       NonFiniteLossError: a training loss became NaN/inf (the last good checkpoint is kept).
       ValueError: bad config values (batch not divisible by the device count, empty splits ...).
     """
+    workdir = os.path.abspath(workdir)  # relative workdirs (make demo's runs/demo) work everywhere below
     configure_jax(config)
     configure_logging()
     os.makedirs(workdir, exist_ok=True)

@@ -1,4 +1,5 @@
-"""A process killed (SIGKILL) in the middle of a checkpoint write leaves a readable latest checkpoint."""
+"""Checkpoint files: a process killed (SIGKILL) in the middle of a write leaves a readable latest
+checkpoint; relative workdirs work."""
 
 from __future__ import annotations
 
@@ -74,3 +75,17 @@ def test_kill_during_checkpoint_write_leaves_readable_latest(tmp_path):
     ckpt.wait()
     assert ckpt.latest_step() == step + 1
     ckpt.close()
+
+
+def test_relative_workdir_saves_and_restores(tmp_path, monkeypatch):
+    # orbax rejects relative paths; `make demo` passes --workdir=runs/demo.
+    monkeypatch.chdir(tmp_path)
+    ckpt = checkpointing.Checkpointer(os.path.join("runs", "demo"), keep=2, asynchronous=False)
+    state = {"w": np.arange(6, dtype=np.float32).reshape(2, 3), "step": np.asarray(3)}
+    ckpt.save(3, state, {"step": 3}, best=True)
+    ckpt.wait()
+    restored, meta, step = ckpt.restore({"w": np.zeros((2, 3), np.float32), "step": np.asarray(0)}, "best")
+    ckpt.close()
+    assert step == 3 and meta == {"step": 3}
+    np.testing.assert_array_equal(np.asarray(restored["w"]), state["w"])
+    assert os.path.isdir(tmp_path / "runs" / "demo" / checkpointing.LATEST_DIR / "3")

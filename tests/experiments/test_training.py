@@ -70,10 +70,16 @@ def _max_abs_diff(a, b) -> float:
 
 @pytest.fixture(scope="module")
 def uninterrupted(tiny_env, tmp_path_factory):
-    """Workdir of one uninterrupted 12-step run."""
-    workdir = str(tmp_path_factory.mktemp("uninterrupted"))
-    train_lib.train_and_evaluate(make_config(tiny_env), workdir)
-    return workdir
+    """Absolute workdir of one uninterrupted 12-step run, trained with a relative ``--workdir`` (as
+    ``make demo`` passes ``runs/demo``)."""
+    parent = tmp_path_factory.mktemp("uninterrupted")
+    cwd = os.getcwd()
+    os.chdir(parent)
+    try:
+        train_lib.train_and_evaluate(make_config(tiny_env), "run")
+    finally:
+        os.chdir(cwd)
+    return str(parent / "run")
 
 
 def test_killed_then_resumed_run_is_bitwise_identical_to_uninterrupted(tiny_env, uninterrupted, tmp_path):
