@@ -2,7 +2,8 @@
 
 Runs the trained network of a workdir on the test split and writes, into the workdir (or
 ``--output_dir``): ``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/fig*.png``.
-Prints the Markdown table and where the files are.
+``--split=train`` or ``validation`` writes the same files into ``DIR/eval_<split>/`` instead (unless
+``--output_dir`` is given), leaving the test reports alone. Prints the Markdown table and where the files are.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "best | latest | STEP (def
 _SPLIT = flags.DEFINE_enum("split", "test", ["test", "validation", "train"],
                            "Frames to evaluate: the test split, the held-out validation frames, or the "
                            "training frames (no augmentation; to tell under- from overfitting).")
-_OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (default: the workdir).")
+_OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (default: the workdir for the test "
+                              "split, DIR/eval_<split> for the others).")
 
 
 def main(argv):
@@ -27,7 +29,7 @@ def main(argv):
     sharding.maybe_initialize_distributed()
     results = evaluation.evaluate(_WORKDIR.value, _CHECKPOINT.value, _SPLIT.value, _OUTPUT.value)
     print(results["table_markdown"])
-    out = _OUTPUT.value or _WORKDIR.value
+    out = _OUTPUT.value or evaluation.default_output_dir(_WORKDIR.value, _SPLIT.value)
     print(f"results: {os.path.join(out, 'results.json')}; per-frame: {os.path.join(out, 'predictions.csv')}")
     print(f"figures: {os.path.join(out, 'figures')}/")
 

@@ -61,6 +61,12 @@ def predict_split(p_eval, state, batches, mesh) -> dict[str, np.ndarray]:
     return {k: np.concatenate(v) for k, v in collected.items()}
 
 
+def default_output_dir(workdir: str, split: str) -> str:
+    """Where :func:`evaluate` writes without ``output_dir``: the workdir itself for the test split, and
+    ``<workdir>/eval_<split>`` for ``train``/``validation``, so that they never overwrite the test reports."""
+    return workdir if split == "test" else os.path.join(workdir, f"eval_{split}")
+
+
 def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "test",
              output_dir: str | None = None) -> dict:
     """Evaluates ``workdir``'s ``checkpoint`` ("best", "latest" or a step; default config.eval_checkpoint).
@@ -75,7 +81,7 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
     workdir = os.path.abspath(workdir)
     config = train_lib.load_run_config(workdir)
     train_lib.configure_jax(config)
-    out_dir = os.path.abspath(output_dir) if output_dir else workdir
+    out_dir = os.path.abspath(output_dir) if output_dir else default_output_dir(workdir, split)
     os.makedirs(out_dir, exist_ok=True)
     which = checkpoint if checkpoint is not None else config.get("eval_checkpoint", "best")
 

@@ -238,3 +238,17 @@ def test_two_process_distributed_run_trains_and_writes_one_checkpoint(tiny_env, 
     _, meta = _checkpoint(workdir, BACKGROUND_STEPS)
     assert meta["finished"]
     _assert_same_training(workdir, uninterrupted)
+
+
+def test_other_splits_default_to_their_own_directory_and_leave_the_test_reports_alone(uninterrupted):
+    test_results = os.path.join(uninterrupted, "results.json")
+    before = open(test_results).read() if os.path.exists(test_results) else None
+    results = evaluation.evaluate(uninterrupted, split="validation")
+    out = os.path.join(uninterrupted, "eval_validation")
+    assert evaluation.default_output_dir(uninterrupted, "validation") == out
+    assert results["split"] == "validation" and results["num_test_frames"] == 12  # 25 % of 48 frames
+    with open(os.path.join(out, "results.json")) as f:
+        assert json.load(f)["split"] == "validation"
+    assert os.path.exists(os.path.join(out, "predictions.csv"))
+    after = open(test_results).read() if os.path.exists(test_results) else None
+    assert after == before
