@@ -17,7 +17,27 @@ median test error); batch 8 gave the same as 16 (3.04 m / 9.2 deg), head dropout
 Parameter averaging (``optimizer.ema_decay = 0.995``, about 200 steps): the training trajectory is
 unchanged (bitwise, same seed), and evaluating the average instead of the last parameters gave 2.77 m /
 9.3 deg against 3.07 m / 8.8 deg. Twice the training (60 epochs, 19 min, without the average) gave only
-2.63 m / 7.1 deg, so the 5x position bar is out of reach of more epochs within the demo's 15 minutes.
+2.63 m / 7.1 deg, so more epochs do not reach the 5x position bar within the demo's 15 minutes.
+
+Learning rate 2e-3 (was 1e-3): 2.56 m / 7.9 deg against 2.77 m / 9.3 deg on courtyard 1.0.0; 3e-3 gave
+the same as 2e-3 on 1.1.0 (2.08 m against 2.05 m).
+
+Courtyard 1.1.0 (every training lane also walked the other way, same 1000 frames, same test split):
+2.05 m / 7.4 deg against 2.56 m / 7.9 deg on 1.0.0 with the same config. The gain is mostly along the
+walks: the median tangential error per test lane went from 1.76 / 0.84 / 1.49 m to 1.04 / 0.93 /
+1.01 m, the radial one from 1.54 / 1.10 / 2.42 m to 1.31 / 0.73 / 2.14 m. Across the lanes little
+changed: on both versions the radial position (lane fraction) predicted for the three test lanes is
+about 0.4 whatever their true 1/6, 1/2 or 5/6 (the outer test lane comes out 2.2 m too far in), while
+on the training frames the lanes are fitted (1.0.0: 1.03 m median). So the radial position between the
+training lanes is what limits the demo.
+
+36 epochs instead of 30 (1.1.0): 1.93 m / 7.2 deg against 2.05 m / 7.4 deg, 20 % more training time;
+an average over about 500 steps (``ema_decay = 0.998``) instead of 200 gave the same (1.94 m / 7.4 deg).
+
+Tried without gain: on 1.1.0, training walkers meandering +-0.25 m across their lanes (2.03 m) and the
+frame squashed to 176x99 instead of 139x139, keeping its aspect (2.22 m); on 1.0.0 at learning rate
+1e-3, random camera rotations of up to 4 deg per axis applied as image homographies with the matching
+orientation labels (3.52 m against 2.77 m).
 """
 
 from configs import default
@@ -33,7 +53,7 @@ def get_config():
     config.preprocessing = "paper"  # the whole frame squashed (a 139x139 crop of 455x256 sees too little)
     config.batch_size = 16
     config.eval_batch_size = 64
-    config.num_epochs = 30
+    config.num_epochs = 36  # 2196 steps, 9-10 min on 2 cores; the demo's 15 minutes leave no room for more
     config.num_workers = 1
     config.validation_fraction = 0.02
     config.model.width = 0.25
@@ -41,7 +61,7 @@ def get_config():
     config.model.dropout = 0.0
     config.model.pretrained_weights = ""
     config.loss = "motor_mse"
-    config.optimizer.learning_rate = 1e-3
+    config.optimizer.learning_rate = 2e-3
     config.optimizer.decay_steps = 0  # per epoch
     config.optimizer.decay_rate = 0.95
     config.optimizer.staircase = False

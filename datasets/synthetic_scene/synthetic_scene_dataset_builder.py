@@ -182,8 +182,12 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
     other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work.
     """
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "Initial release: courtyard and room, renderer 1.0.0."}
+    VERSION = tfds.core.Version("1.1.0")
+    RELEASE_NOTES = {
+        "1.0.0": "Initial release: courtyard and room, renderer 1.0.0.",
+        "1.1.0": "Every training lane is also walked in the opposite direction (train_04...train_07, the same "
+                 "1000 training frames in all); the test split is unchanged.",
+    }
     BUILDER_CONFIGS = [COURTYARD, ROOM]
 
     def _download_and_prepare(self, dl_manager, download_config=None):

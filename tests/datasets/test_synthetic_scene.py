@@ -66,7 +66,7 @@ def test_builder_is_registered_with_both_configs_and_a_version():
         builder = tfds.builder(f"synthetic_scene/{name}", data_dir="/nonexistent_synthetic_scene_dir")
         assert isinstance(builder, ssb.Builder)
         assert builder.builder_config.name == name
-        assert str(builder.version) == "1.0.0"
+        assert str(builder.version) == "1.1.0"
     assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room"]
 
 
@@ -235,7 +235,8 @@ def test_nearby_poses_give_similar_images(name):
     assert np.all(tiny < small) and np.all(small < medium)  # grows with the displacement
     assert np.all(turn_tiny < turn_small) and np.all(turn_small < turn_medium)  # and with the turn
     assert np.all(tiny < 3.0) and np.all(turn_tiny < 3.0)  # 2 cm or 0.05 deg: a few grey levels
-    assert np.all(next_frame < far_away / 2) and np.all(medium < far_away)
+    # Consecutive frames of a walk (0.3-0.5 m and a few degrees apart) look alike, half a lap away does not.
+    assert np.all(next_frame < 0.7 * far_away) and np.all(medium < far_away)
 
 
 @pytest.mark.parametrize("name", ["courtyard", "room"])
@@ -256,7 +257,52 @@ def test_test_walks_stay_off_the_training_walks_but_inside_their_coverage(name):
         steps = np.linalg.norm(np.diff(s.positions, axis=0), axis=-1)
         assert steps.max() < 3 * np.median(steps) and steps.max() < 0.6
         angles = np.degrees((Rotation.from_matrix(s.rotations[1:]).inv() * Rotation.from_matrix(s.rotations[:-1])).magnitude())
-        assert angles.max() < 12.0 and np.median(angles) < 5.0  # degrees between consecutive frames
+        assert angles.max() < 12.0 and np.median(angles) < 6.0  # degrees between consecutive frames
+
+
+def _travel_sign(seq: trajectories.Sequence) -> float:
+    """+1 for a counter-clockwise walk around the scene centre (seen from above), -1 for clockwise."""
+    xy, v = seq.positions[:-1, :2], np.diff(seq.positions[:, :2], axis=0)
+    return float(np.sign(np.mean(xy[:, 0] * v[:, 1] - xy[:, 1] * v[:, 0])))
+
+
+def _lane_fraction(cfg: trajectories.TrajectoryConfig, xy: np.ndarray) -> np.ndarray:
+    """Lane fraction (0 inner, 1 outer) of the superellipse through each point (n, 2), by bisection."""
+    inner, outer = np.asarray(cfg.inner), np.asarray(cfg.outer)
+    lo, hi = np.full(len(xy), -1.0), np.full(len(xy), 2.0)
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        outside = np.sum(np.abs((xy - cfg.center) / (inner + mid[:, None] * (outer - inner))) ** cfg.exponent, axis=1) > 1
+        lo, hi = np.where(outside, mid, lo), np.where(outside, hi, mid)
+    return (lo + hi) / 2
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_every_training_lane_is_walked_in_both_directions(name):
+    cfg = FULL[name].trajectory
+    assert cfg.return_walks
+    seqs = trajectories.make_sequences(cfg)
+    lanes = len(cfg.train_lanes)
+    assert [s.name for s in seqs["train"]] == [f"train_{i:02d}" for i in range(2 * lanes)]
+    for i, fraction in enumerate(cfg.train_lanes):
+        there, back = seqs["train"][i], seqs["train"][lanes + i]
+        assert _travel_sign(there) == -_travel_sign(back) != 0
+        for seq in (there, back):  # both walk lane i
+            assert abs(np.median(_lane_fraction(cfg, seq.positions[:, :2])) - fraction) < 0.05
+        assert np.linalg.norm(there.positions[0] - back.positions[0]) > 1.0  # own phases: another start
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_test_walks_do_not_depend_on_the_training_walks(name):
+    cfg = FULL[name].trajectory
+    plain = dataclasses.replace(cfg, return_walks=False)
+    new, old = trajectories.make_sequences(cfg), trajectories.make_sequences(plain)
+    assert len(old["train"]) == len(cfg.train_lanes) and len(new["test"]) == len(old["test"])
+    for a, b in zip(new["test"], old["test"]):
+        assert a.name == b.name
+        np.testing.assert_array_equal(a.positions, b.positions)
+        np.testing.assert_array_equal(a.quaternions, b.quaternions)
+    assert sum(len(s.positions) for s in new["train"]) == sum(len(s.positions) for s in old["train"]) == cfg.train_frames
 
 
 def test_cameras_inside_geometry_are_refused():
