@@ -32,7 +32,8 @@ on the training frames the lanes are fitted (1.0.0: 1.03 m median). So the radia
 training lanes is what limits the demo.
 
 36 epochs instead of 30 (1.1.0): 1.93 m / 7.2 deg against 2.05 m / 7.4 deg, 20 % more training time;
-an average over about 500 steps (``ema_decay = 0.998``) instead of 200 gave the same (1.94 m / 7.4 deg).
+an average over about 500 steps (``ema_decay = 0.998``) instead of 200 gave the same (1.94 m / 7.4 deg),
+and so did 40 epochs (1.98 m / 7.0 deg): position has levelled off at about 1.9-2.0 m.
 
 Tried without gain: on 1.1.0, training walkers meandering +-0.25 m across their lanes (2.03 m) and the
 frame squashed to 176x99 instead of 139x139, keeping its aspect (2.22 m); on 1.0.0 at learning rate
@@ -53,7 +54,7 @@ def get_config():
     config.preprocessing = "paper"  # the whole frame squashed (a 139x139 crop of 455x256 sees too little)
     config.batch_size = 16
     config.eval_batch_size = 64
-    config.num_epochs = 36  # 2196 steps, 9-10 min on 2 cores; the demo's 15 minutes leave no room for more
+    config.num_epochs = 36  # 2196 steps, 9-10 min on 2 cores (40 epochs were no better, see above)
     config.num_workers = 1
     config.validation_fraction = 0.02
     config.model.width = 0.25
