@@ -47,6 +47,9 @@ def get_config() -> ml_collections.ConfigDict:
     config.num_epochs = 100  # Training epochs over the (post-validation-split) training set.
     config.num_train_steps = -1  # Stop after this many steps; -1 = num_epochs * steps_per_epoch.
     config.num_workers = 2  # grain worker processes for decoding/augmentation; 0 = in the main process.
+    config.cache_train_images = False  # Keep each preprocessed training frame in memory after its first
+    #                                    epoch (S*S*3*4 bytes per frame, per worker); needs a deterministic
+    #                                    transform: preprocessing "paper" and color_jitter 0.0.
 
     # ---- model (read by posenet.create_train_state) ----
     config.model = ml_collections.ConfigDict()
@@ -81,6 +84,8 @@ def get_config() -> ml_collections.ConfigDict:
     config.optimizer.staircase = True  # Integer (staircase) exponent instead of a smooth decay.
     config.optimizer.grad_clip_norm = 0.0  # Clip gradients to this global norm; 0.0 = off.
     config.optimizer.adam_epsilon = 1e-7  # Adam's epsilon (Keras' default, the authors' optimiser).
+    config.optimizer.weight_decay = 0.0  # Decoupled weight decay (AdamW) on kernels, per unit of the
+    #                                      learning rate; 0.0 = off (the paper: plain Adam).
     config.optimizer.ema_decay = 0.0  # Exponential moving average of the parameters, decay per step (e.g.
     #                                   0.995); validation, checkpoints' evaluation and test use the average.
     #                                   0.0 = off (the paper). Warm-up: min(decay, (1+step)/(10+step)).

@@ -363,6 +363,12 @@ class ImageTransform:
     color_jitter: float
     train: bool
 
+    @property
+    def deterministic(self) -> bool:
+        """True when the output depends on the image alone (no random crop, no jitter), so it can be cached:
+        evaluation, or training with ``"paper"`` preprocessing and no colour jitter."""
+        return not self.train or (self.preprocessing == "paper" and self.color_jitter == 0)
+
     def __post_init__(self):
         if self.preprocessing not in PREPROCESSING_MODES:
             raise ValueError(f"config.preprocessing: expected one of {PREPROCESSING_MODES}, got {self.preprocessing!r}")
@@ -432,10 +438,15 @@ def _process(process_index: int | None, process_count: int | None) -> tuple[int,
 
 
 class _TrainElement:
-    """Element ``k`` of one process's training stream -> preprocessed frame and labels (picklable)."""
+    """Element ``k`` of one process's training stream -> preprocessed frame and labels (picklable).
+
+    With ``cache_images`` the preprocessed frame of each training row is kept after its first use (in the
+    process that computes it: the main process, or each grain worker), so later epochs skip the decoding
+    and resizing; only allowed for a deterministic transform, so the stream is the same bit for bit.
+    """
 
     def __init__(self, source, records, labels, *, seed, global_batch, local_batch, process_index, steps_per_epoch,
-                 transform):
+                 transform, cache_images=False):
         self.source = source
         self.records = records
         self.labels = labels
@@ -445,7 +456,32 @@ class _TrainElement:
         self.process_index = process_index
         self.steps_per_epoch = steps_per_epoch
         self.transform = transform
+        if cache_images and not transform.deterministic:
+            raise ValueError(
+                "config.cache_train_images needs a deterministic training transform (preprocessing 'paper' "
+                f"and color_jitter 0), got preprocessing={transform.preprocessing!r}, "
+                f"color_jitter={transform.color_jitter}"
+            )
+        self.cache_images = bool(cache_images)
+        self._cache: dict[int, np.ndarray] = {}
         self._permutations: dict[int, np.ndarray] = {}
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_cache"] = {}  # workers fill their own cache; never pickle images
+        return state
+
+    def image(self, row: int, rng: np.random.Generator) -> np.ndarray:
+        """The preprocessed frame of training row ``row`` (cached when ``cache_images``)."""
+        cached = self._cache.get(row)
+        if cached is not None:
+            return cached
+        example = self.source[int(self.records[row])]
+        image = self.transform(example["image"], rng, where=_text(example["image_path"]))
+        if self.cache_images:
+            image.setflags(write=False)
+            self._cache[row] = image
+        return image
 
     def permutation(self, epoch: int) -> np.ndarray:
         """The epoch's order of the training rows: a permutation drawn from ``(seed, epoch)``."""
@@ -465,9 +501,8 @@ class _TrainElement:
 
     def __call__(self, k: int) -> dict[str, np.ndarray]:
         epoch, position, row = self.locate(k)
-        example = self.source[int(self.records[row])]
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, epoch, position, 1])))
-        out = {"image": self.transform(example["image"], rng, where=_text(example["image_path"]))}
+        out = {"image": self.image(row, rng)}
         out.update({key: value[row] for key, value in self.labels.items()})
         return out
 
@@ -500,7 +535,8 @@ def make_train_dataset(
     Args:
       config: reads ``dataset``, ``data_dir``, ``manual_dir``, ``seed``, ``lam``, ``image_size``,
         ``preprocessing``, ``color_jitter``, ``position_normalization``, ``max_train_frames``,
-        ``validation_*``, ``batch_size`` (global), ``num_epochs``, ``num_workers``.
+        ``validation_*``, ``batch_size`` (global), ``num_epochs``, ``num_workers``,
+        ``cache_train_images``.
       normalization: position normalisation; by default computed from the training frames.
       num_epochs: overrides ``config.num_epochs``.
       process_index, process_count: this process among all (default: ``jax.process_index/count()``).
@@ -536,6 +572,7 @@ def make_train_dataset(
         transform=ImageTransform(
             int(config.image_size), config.preprocessing, float(config.get("color_jitter", 0.0)), train=True
         ),
+        cache_images=bool(config.get("cache_train_images", False)),
     )
     dataset = (
         grain.MapDataset.range(epochs * steps_per_epoch * local_batch)

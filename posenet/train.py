@@ -98,14 +98,33 @@ def make_learning_rate_schedule(config: Any) -> optax.Schedule:
     )
 
 
+def decays_weight(path: tuple, leaf: Any) -> bool:
+    """Weight decay applies to the model's weight matrices and convolution kernels (``kernel`` leaves, ndim
+    >= 2) only: not to biases, BatchNorm offsets or the loss's learned log-variances."""
+    names = [getattr(k, "key", getattr(k, "name", str(k))) for k in path]
+    return bool(names) and names[0] == "model" and names[-1] == "kernel" and getattr(leaf, "ndim", 0) >= 2
+
+
 def make_optimizer(config: Any) -> optax.GradientTransformation:
     """Adam on :func:`make_learning_rate_schedule`, after gradient clipping by global norm when
     ``config.optimizer.grad_clip_norm > 0``. Adam's epsilon: ``config.optimizer.adam_epsilon`` if
-    present, else Keras' 1e-7."""
+    present, else Keras' 1e-7. ``config.optimizer.weight_decay > 0``: decoupled weight decay (AdamW,
+    Loshchilov & Hutter: ``w <- w - lr(step) * wd * w``) on the kernels of :func:`decays_weight`.
+
+    The optimiser updates the pytree ``{"model": params, "loss": loss_params}``.
+    """
     opt = config.optimizer
     clip = float(opt.get("grad_clip_norm", 0.0) or 0.0)
     eps = float(opt.get("adam_epsilon", ADAM_EPSILON))
-    adam = optax.adam(make_learning_rate_schedule(config), eps=eps)
+    wd = float(opt.get("weight_decay", 0.0) or 0.0)
+    if wd < 0:
+        raise ValueError(f"config.optimizer.weight_decay must be >= 0 (0 = off), got {wd}")
+    schedule = make_learning_rate_schedule(config)
+    if wd > 0:
+        mask = lambda tree: jax.tree_util.tree_map_with_path(decays_weight, tree)  # noqa: E731
+        adam = optax.adamw(schedule, eps=eps, weight_decay=wd, mask=mask)
+    else:
+        adam = optax.adam(schedule, eps=eps)
     if clip > 0:
         return optax.chain(optax.clip_by_global_norm(clip), adam)
     return adam

@@ -79,5 +79,6 @@ def pipeline_config(shop_facade_data_dir, shop_facade_manual_dir) -> ml_collecti
             "eval_batch_size": 16,
             "num_epochs": 2,
             "num_workers": 0,
+            "cache_train_images": False,
         }
     )

@@ -97,6 +97,43 @@ def test_resume_is_exact_with_worker_processes(pipeline_config):
     assert_batches_equal(take(in_process, 9)[5:], expected)  # workers change nothing
 
 
+def test_cached_training_stream_is_bitwise_the_uncached_one_and_decodes_each_frame_once(
+    pipeline_config, monkeypatch
+):
+    pipeline_config.preprocessing = "paper"
+    pipeline_config.max_train_frames = 64  # 8 batches per epoch, 2 epochs
+    calls = []
+    original = pipeline.ImageTransform.__call__
+
+    def counting(self, *args, **kwargs):
+        calls.append(1)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline.ImageTransform, "__call__", counting)
+    plain = take(pipeline.make_train_iterator(pipeline_config, process_index=0, process_count=1), 16)
+    assert len(calls) == 128
+    calls.clear()
+    pipeline_config.cache_train_images = True
+    cached_iterator = pipeline.make_train_iterator(pipeline_config, process_index=0, process_count=1)
+    cached = take(cached_iterator, 16)
+    assert len(calls) == 64  # the second epoch comes from the cache
+    assert_batches_equal(cached, plain)
+    state = cached_iterator.get_state()  # resuming a cached stream (cache empty again) is exact too
+    pipeline_config.num_epochs = 3
+    resumed = pipeline.make_train_iterator(pipeline_config, process_index=0, process_count=1)
+    resumed.set_state(state)
+    pipeline_config.cache_train_images = False
+    reference = pipeline.make_train_iterator(pipeline_config, process_index=0, process_count=1)
+    assert_batches_equal(take(resumed, 8), take(reference, 24)[16:])
+
+
+@pytest.mark.parametrize("preprocessing, jitter", [("inception", 0.0), ("paper", 0.2)])
+def test_caching_a_random_training_transform_is_an_error(pipeline_config, preprocessing, jitter):
+    pipeline_config.update(preprocessing=preprocessing, color_jitter=jitter, cache_train_images=True)
+    with pytest.raises(ValueError, match=r"config.cache_train_images needs a deterministic training transform"):
+        pipeline.make_train_dataset(pipeline_config, process_index=0, process_count=1)
+
+
 def test_every_epoch_is_a_new_permutation_of_full_batches(pipeline_config):
     dataset, info = pipeline.make_train_dataset(pipeline_config, process_index=0, process_count=1)
     batches = list(dataset)

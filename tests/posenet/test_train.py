@@ -50,6 +50,30 @@ def test_gradient_clipping_bounds_the_gradient_seen_by_adam(make_config):
     assert np.all(plain < 0) and np.all(clipped > 0)
 
 
+def test_weight_decay_shrinks_kernels_only_by_lr_times_decay(make_config):
+    params = {
+        "model": {"conv": {"kernel": jnp.full((3, 3, 2, 4), 2.0)}, "bn": {"bias": jnp.full((4,), 2.0)},
+                  "head": {"kernel": jnp.full((4, 8), 2.0), "bias": jnp.full((8,), 2.0)}},
+        "loss": {"s_q": jnp.asarray(2.0)},
+    }
+    zero_grads = jax.tree_util.tree_map(jnp.zeros_like, params)
+    tx = make_optimizer(make_config(lr=1e-2, weight_decay=0.5))
+    update, _ = tx.update(zero_grads, tx.init(params), params)
+    step = jax.tree_util.tree_map(lambda u: float(np.unique(np.asarray(u))[0]), update)
+    # AdamW: w <- w - lr * wd * w = 2 - 1e-2 * 0.5 * 2 on kernels; Adam's part is 0 for zero gradients.
+    expected = {
+        "model": {"conv": {"kernel": -0.01}, "bn": {"bias": 0.0}, "head": {"kernel": -0.01, "bias": 0.0}},
+        "loss": {"s_q": 0.0},
+    }
+    assert jax.tree_util.tree_structure(step) == jax.tree_util.tree_structure(expected)
+    np.testing.assert_allclose(jax.tree_util.tree_leaves(step), jax.tree_util.tree_leaves(expected), atol=1e-8)
+    plain = make_optimizer(make_config(lr=1e-2))
+    update, _ = plain.update(zero_grads, plain.init(params), params)
+    assert all(float(jnp.abs(u).max()) == 0.0 for u in jax.tree_util.tree_leaves(update))
+    with pytest.raises(ValueError, match=r"config.optimizer.weight_decay must be >= 0"):
+        make_optimizer(make_config(weight_decay=-1.0))
+
+
 def _tiny_state(config, tiny_backbone, head, batch):
     model = PoseNet(backbone=tiny_backbone(), head=head)
     return create_train_state(jax.random.key(0), config, batch["image"].shape, model=model)
