@@ -35,6 +35,12 @@ training lanes is what limits the demo.
 an average over about 500 steps (``ema_decay = 0.998``) instead of 200 gave the same (1.94 m / 7.4 deg),
 and so did 40 epochs (1.98 m / 7.0 deg): position has levelled off at about 1.9-2.0 m.
 
+Also tried without gain on 1.1.0 (2026-12-13): learning-rate decay 0.92 per epoch (2.05 m) or 0.97
+(1.93 m / 6.4 deg), bfloat16 compute (2.10 m), decoupled weight decay 0.05 (2.25 m), the notebook's
+head on the 1000 logits (2.66 m), 160x160 inputs (2.04 m in float32, 1.97 m in bfloat16) and BatchNorm
+statistics recomputed for the averaged parameters (1.91 m). Seed 1 instead of 0 gives 1.99 m / 7.4
+deg, so differences below about 0.07 m are noise.
+
 Tried without gain: on 1.1.0, training walkers meandering +-0.25 m across their lanes (2.03 m) and the
 frame squashed to 176x99 instead of 139x139, keeping its aspect (2.22 m); on 1.0.0 at learning rate
 1e-3, random camera rotations of up to 4 deg per axis applied as image homographies with the matching
@@ -56,6 +62,7 @@ def get_config():
     config.eval_batch_size = 64
     config.num_epochs = 36  # 2196 steps, 9-10 min on 2 cores (40 epochs were no better, see above)
     config.num_workers = 1
+    config.cache_train_images = True  # decode + squash each frame once (232 MB); batches unchanged
     config.validation_fraction = 0.02
     config.model.width = 0.25
     config.model.head = "pooled"
