@@ -442,7 +442,9 @@ class _TrainElement:
 
     With ``cache_images`` the preprocessed frame of each training row is kept after its first use (in the
     process that computes it: the main process, or each grain worker), so later epochs skip the decoding
-    and resizing; only allowed for a deterministic transform, so the stream is the same bit for bit.
+    and resizing; only allowed for a deterministic transform, so the stream is the same bit for bit. (Read
+    threads computing two batches at once may both miss the cache for one frame and decode it twice, with
+    the same result.)
     """
 
     def __init__(self, source, records, labels, *, seed, global_batch, local_batch, process_index, steps_per_epoch,

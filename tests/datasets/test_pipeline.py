@@ -116,7 +116,9 @@ def test_cached_training_stream_is_bitwise_the_uncached_one_and_decodes_each_fra
     pipeline_config.cache_train_images = True
     cached_iterator = pipeline.make_train_iterator(pipeline_config, process_index=0, process_count=1)
     cached = take(cached_iterator, 16)
-    assert len(calls) == 64  # the second epoch comes from the cache
+    # The second epoch comes from the cache. grain's 2 read threads work up to 2 batches ahead, so a frame
+    # of early epoch 2 may be asked for while its epoch-1 decode is still running, and decoded twice.
+    assert 64 <= len(calls) <= 64 + 2 * 8
     assert_batches_equal(cached, plain)
     state = cached_iterator.get_state()  # resuming a cached stream (cache empty again) is exact too
     pipeline_config.num_epochs = 3
