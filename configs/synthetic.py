@@ -39,7 +39,9 @@ Also tried without gain on 1.1.0 (2026-12-13): learning-rate decay 0.92 per epoc
 (1.93 m / 6.4 deg), bfloat16 compute (2.10 m), decoupled weight decay 0.05 (2.25 m), the notebook's
 head on the 1000 logits (2.66 m), 160x160 inputs (2.04 m in float32, 1.97 m in bfloat16) and BatchNorm
 statistics recomputed for the averaged parameters (1.91 m). Seed 1 instead of 0 gives 1.99 m / 7.4
-deg, so differences below about 0.07 m are noise.
+deg, so differences below about 0.07 m are noise. Radial coverage is not the missing piece either: a
+prototype courtyard whose walks all wobble +-0.6 m across their lanes (training frames within 0.02 m of
+the test walks; not shipped) gave 2.03 m, the outer test walk still predicted at lane fraction 0.32.
 
 Tried without gain: on 1.1.0, training walkers meandering +-0.25 m across their lanes (2.03 m) and the
 frame squashed to 176x99 instead of 139x139, keeping its aspect (2.22 m); on 1.0.0 at learning rate
