@@ -62,9 +62,9 @@ def get_config():
     config.preprocessing = "paper"  # the whole frame squashed (a 139x139 crop of 455x256 sees too little)
     config.batch_size = 16
     config.eval_batch_size = 64
-    config.num_epochs = 36  # 2196 steps, 9-10 min on 2 cores (40 epochs were no better, see above)
+    config.num_epochs = 24  # 2184 steps (1470 frames / 16 = 91 per epoch), 9-10 min on 2 cores
     config.num_workers = 1
-    config.cache_train_images = True  # decode + squash each frame once (232 MB); batches unchanged
+    config.cache_train_images = True  # decode + squash each frame once (348 MB); batches unchanged
     config.validation_fraction = 0.02
     config.model.width = 0.25
     config.model.head = "pooled"
@@ -73,7 +73,7 @@ def get_config():
     config.loss = "motor_mse"
     config.optimizer.learning_rate = 2e-3
     config.optimizer.decay_steps = 0  # per epoch
-    config.optimizer.decay_rate = 0.95
+    config.optimizer.decay_rate = 0.9259  # 0.95 ** 1.5 per epoch: 0.16 of the start after 24 epochs
     config.optimizer.staircase = False
     config.optimizer.ema_decay = 0.995  # evaluate the moving average of the parameters (see above)
     config.early_stopping_patience = 1000

@@ -81,7 +81,7 @@ COURTYARD = SyntheticSceneConfig(
     name="courtyard",
     description="Outdoor square, 40 x 30 m, nine buildings with distinct facades, tower, monument, trees; 455x256.",
     scene="courtyard", width=455, height=256, hfov_deg=60.0, trajectory=trajectories.COURTYARD,
-    min_train_test_distance=0.3, clearance=1.0,
+    min_train_test_distance=0.1, clearance=1.0,
 )
 ROOM = SyntheticSceneConfig(
     name="room",
@@ -182,11 +182,14 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
     other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work.
     """
 
-    VERSION = tfds.core.Version("1.1.0")
+    VERSION = tfds.core.Version("1.2.0")
     RELEASE_NOTES = {
         "1.0.0": "Initial release: courtyard and room, renderer 1.0.0.",
         "1.1.0": "Every training lane is also walked in the opposite direction (train_04...train_07, the same "
                  "1000 training frames in all); the test split is unchanged.",
+        "1.2.0": "courtyard: ten training lanes 1/9 apart instead of four, each walked both ways (train_00..."
+                 "train_19), 1500 training frames, radial wobble 0.04 m; the test lanes are where they were, "
+                 "with new phases (350 frames). room: unchanged.",
     }
     BUILDER_CONFIGS = [COURTYARD, ROOM]
 

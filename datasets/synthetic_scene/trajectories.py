@@ -2,15 +2,17 @@
 
 Every sequence is one walk around a closed *lane*: a superellipse ``|x/a|^n + |y/b|^n = 1`` around the
 scene centre whose half extents ``(a, b)`` are interpolated between an inner and an outer lane, with a
-slow radial wobble. Train and test lanes alternate (train at fractions 0, 1/3, ... of the way out, test
-in between), walked in alternating directions, so test positions are never on a training path but are
+slow radial wobble. Test lanes lie between training lanes (the courtyard: ten training lanes at
+fractions 0, 1/9, ..., 1 of the way out, test lanes at 1/6, 1/2 and 5/6, each halfway between two), and
+lanes are walked in alternating directions, so test positions are never on a training path but are
 surrounded by training data; ``min_train_test_distance`` measures the gap.
 
 With ``return_walks`` every training lane is walked a second time, in the opposite direction and with
 its own phases, so that every place of a training lane is seen in both directions of view, as the test
-walks see it (one way or the other). In the courtyard demo this lowered the median error along the test walks
-(tangential) from 0.8-1.8 m to 0.9-1.0 m per walk, and the median test error from 2.56 m to 2.05 m
-(``configs/synthetic.py``).
+walks see it (one way or the other). What the lanes did in the courtyard demo (``configs/synthetic.py``):
+return walks on its four lanes (version 1.1.0) took the median test error from 2.56 m to 2.05 m; ten
+lanes instead of four (1.2.0) from 1.93 m to 1.54 m, but only with the return walks (ten lanes walked
+one way each, neighbours opposite, gave 1.91 m).
 
 Along a walk (arc length ``s``, metres): the camera is at eye height ``height + bob sin(2 pi s / step)``;
 its heading follows the walking direction plus two slow look-around oscillations and a bias towards the
@@ -198,12 +200,15 @@ def min_train_test_distance(sequences: dict[str, list[Sequence]]) -> float:
     return best
 
 
+# Ten training lanes 1/9 apart (0.56 m across at the ends, 0.39 m along the sides), each walked both ways;
+# the test lanes lie halfway between two. 1500 training frames: 0.76 m apart along the walks.
 COURTYARD = TrajectoryConfig(
     center=(0.0, 0.0), inner=(7.5, 5.5), outer=(12.5, 9.0), exponent=2.5,
-    train_lanes=(0.0, 1 / 3, 2 / 3, 1.0), test_lanes=(1 / 6, 0.5, 5 / 6),
-    train_heights=(1.70, 1.62, 1.76, 1.66), test_heights=(1.68, 1.72, 1.64),
-    train_frames=1000, test_frames=350,
-    wobble=0.08, wobble_cycles=3, yaw_amp=(24.0, 6.0), yaw_period=(30.0, 9.0), inward_bias=0.0,
+    train_lanes=tuple(k / 9 for k in range(10)), test_lanes=(1 / 6, 0.5, 5 / 6),
+    train_heights=(1.70, 1.62, 1.76, 1.66, 1.73, 1.64, 1.69, 1.75, 1.63, 1.71),
+    test_heights=(1.68, 1.72, 1.64),
+    train_frames=1500, test_frames=350,
+    wobble=0.04, wobble_cycles=3, yaw_amp=(24.0, 6.0), yaw_period=(30.0, 9.0), inward_bias=0.0,
     pitch_mean=1.0, pitch_amp=4.0, pitch_period=11.0, roll_amp=2.0, roll_period=8.0, bob=0.025, step=0.75,
     return_walks=True,
 )

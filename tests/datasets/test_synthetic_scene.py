@@ -66,7 +66,7 @@ def test_builder_is_registered_with_both_configs_and_a_version():
         builder = tfds.builder(f"synthetic_scene/{name}", data_dir="/nonexistent_synthetic_scene_dir")
         assert isinstance(builder, ssb.Builder)
         assert builder.builder_config.name == name
-        assert str(builder.version) == "1.1.0"
+        assert str(builder.version) == "1.2.0"
     assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room"]
 
 
@@ -235,8 +235,8 @@ def test_nearby_poses_give_similar_images(name):
     assert np.all(tiny < small) and np.all(small < medium)  # grows with the displacement
     assert np.all(turn_tiny < turn_small) and np.all(turn_small < turn_medium)  # and with the turn
     assert np.all(tiny < 3.0) and np.all(turn_tiny < 3.0)  # 2 cm or 0.05 deg: a few grey levels
-    # Consecutive frames of a walk (0.3-0.5 m and a few degrees apart) look alike, half a lap away does not.
-    assert np.all(next_frame < 0.7 * far_away) and np.all(medium < far_away)
+    # Consecutive frames of a walk (0.4-0.8 m and up to 16 deg apart) look alike, half a lap away does not.
+    assert np.all(next_frame < 0.8 * far_away) and np.all(medium < far_away)
 
 
 @pytest.mark.parametrize("name", ["courtyard", "room"])
@@ -252,12 +252,12 @@ def test_test_walks_stay_off_the_training_walks_but_inside_their_coverage(name):
     lane_step = np.max(np.asarray(config.trajectory.outer) - np.asarray(config.trajectory.inner)) / (
         len(config.trajectory.train_lanes) + len(config.trajectory.test_lanes) - 1)
     assert nearest.max() < 2.0 * lane_step  # every test camera is between two training lanes
-    # Consecutive frames are close: a walk, not a jump.
+    # Consecutive frames are close: a walk, not a jump (courtyard: 1500 frames on 20 walks, 0.76 m apart).
     for s in seqs["train"] + seqs["test"]:
         steps = np.linalg.norm(np.diff(s.positions, axis=0), axis=-1)
-        assert steps.max() < 3 * np.median(steps) and steps.max() < 0.6
+        assert steps.max() < 3 * np.median(steps) and steps.max() < 0.8
         angles = np.degrees((Rotation.from_matrix(s.rotations[1:]).inv() * Rotation.from_matrix(s.rotations[:-1])).magnitude())
-        assert angles.max() < 12.0 and np.median(angles) < 6.0  # degrees between consecutive frames
+        assert angles.max() < 18.0 and np.median(angles) < 10.0  # degrees between consecutive frames
 
 
 def _travel_sign(seq: trajectories.Sequence) -> float:
@@ -289,7 +289,23 @@ def test_every_training_lane_is_walked_in_both_directions(name):
         assert _travel_sign(there) == -_travel_sign(back) != 0
         for seq in (there, back):  # both walk lane i
             assert abs(np.median(_lane_fraction(cfg, seq.positions[:, :2])) - fraction) < 0.05
-        assert np.linalg.norm(there.positions[0] - back.positions[0]) > 1.0  # own phases: another start
+        assert np.linalg.norm(there.positions[0] - back.positions[0]) > 0.5  # own phases: another start
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_every_test_camera_has_training_frames_near_it_in_both_directions(name):
+    """The test walks see each place one way or the other; training must have seen it both ways, within
+    one lane spacing across and about a frame spacing along the walk."""
+    cfg = FULL[name].trajectory
+    seqs = trajectories.make_sequences(cfg)
+    lane_step = np.max(np.asarray(cfg.outer) - np.asarray(cfg.inner)) / (len(cfg.train_lanes) - 1)
+    test = np.concatenate([s.positions[:, :2] for s in seqs["test"]])
+    spacing = max(np.median(np.linalg.norm(np.diff(s.positions, axis=0), axis=-1)) for s in seqs["train"])
+    for sign in (1.0, -1.0):
+        walks = [s for s in seqs["train"] if _travel_sign(s) == sign]
+        train = np.concatenate([s.positions[:, :2] for s in walks])
+        nearest = np.min(np.linalg.norm(test[:, None] - train[None], axis=-1), axis=1)
+        assert nearest.max() < lane_step + spacing, (sign, nearest.max())
 
 
 @pytest.mark.parametrize("name", ["courtyard", "room"])
