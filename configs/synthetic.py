@@ -4,10 +4,24 @@ A narrow Inception v3 (width 0.25) on the whole frame squashed to 139x139 so tha
 minutes on 2 CPU cores; the loss (motor MSE), the motor labels and the evaluation are the paper's.
 Used by ``make demo`` (``python -m experiments.demo``).
 
-Validation: the last frames of the canonically ordered training split are the end of the outermost walk,
-a region no other training frame covers, so their loss measures extrapolation and bottoms out early; the
-demo therefore evaluates the last checkpoint (``eval_checkpoint = "latest"``), keeps validation for
-monitoring only (``early_stopping_patience`` larger than the run) and holds out just 2 % (20 frames).
+Validation: the last frames of the canonically ordered training split are the end of a walk on the
+outermost lane (``train_19``, the return walk of ``train_09``), which measures extrapolation more than
+interpolation and bottoms out early; the demo therefore evaluates the last checkpoint
+(``eval_checkpoint = "latest"``), keeps validation for monitoring only (``early_stopping_patience``
+larger than the run) and holds out just 2 % (30 frames).
+
+Courtyard 1.2.0 (ten training lanes 1/9 apart instead of four, each walked both ways, 1500 training
+frames; 24 epochs and 0.9259 decay per epoch, so the same 2184 steps and schedule as 36 epochs of 1000
+frames at 0.95): 1.54 m / 6.1 deg against 1.93 m / 7.2 deg on 1.1.0, the mean-pose baseline 8.84 m
+(5.7x). What made the difference, each on the ten-lane geometry with radial wobble 0.04 m (measured
+2026-12-14): with return walks, 1000 frames (36 epochs) 1.58 m and 1500 frames 1.54 m; without return
+walks (one walk a lane, neighbours the other way round) 1000 frames 1.91 m and 1500 frames 1.96 m.
+Ten lanes with return walks and 2000 frames (18 epochs, wobble 0.08) gave 1.67 m; four lanes with 2000
+frames 1.96 m. So it is dense lanes together with both directions of view on each lane, not the number
+of frames. The history below is on 1.0.0 and 1.1.0 (four lanes).
+
+``lam`` (1.1.0, otherwise this config): 5 m 1.96 m, 7 m 2.08 m, 10 m 1.93 m, 20 m 2.14 m, 40 m 2.61 m
+(the outer lanes' |t| is up to 12.5 m): 10 m stays.
 
 Batch 16 (1830 steps): at the same wall time it beat batch 32 (3.07 m / 8.8 deg against 3.45 m / 13.4 deg
 median test error); batch 8 gave the same as 16 (3.04 m / 9.2 deg), head dropout 0.3 with colour jitter
