@@ -38,6 +38,14 @@ ratio or a same-session time, since absolute times moved 2-3x with the load from
   Keras ``--keras-policy mixed_bfloat16`` (0.79-0.81 s) 0.65. What remains is the im2col copies and the
   transposed copies XLA makes for the filter-gradient products (their contraction runs over the batch
   and pixels), ~25 % of the step. Choosing the implementation per layer was slower than either everywhere.
+  Writing the filter gradient as ``(g^T patches)^T`` instead of ``patches^T g`` (so that the smaller
+  operand is the transposed one) was slower in float32 (ratio 0.60 against 0.64 in the same session)
+  and fails in bfloat16 (XLA:CPU's fallback DotThunk has no bfloat16 x bfloat16 -> float32).
+  One product for the sibling 1x1 convolutions that read the same input (e.g. mixed0's 64/48/64
+  branches as one 176-channel product, forward and backward), timed on its own in bfloat16: 17 % faster
+  at 25x25x288, 8 % at 12x12x768, 15 % slower at 5x5x2048; those groups are a quarter to a third of the
+  FLOPs, so a few per cent of the step at most: not built. Re-measured 2026-12-14: float32 0.636
+  (ours 1.58-1.64 s per step, Keras 1.00-1.12 s), bfloat16 against Keras float32 0.943.
 - At width 0.25 (the demo's network) ``lax.conv`` is faster (0.31 s vs 0.40 s per batch-32 step at
   139x139): with 8-96 channels the copies dominate; hence ``auto`` = matmul in float32 from width 0.5
   only. In bfloat16 matmul wins at width 0.25 too (batch 16, 139x139: 94 images/s against 79 for float32
