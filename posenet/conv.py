@@ -75,8 +75,13 @@ def _output_size(padded: int, k: int, s: int) -> int:
 def _patches(x: jnp.ndarray, geom: ConvGeometry) -> jnp.ndarray:
     """``(B, H, W, C)`` -> ``(B, H', W', kh*kw*C)`` im2col patches in ``operand_dtype`` (tap-major).
 
-    The slices are gathered in the input's dtype and converted once at the end: XLA:CPU computes a
-    bfloat16 concatenate through float32, so converting first would cost two extra passes."""
+    With bfloat16 operands the input is rounded to bfloat16 once and the slices are gathered as their
+    ``uint16`` bit patterns: XLA:CPU computes a bfloat16 (or float32) concatenate through float32, with
+    converts around it, while a ``uint16`` concatenate only moves the bits. Values are the same."""
+    if jnp.dtype(geom.operand_dtype) == jnp.bfloat16 and (geom.kh, geom.kw) != (1, 1):
+        bits = jax.lax.bitcast_convert_type(x.astype(jnp.bfloat16), jnp.uint16)
+        bits = _patches(bits, geom._replace(operand_dtype=jnp.dtype(jnp.uint16)))
+        return jax.lax.bitcast_convert_type(bits, jnp.bfloat16)
     if geom.pad_h != (0, 0) or geom.pad_w != (0, 0):
         x = jnp.pad(x, ((0, 0), geom.pad_h, geom.pad_w, (0, 0)))
     if (geom.kh, geom.kw, geom.sh, geom.sw) == (1, 1, 1, 1):
@@ -114,10 +119,26 @@ def _forward(x, kernel, geom):
     return _matmul(patches, w, (3,), (0,)), (patches, w, jnp.zeros((0,), x.dtype), jnp.zeros((0,), kernel.dtype))
 
 
+def _filter_gradient(patches: jnp.ndarray, g: jnp.ndarray) -> jnp.ndarray:
+    """``patches^T g``: ``(B, H', W', K)``, ``(B, H', W', C_out)`` -> ``(K, C_out)`` float32.
+
+    The product contracts over the batch and the pixels, the major axes of both operands, and XLA:CPU's
+    matrix-product kernels want the contraction on the minor axis of the left operand, so one operand is
+    transposed into a copy. With bfloat16 operands and ``C_out < K`` (every convolution larger than 1x1,
+    and the 1x1 ones that reduce channels) the smaller one, ``g``, is transposed and the product is written
+    as ``(g^T patches)^T``. The optimisation barriers keep XLA's transpose folding from turning that back
+    into ``patches^T g``; they change no value. In float32 (XLA:CPU's Eigen products take either layout)
+    and for ``C_out >= K`` the plain ``patches^T g`` is used; see ``benchmarks/train_step.py``."""
+    if jnp.dtype(g.dtype) == jnp.bfloat16 and g.shape[-1] < patches.shape[-1]:
+        g_t = jax.lax.optimization_barrier(jnp.transpose(g, (3, 0, 1, 2)))  # (C_out, B, H', W')
+        return jax.lax.optimization_barrier(_matmul(g_t, patches, (1, 2, 3), (0, 1, 2))).T
+    return _matmul(patches, g, (0, 1, 2), (0, 1, 2))
+
+
 def _backward(geom, residuals, g):
     patches, w, x_dtype_marker, kernel_dtype_marker = residuals
     g = g.astype(geom.operand_dtype)
-    d_kernel = _matmul(patches, g, (0, 1, 2), (0, 1, 2))  # (K, C_out)
+    d_kernel = _filter_gradient(patches, g)  # (K, C_out)
     h, wd = geom.in_h, geom.in_w
     c_in = w.shape[0] // (geom.kh * geom.kw)
     d_patches = _matmul(g, w, (3,), (1,))  # (B, H', W', K)

@@ -203,9 +203,11 @@ def max_pool_3x3_s2(x: jnp.ndarray) -> jnp.ndarray:
     """``MaxPooling2D((3, 3), strides=(2, 2))`` ("valid") on ``(B, H, W, C)``: the maximum of 9 strided
     slices (the same values as ``lax.reduce_window``).
 
-    Its gradient goes, as TensorFlow's, to the first maximal element of each window (row-major), and is
-    written as 9 compares and 9 interior-padded adds: XLA:CPU otherwise lowers the gradient of a max
-    reduce-window to a variadic argmax reduce-window over four index iotas, which it runs slowly.
+    Its gradient goes, as TensorFlow's, to the first maximal element of each window (row-major). The
+    backward pass finds that element's tap index (0..8, int8) per window with 9 compares, then adds the
+    9 taps' shares with interior-padded adds: XLA:CPU otherwise lowers the gradient of a max
+    reduce-window to a variadic argmax reduce-window over four index iotas, which it runs slowly, and a
+    running "already taken" mask (the other obvious formulation) makes each tap depend on all earlier ones.
     """
     h_out, w_out, offsets = _pool_windows(x.shape[1], x.shape[2])
     y = _strided_window(x, 0, 0, h_out, w_out)
@@ -223,25 +225,25 @@ def _max_pool_bwd(residuals, g):
     x, y = residuals
     h, w = x.shape[1], x.shape[2]
     h_out, w_out, offsets = _pool_windows(h, w)
+    first = jnp.full(y.shape, len(offsets), jnp.int8)  # tap index of the first maximum of each window
+    for t in reversed(range(len(offsets))):
+        i, j = offsets[t]
+        first = jnp.where(_strided_window(x, i, j, h_out, w_out) == y, jnp.int8(t), first)
     zero = jnp.zeros((), g.dtype)
-    taken = jnp.zeros(y.shape, bool)
-    grad = jnp.zeros(x.shape, g.dtype)
-    for i, j in offsets:
-        hit = (_strided_window(x, i, j, h_out, w_out) == y) & ~taken
-        taken = taken | hit
-        contribution = jnp.where(hit, g, zero)
+    grad = None
+    for t, (i, j) in enumerate(offsets):
+        share = jnp.where(first == t, g, zero)
         pads = [(0, 0, 0), (i, h - (i + 2 * (h_out - 1) + 1), 1), (j, w - (j + 2 * (w_out - 1) + 1), 1), (0, 0, 0)]
-        grad = grad + jax.lax.pad(contribution, zero, pads)
+        share = jax.lax.pad(share, zero, pads)
+        grad = share if grad is None else grad + share
     return (grad,)
 
 
 max_pool_3x3_s2.defvjp(_max_pool_fwd, _max_pool_bwd)
 
 
-def avg_pool_3x3_same(x: jnp.ndarray) -> jnp.ndarray:
-    """``AveragePooling2D((3, 3), strides=(1, 1), padding="same")`` on ``(B, H, W, C)``: the mean over the
-    window's pixels inside the image (TensorFlow excludes the padding), as a sum of 9 shifted slices
-    divided by per-pixel counts computed on the host (a constant, not a per-step computation)."""
+def _box_sum_3x3(x: jnp.ndarray) -> jnp.ndarray:
+    """``(B, H, W, C)`` -> the sum over each pixel's 3x3 neighbourhood (zeros outside), same shape."""
     h, w = x.shape[1], x.shape[2]
     padded = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))
     total = None
@@ -249,10 +251,37 @@ def avg_pool_3x3_same(x: jnp.ndarray) -> jnp.ndarray:
         for j in range(3):
             s = padded[:, i : i + h, j : j + w, :]
             total = s if total is None else total + s
+    return total
+
+
+def _inverse_counts(h: int, w: int, dtype: Any) -> jnp.ndarray:
+    """``(1, h, w, 1)``: one over the number of in-image pixels of each 3x3 neighbourhood (host constant)."""
     rows = np.minimum(np.arange(h) + 1, h - 1) - np.maximum(np.arange(h) - 1, 0) + 1
     cols = np.minimum(np.arange(w) + 1, w - 1) - np.maximum(np.arange(w) - 1, 0) + 1
-    inv_count = (1.0 / np.outer(rows, cols)).astype(np.float32)[None, :, :, None]
-    return total * jnp.asarray(inv_count, x.dtype)
+    return jnp.asarray((1.0 / np.outer(rows, cols)).astype(np.float32)[None, :, :, None], dtype)
+
+
+@jax.custom_vjp
+def avg_pool_3x3_same(x: jnp.ndarray) -> jnp.ndarray:
+    """``AveragePooling2D((3, 3), strides=(1, 1), padding="same")`` on ``(B, H, W, C)``: the mean over the
+    window's pixels inside the image (TensorFlow excludes the padding), as a sum of 9 shifted slices
+    times per-pixel inverse counts computed on the host (a constant, not a per-step computation).
+
+    The 3x3 box sum is its own transpose, so the gradient is ``box_sum(g * inverse_counts)``: 9 shifted
+    slices again, which XLA fuses into one pass, where the autodiff transpose of the slices would be 9
+    padded copies of the gradient summed afterwards."""
+    return _box_sum_3x3(x) * _inverse_counts(x.shape[1], x.shape[2], x.dtype)
+
+
+def _avg_pool_fwd(x):
+    return avg_pool_3x3_same(x), None
+
+
+def _avg_pool_bwd(_, g):
+    return (_box_sum_3x3(g * _inverse_counts(g.shape[1], g.shape[2], g.dtype)),)
+
+
+avg_pool_3x3_same.defvjp(_avg_pool_fwd, _avg_pool_bwd)
 
 
 class ConvBN(nn.Module):

@@ -67,6 +67,30 @@ def test_bfloat16_operands_accumulate_in_float32():
         assert float(jnp.linalg.norm(g - r) / jnp.linalg.norm(r)) < 2e-2  # bfloat16 has an 8-bit mantissa
 
 
+def _round_bf16(a):
+    return a.astype(jnp.bfloat16).astype(jnp.float32)
+
+
+# c_out = 2 is below K = kh*kw*c_in in every case: the filter gradient is the transposed product
+# (g^T patches)^T. c_out = 40 is at least K for the 1x1, 3x3 and 7-tap kernels (K = 4, 36, 28): the plain
+# patches^T g.
+@pytest.mark.parametrize("c_out", [2, 40])
+@pytest.mark.parametrize("kernel_size,strides,padding", CASES)
+def test_bfloat16_operands_give_the_float32_convolution_of_the_rounded_operands(kernel_size, strides, padding, c_out):
+    # With bfloat16 operands every product is exact in float32, so the result and both gradients equal the
+    # float32 convolution of the rounded input, kernel and cotangent up to summation order.
+    x, kernel = _inputs(kernel_size, seed=3, c_out=c_out)
+    geom = conv_geometry(x.shape[1:3], kernel_size, strides, padding, jnp.bfloat16)
+    x_r, kernel_r = _round_bf16(x), _round_bf16(kernel)
+    out, vjp_ours = jax.jit(lambda a, b: jax.vjp(lambda u, v: conv2d_as_matmul(u, v, geom), a, b))(x, kernel)
+    ref, vjp_ref = jax.vjp(lambda a, b: _reference(a, b, strides, padding), x_r, kernel_r)
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-4)
+    cotangent = _round_bf16(jnp.asarray(np.random.default_rng(4).normal(size=ref.shape), jnp.float32))
+    for g_ours, g_ref in zip(jax.jit(vjp_ours)(cotangent), vjp_ref(cotangent)):
+        assert g_ours.shape == g_ref.shape and g_ours.dtype == jnp.float32
+        np.testing.assert_allclose(g_ours, g_ref, rtol=1e-5, atol=1e-4)
+
+
 def test_matmul_convolution_is_jit_and_vmap_friendly():
     x, kernel = _inputs((3, 3))
     geom = conv_geometry(x.shape[1:3], (3, 3), (1, 1), "SAME")
