@@ -9,7 +9,8 @@ runs at ~150 GFLOP/s in float32 and ~280 GFLOP/s with bfloat16 operands on an AV
   ``kh*kw`` shifted (strided) slices of the padded input (im2col); a 1x1 stride-1 convolution is the input
   itself times the kernel;
 - backward, by a custom VJP with three matrix products and no convolution:
-  ``d kernel = patches^T @ g`` and ``d patches = g @ kernel^T``, scattered back onto the input by
+  ``d kernel = patches^T @ g`` (computed as ``(g^T @ patches)^T`` where that moves less data, see
+  :func:`_filter_gradient`) and ``d patches = g @ kernel^T``, scattered back onto the input by
   ``kh*kw`` interior-padded adds (col2im).
 
 ``operand_dtype`` is the dtype of the three products' operands; they accumulate and return float32 (with
@@ -124,11 +125,14 @@ def _filter_gradient(patches: jnp.ndarray, g: jnp.ndarray) -> jnp.ndarray:
 
     The product contracts over the batch and the pixels, the major axes of both operands, and XLA:CPU's
     matrix-product kernels want the contraction on the minor axis of the left operand, so one operand is
-    transposed into a copy. With bfloat16 operands and ``C_out < K`` (every convolution larger than 1x1,
-    and the 1x1 ones that reduce channels) the smaller one, ``g``, is transposed and the product is written
-    as ``(g^T patches)^T``. The optimisation barriers keep XLA's transpose folding from turning that back
-    into ``patches^T g``; they change no value. In float32 (XLA:CPU's Eigen products take either layout)
-    and for ``C_out >= K`` the plain ``patches^T g`` is used; see ``benchmarks/train_step.py``."""
+    transposed into a copy. With bfloat16 operands and ``C_out < K`` (in Inception v3 every convolution
+    larger than 1x1 but the first, and the 1x1 ones that reduce channels) the smaller one, ``g``, is
+    transposed and the product is written as ``(g^T patches)^T``. The optimisation barriers keep XLA's
+    transpose folding from folding both transposes into the product's dimension numbers: the folded
+    product has both operands transposed, and XLA:CPU runs that in a fallback kernel without bfloat16
+    support (compilation succeeds, the run fails). They change no value. In float32 (where the transposed
+    form measured 5 % slower over the whole step) and for ``C_out >= K`` the plain ``patches^T g`` is
+    used; see ``benchmarks/train_step.py``."""
     if jnp.dtype(g.dtype) == jnp.bfloat16 and g.shape[-1] < patches.shape[-1]:
         g_t = jax.lax.optimization_barrier(jnp.transpose(g, (3, 0, 1, 2)))  # (C_out, B, H', W')
         return jax.lax.optimization_barrier(_matmul(g_t, patches, (1, 2, 3), (0, 1, 2))).T

@@ -1,7 +1,7 @@
 """Inception v3 in Flax linen, layer for layer the network of ``keras.applications.InceptionV3``.
 
 The architecture is written once, in :func:`inception_v3_body`, against a tiny "ops" interface
-(``conv``, ``max_pool``, ``avg_pool``, ``concat``). Two implementations use it:
+(``conv``, ``max_pool``, ``pooled_conv``, ``concat``). Two implementations use it:
 
 - :class:`InceptionV3` (the Flax module) runs it on arrays;
 - :func:`inception_v3_graph` records it as a graph of Keras-style layers (Conv2D, BatchNormalization,
@@ -60,7 +60,8 @@ def inception_v3_body(ops: Any, x: Any) -> Any:
     """The convolutional part of Inception v3 (Keras' ``InceptionV3`` up to ``mixed10``).
 
     ``ops`` provides ``conv(x, filters, kh, kw, strides=(1, 1), padding="SAME")`` (conv + BN + ReLU),
-    ``max_pool(x)`` (3x3, stride 2, valid), ``avg_pool(x)`` (3x3, stride 1, same, padding excluded) and
+    ``max_pool(x)`` (3x3, stride 2, valid), ``pooled_conv(x, filters)`` (the pool branch of the mixed
+    blocks: 3x3 stride-1 "same" average pooling, padding excluded, then a 1x1 conv + BN + ReLU) and
     ``concat(list)`` (channel axis). ``filters`` are the width-1.0 channel counts; ``ops`` scales them.
     For an input ``(B, H, W, 3)`` the result has ``2048 * width`` channels and spatial size
     ``((H - 75) // 32 + 1)``-ish (8x8 at 299, 5x5 at 224, 1x1 at 75).
@@ -82,8 +83,7 @@ def inception_v3_body(ops: Any, x: Any) -> Any:
         b3 = conv(x, 64, 1, 1)
         b3 = conv(b3, 96, 3, 3)
         b3 = conv(b3, 96, 3, 3)
-        bp = ops.avg_pool(x)
-        bp = conv(bp, pool_filters, 1, 1)
+        bp = ops.pooled_conv(x, pool_filters)
         x = ops.concat([b1, b5, b3, bp])
 
     # mixed3: grid reduction to 17x17.
@@ -105,8 +105,7 @@ def inception_v3_body(ops: Any, x: Any) -> Any:
         bd = conv(bd, inner, 1, 7)
         bd = conv(bd, inner, 7, 1)
         bd = conv(bd, 192, 1, 7)
-        bp = ops.avg_pool(x)
-        bp = conv(bp, 192, 1, 1)
+        bp = ops.pooled_conv(x, 192)
         x = ops.concat([b1, b7, bd, bp])
 
     # mixed8: grid reduction to 8x8.
@@ -127,8 +126,7 @@ def inception_v3_body(ops: Any, x: Any) -> Any:
         bd = conv(x, 448, 1, 1)
         bd = conv(bd, 384, 3, 3)
         bd = ops.concat([conv(bd, 384, 1, 3), conv(bd, 384, 3, 1)])
-        bp = ops.avg_pool(x)
-        bp = conv(bp, 192, 1, 1)
+        bp = ops.pooled_conv(x, 192)
         x = ops.concat([b1, b3, bd, bp])
     return x
 
@@ -289,6 +287,13 @@ class ConvBN(nn.Module):
 
     Input ``(B, H, W, C_in)`` in ``dtype``; output ``(B, H', W', filters)`` in ``dtype``. Parameters and
     batch statistics are float32; BatchNorm statistics are computed in float32 even for bfloat16.
+
+    ``pooled=True`` (1x1 stride-1 only) applies the layer to the 3x3 "same" average pool of the input
+    (Keras' ``AveragePooling2D`` -> ``conv2d_bn``, the mixed blocks' pool branch), computed as the pool of
+    the convolution's output: a 1x1 convolution and the pool are both linear and the pool's weights do not
+    depend on the channel, so the two orders give the same values (up to float rounding), and pooling
+    after the convolution runs on ``filters`` instead of ``C_in`` channels (192 instead of 2048 in mixed10)
+    and hands the input gradient straight from a matrix product.
     """
 
     filters: int
@@ -297,9 +302,12 @@ class ConvBN(nn.Module):
     padding: str = "SAME"
     dtype: Any = jnp.float32
     conv_impl: str = "xla"
+    pooled: bool = False
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, train: bool) -> jnp.ndarray:
+        if self.pooled and (tuple(self.kernel_size), tuple(self.strides)) != ((1, 1), (1, 1)):
+            raise ValueError("pooled=True needs a 1x1 stride-1 convolution")
         act_dtype = self.dtype
         if self.conv_impl == "matmul":
             # Products in ``dtype`` accumulated in float32; BatchNorm and ReLU then run in float32, which
@@ -318,6 +326,8 @@ class ConvBN(nn.Module):
                 kernel_init=_KERNEL_INIT,
                 name="conv",
             )(x)
+        if self.pooled:
+            x = avg_pool_3x3_same(x)
         x = nn.BatchNorm(
             use_running_average=not train,
             momentum=BN_MOMENTUM,
@@ -340,19 +350,18 @@ class _FlaxOps:
     conv_impl: str = "xla"
     count: int = 0
 
-    def conv(self, x, filters, kh, kw, strides=(1, 1), padding="SAME"):
+    def conv(self, x, filters, kh, kw, strides=(1, 1), padding="SAME", pooled=False):
         name = f"ConvBN_{self.count}"
         self.count += 1
-        impl = self.conv_impl
-        return ConvBN(
-            scaled_filters(filters, self.width), (kh, kw), strides, padding, self.dtype, impl, name=name
-        )(x, self.train)
+        filters = scaled_filters(filters, self.width)
+        layer = ConvBN(filters, (kh, kw), strides, padding, self.dtype, self.conv_impl, pooled, name=name)
+        return layer(x, self.train)
 
     def max_pool(self, x):
         return max_pool_3x3_s2(x)
 
-    def avg_pool(self, x):
-        return avg_pool_3x3_same(x)
+    def pooled_conv(self, x, filters):
+        return self.conv(x, filters, 1, 1, pooled=True)
 
     def concat(self, xs):
         return jnp.concatenate(xs, axis=-1)
@@ -371,8 +380,9 @@ class InceptionV3(nn.Module):
       dtype: compute dtype, ``"float32"``/``"bfloat16"`` or a jnp dtype; parameters stay float32 and the
         returned array is float32. With ``conv_impl="xla"`` every layer computes in ``dtype``; with
         ``"matmul"`` only the convolutions' matrix products take ``dtype`` operands (accumulated in
-        float32) and BatchNorm, ReLU and pooling run in float32 (bfloat16 mixed precision as XLA:CPU
-        runs it natively).
+        float32) and BatchNorm, ReLU, pooling and the classifier run in float32 (bfloat16 mixed
+        precision as XLA:CPU runs it natively: it would compute a bfloat16 Dense layer in float32
+        anyway, after rounding its weights to bfloat16 on every call).
       conv_impl: ``"xla"`` (``lax.conv``), ``"matmul"`` (:class:`MatmulConv`: im2col and matrix products
         forward and backward; same parameters and results) or ``"auto"`` (the default: ``"matmul"`` on
         CPU in bfloat16 or from width 0.5 up, ``"xla"`` otherwise, see :func:`resolve_conv_impl`). A performance option only (see
@@ -411,7 +421,7 @@ class InceptionV3(nn.Module):
             x = jnp.mean(x.astype(jnp.float32), axis=(1, 2))
             x = nn.Dense(
                 self.num_classes,
-                dtype=dtype,
+                dtype=act_dtype,
                 param_dtype=jnp.float32,
                 kernel_init=_KERNEL_INIT,
                 name="predictions",
@@ -469,6 +479,9 @@ class _GraphOps:
 
     def avg_pool(self, x):
         return self.add(GraphNode("avg_pool", (x,), self.nodes[x].channels))
+
+    def pooled_conv(self, x, filters):
+        return self.conv(self.avg_pool(x), filters, 1, 1)
 
     def concat(self, xs):
         return self.add(GraphNode("concat", tuple(xs), sum(self.nodes[i].channels for i in xs)))

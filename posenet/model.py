@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import cga
-from posenet.inception import InceptionV3, resolve_dtype
+from posenet.inception import InceptionV3, resolve_conv_impl, resolve_dtype
 
 HEADS = ("paper", "pooled", "baseline")
 PAPER_HIDDEN = 2048  # the authors' Dense(2048) on the logits
@@ -109,7 +109,11 @@ def build_posenet(model_config: Any) -> PoseNet:
         dtype=dtype,
         conv_impl=model_config.get("conv_impl", DEFAULT_CONV_IMPL),
     )
-    return PoseNet(backbone=backbone, head=head, dropout=float(model_config.dropout), dtype=dtype)
+    # With matrix-product convolutions (XLA:CPU) the head computes in float32, as the backbone's
+    # classifier does (see InceptionV3.dtype): XLA:CPU would upcast bfloat16 Dense layers anyway.
+    matmul = resolve_conv_impl(backbone.conv_impl, backbone.width, dtype=dtype) == "matmul"
+    head_dtype = jnp.float32 if matmul else dtype
+    return PoseNet(backbone=backbone, head=head, dropout=float(model_config.dropout), dtype=head_dtype)
 
 
 def outputs_to_motor(outputs: Output, lam) -> cga.Motor:

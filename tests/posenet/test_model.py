@@ -167,3 +167,58 @@ def test_matmul_convolution_equals_xla_convolution(kernel, strides, padding):
     variables = ours.init(jax.random.key(0), x)
     ref = nn.Conv(6, kernel, strides=strides, padding=padding, use_bias=False)
     np.testing.assert_allclose(ours.apply(variables, x), ref.apply(variables, x), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("conv_impl,head_dtype", [("matmul", jnp.float32), ("xla", jnp.bfloat16)])
+def test_bfloat16_dense_layers_compute_in_float32_with_matmul_convolutions(conv_impl, head_dtype, make_config):
+    # XLA:CPU would upcast bfloat16 Dense layers after rounding their weights: with matrix-product
+    # convolutions (the CPU path) the head and the classifier compute in float32; with lax.conv in dtype.
+    config = make_config(head="paper", width=0.125, num_classes=1000)
+    config.model.dtype, config.model.conv_impl = "bfloat16", conv_impl
+    model = build_posenet(config.model)
+    assert model.dtype == head_dtype
+    images = jnp.zeros((2, 75, 75, 3))
+    variables = jax.eval_shape(lambda: model.init(jax.random.key(0), images, train=False))
+    _, state = jax.eval_shape(
+        lambda v: model.apply(v, images, train=False, capture_intermediates=True, mutable=["intermediates"]),
+        variables,
+    )
+    logits = state["intermediates"]["backbone"]["predictions"]["__call__"][0]
+    assert logits.dtype == head_dtype
+
+
+@pytest.mark.parametrize("conv_impl", ["matmul", "xla"])
+def test_pooled_conv_bn_equals_conv_bn_of_the_average_pool(conv_impl):
+    # The pool branch computes avg_pool(x) -> 1x1 conv as 1x1 conv -> avg_pool (both linear, the pool's
+    # weights channel-independent): same values, same batch statistics, same gradients.
+    from posenet.inception import ConvBN, avg_pool_3x3_same
+
+    x = jnp.asarray(np.random.default_rng(5).normal(size=(2, 7, 6, 5)), jnp.float32)
+    pooled = ConvBN(4, (1, 1), conv_impl=conv_impl, pooled=True)
+    plain = ConvBN(4, (1, 1), conv_impl=conv_impl)
+    variables = plain.init(jax.random.key(0), x, train=False)
+    variables = {"params": variables["params"], "batch_stats": variables["batch_stats"]}
+
+    def run(module, inputs, params):
+        out, state = module.apply({**variables, "params": params}, inputs, train=True, mutable=["batch_stats"])
+        return out, state["batch_stats"]
+
+    out_pooled, stats_pooled = run(pooled, x, variables["params"])
+    out_plain, stats_plain = run(plain, avg_pool_3x3_same(x), variables["params"])
+    np.testing.assert_allclose(out_pooled, out_plain, rtol=1e-5, atol=1e-5)
+    for a, b in zip(jax.tree.leaves(stats_pooled), jax.tree.leaves(stats_plain)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    cot = jnp.asarray(np.random.default_rng(6).normal(size=out_plain.shape), jnp.float32)
+    g_pooled = jax.grad(lambda p, v: jnp.sum(run(pooled, v, p)[0] * cot), argnums=(0, 1))(variables["params"], x)
+    g_plain = jax.grad(lambda p, v: jnp.sum(run(plain, avg_pool_3x3_same(v), p)[0] * cot), argnums=(0, 1))(
+        variables["params"], x
+    )
+    for a, b in zip(jax.tree.leaves(g_pooled), jax.tree.leaves(g_plain)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_pooled_conv_bn_needs_a_pointwise_convolution():
+    from posenet.inception import ConvBN
+
+    with pytest.raises(ValueError, match="1x1 stride-1"):
+        ConvBN(4, (3, 3), pooled=True).init(jax.random.key(0), jnp.zeros((1, 5, 5, 2)), train=False)
