@@ -40,12 +40,45 @@ ratio or a same-session time, since absolute times moved 2-3x with the load from
   and pixels), ~25 % of the step. Choosing the implementation per layer was slower than either everywhere.
   Writing the filter gradient as ``(g^T patches)^T`` instead of ``patches^T g`` (so that the smaller
   operand is the transposed one) was slower in float32 (ratio 0.60 against 0.64 in the same session)
-  and fails in bfloat16 (XLA:CPU's fallback DotThunk has no bfloat16 x bfloat16 -> float32).
+  and, written plainly, fails in bfloat16 (XLA folds the transposes into a product that goes to the
+  fallback DotThunk, which has no bfloat16 x bfloat16 -> float32; with optimisation barriers it works,
+  see the next point).
   One product for the sibling 1x1 convolutions that read the same input (e.g. mixed0's 64/48/64
   branches as one 176-channel product, forward and backward), timed on its own in bfloat16: 17 % faster
   at 25x25x288, 8 % at 12x12x768, 15 % slower at 5x5x2048; those groups are a quarter to a third of the
   FLOPs, so a few per cent of the step at most: not built. Re-measured 2026-12-14: float32 0.636
   (ours 1.58-1.64 s per step, Keras 1.00-1.12 s), bfloat16 against Keras float32 0.943.
+- 2026-12-14, the bfloat16 step from ~1.0 s to 0.84-1.0 s (same-process A/B timings interleaved over 6-8
+  rounds, since the machine's speed drifted by 10-20 % within minutes):
+  * max-pool gradient from the first maximum's tap index (int8) instead of a running "taken" mask,
+    average-pool gradient as a box sum of ``g / counts`` instead of the autodiff transpose (9 padded
+    copies), and the bfloat16 im2col gathered as ``uint16`` bits (XLA:CPU computes a bfloat16
+    concatenate through float32): together 997 -> 963 ms;
+  * the filter gradient as ``(g^T patches)^T`` with optimisation barriers wherever ``C_out < K``
+    (bfloat16 only): 963 -> 915 ms, and 924 -> 856 ms in a later A/B. Limiting it to ``C_out >= 96``
+    or to the layers after the stem was no better (914 vs 877, 904 vs 899 ms);
+  * the mixed blocks' pool branch as 1x1 conv then average pool (the same linear map; the pool runs on
+    32-192 channels instead of 192-2048, and the gradient reaching mixed0's max pool comes straight from
+    products, so its backward fusion stops recomputing the pool: 35 -> 6 ms in the profile): ratio
+    1.00 -> 1.03;
+  * Dense layers in float32 with matrix-product convolutions (XLA:CPU upcast them anyway, after
+    rounding the weights every step): within the noise.
+  Tried and dropped: a channel-major (C, B, H, W) layout for the whole matmul path (one convolution
+  forward and backward 0.64-0.91x as fast as NHWC: slicing the minor axes makes im2col slower, and the
+  bfloat16 filter-gradient product with both operands contracted on their minor axis is no faster than
+  a transposed copy plus the plain product); im2col by OR-ing channel-padded ``uint16`` taps (one
+  fusion, but the step 18 % slower), by a gather (3-6x slower than the concatenate), by
+  dynamic-update-slices (upcast to float32, 5x slower); bfloat16 results from the products (upcast:
+  1.7-2x slower); ``--xla_cpu_experimental_ynn_fusion_type`` sets (1.38-1.62 s against 0.88-0.94 s);
+  the concurrency-optimised scheduler (no change); the transposed filter gradient in float32 (5 %
+  slower). What limits the step now: XLA:CPU never fuses a concatenate, so im2col takes three passes
+  (the tap slices, each recomputing BatchNorm and ReLU, the concatenate, and the ``uint16`` ->
+  bfloat16 reinterpretation, which XLA emits as a copy); the filter-gradient products with 32-64 output
+  channels run at ~100 GFLOP/s; and the thunk runtime runs independent ops concurrently on the 2 cores,
+  so they share the ~10 GB/s of memory bandwidth (a profile's op times add up to 1.4x the wall time).
+  Ratios after these changes (``python -m benchmarks.train_step --dtype bfloat16``, three runs):
+  **1.03, 0.98, 1.09** against Keras float32; float32 against float32 0.69-0.71 (ours 1.38-1.43 s,
+  Keras 0.92-1.06 s per step).
 - At width 0.25 (the demo's network) ``lax.conv`` is faster (0.31 s vs 0.40 s per batch-32 step at
   139x139): with 8-96 channels the copies dominate; hence ``auto`` = matmul in float32 from width 0.5
   only. In bfloat16 matmul wins at width 0.25 too (batch 16, 139x139: 94 images/s against 79 for float32
