@@ -13,8 +13,10 @@ larger than the run) and holds out just 2 % (30 frames).
 Courtyard 1.2.0 (ten training lanes 1/9 apart instead of four, each walked both ways, 1500 training
 frames; 24 epochs and 0.9259 decay per epoch, so the same 2184 steps and schedule as 36 epochs of 1000
 frames at 0.95): 1.54 m / 6.1 deg against 1.93 m / 7.2 deg on 1.1.0, the mean-pose baseline 8.84 m
-(5.7x); seed 1 gives 1.60 m / 6.0 deg (5.5x). What made the difference, each on the ten-lane geometry with radial wobble 0.04 m (measured
-2026-12-14): with return walks, 1000 frames (36 epochs) 1.58 m and 1500 frames 1.54 m; without return
+(5.7x); seed 1 gives 1.60 m / 6.0 deg (5.5x). After the backbone speed-ups of 2026-12-14 (the pool
+branch as conv then pool, the pools' hand-written gradients: the same network, other float rounding)
+the same config gives 1.55 m / 6.5 deg (5.7x) and seed 1 1.76 m / 6.3 deg (5.0x). What made the
+difference, each on the ten-lane geometry with radial wobble 0.04 m (measured 2026-12-14): with return walks, 1000 frames (36 epochs) 1.58 m and 1500 frames 1.54 m; without return
 walks (one walk a lane, neighbours the other way round) 1000 frames 1.91 m and 1500 frames 1.96 m.
 Ten lanes with return walks and 2000 frames (18 epochs, wobble 0.08) gave 1.67 m; four lanes with 2000
 frames 1.96 m. So it is dense lanes together with both directions of view on each lane, not the number
