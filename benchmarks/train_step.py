@@ -46,7 +46,8 @@ ratio or a same-session time, since absolute times moved 2-3x with the load from
   One product for the sibling 1x1 convolutions that read the same input (e.g. mixed0's 64/48/64
   branches as one 176-channel product, forward and backward), timed on its own in bfloat16: 17 % faster
   at 25x25x288, 8 % at 12x12x768, 15 % slower at 5x5x2048; those groups are a quarter to a third of the
-  FLOPs, so a few per cent of the step at most: not built. Re-measured 2026-12-14: float32 0.636
+  FLOPs, so a few per cent of the step at most: not built (re-timed 2026-12-14 after the changes below,
+  forward and backward of all ten groups: about 10 ms of a 0.9 s step, and 0.7 ms slower per 5x5 group). Re-measured 2026-12-14: float32 0.636
   (ours 1.58-1.64 s per step, Keras 1.00-1.12 s), bfloat16 against Keras float32 0.943.
 - 2026-12-14, the bfloat16 step from ~1.0 s to 0.84-1.0 s (same-process A/B timings interleaved over 6-8
   rounds, since the machine's speed drifted by 10-20 % within minutes):

@@ -110,6 +110,62 @@ def test_keras_layer_order_is_reproduced_from_the_architecture(keras_models):
     assert ours == theirs
 
 
+def _keras2_name(name: str) -> str:
+    """Keras 3's layer name -> the one Keras 2.0 gave the same layer: its counters start at 1
+    (``conv2d`` -> ``conv2d_1``, ``conv2d_1`` -> ``conv2d_2``; ``input_layer`` -> ``input_1``)."""
+    if name == "input_layer":
+        return "input_1"
+    for prefix in ("conv2d", "batch_normalization", "activation"):
+        if name == prefix:
+            return f"{prefix}_1"
+        tail = name[len(prefix) + 1:]
+        if name.startswith(prefix + "_") and tail.isdigit():
+            return f"{prefix}_{int(tail) + 1}"
+    return name  # mixed0 .. mixed10, max_pooling2d_*, predictions, ...: not compared by the loader
+
+
+def _rewrite_as_keras2_file(src_path, dst_path):
+    """Copy a Keras 3 legacy weight file into the layout Keras 2 wrote, as in the official files (Keras 2.0
+    with h5py 2): 1-based layer names, ``<layer>/<weight>:0`` weight names, fixed-length byte-string
+    attributes, and ``layer_names`` split into the chunks ``layer_names0``, ``layer_names1`` that Keras
+    writes for attributes over HDF5's 64 kB limit."""
+    with h5py.File(src_path, "r") as src, h5py.File(dst_path, "w") as dst:
+        names = [_text(n) for n in src.attrs["layer_names"]]
+        new_names = [_keras2_name(n) for n in names]
+        assert len(set(new_names)) == len(new_names)
+        half = len(new_names) // 2
+        dst.attrs["layer_names0"] = np.array([n.encode("utf8") for n in new_names[:half]])
+        dst.attrs["layer_names1"] = np.array([n.encode("utf8") for n in new_names[half:]])
+        dst.attrs["backend"] = b"tensorflow"
+        dst.attrs["keras_version"] = b"2.0.8"
+        for old, new in zip(names, new_names):
+            group = dst.create_group(new)
+            weight_names = []
+            for w in (_text(w) for w in src[old].attrs["weight_names"]):
+                short = w.rsplit("/", 1)[-1]
+                weight_names.append(f"{new}/{short}:0")
+                group.create_dataset(weight_names[-1], data=np.asarray(src[old][w]))
+            group.attrs["weight_names"] = np.array([w.encode("utf8") for w in weight_names], dtype="S")
+
+
+def test_keras2_file_layout_loads_the_same_variables(keras_models, tmp_path):
+    # The official files come from Keras 2: other layer names (a conv named like one of today's
+    # is a different layer), other weight names, byte-string and chunked attributes. Matching by order
+    # and shape must load exactly what the Keras 3 file gives.
+    for include_top in (True, False):
+        path = tmp_path / f"keras2_{include_top}.h5"
+        _rewrite_as_keras2_file(keras_models[include_top]["path"], path)
+        with h5py.File(path, "r") as f:
+            assert "layer_names" not in f.attrs
+            first_conv = next(n for n in f if n.startswith("conv2d_"))
+            assert f[first_conv].attrs["weight_names"][0] == f"{first_conv}/kernel:0".encode()
+        theirs = load_keras_inception_v3(path, include_top=include_top, num_classes=NUM_CLASSES)
+        ours = load_keras_inception_v3(keras_models[include_top]["path"], include_top=include_top, num_classes=NUM_CLASSES)
+        assert jax.tree_util.tree_structure(theirs) == jax.tree_util.tree_structure(ours)
+        for a, b in zip(jax.tree_util.tree_leaves(theirs), jax.tree_util.tree_leaves(ours)):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_loaded_variables_have_the_structure_of_flax_init(keras_models):
     variables = load_keras_inception_v3(keras_models[False]["path"], include_top=False)
     shapes = jax.eval_shape(
