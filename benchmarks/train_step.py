@@ -80,7 +80,8 @@ ratio or a same-session time, since absolute times moved 2-3x with the load from
   Ratios after these changes (``python -m benchmarks.train_step --dtype bfloat16``, three runs):
   **1.03, 0.98, 1.09** against Keras float32; float32 against float32 0.69-0.71 (ours 1.38-1.43 s,
   Keras 0.92-1.06 s per step); bfloat16 against Keras ``mixed_bfloat16`` 0.74 (0.84-0.92 s against
-  0.60-0.65 s).
+  0.60-0.65 s). Three more runs in a later session (same code): bfloat16 1.10, 1.03, 1.08; float32
+  0.73.
 - At width 0.25 (the demo's network) ``lax.conv`` is faster (0.31 s vs 0.40 s per batch-32 step at
   139x139): with 8-96 channels the copies dominate; hence ``auto`` = matmul in float32 from width 0.5
   only. In bfloat16 matmul wins at width 0.25 too (batch 16, 139x139: 94 images/s against 79 for float32
