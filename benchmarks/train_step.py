@@ -82,6 +82,18 @@ ratio or a same-session time, since absolute times moved 2-3x with the load from
   Keras 0.92-1.06 s per step); bfloat16 against Keras ``mixed_bfloat16`` 0.74 (0.84-0.92 s against
   0.60-0.65 s). Three more runs in a later session (same code): bfloat16 1.10, 1.03, 1.08; float32
   0.73.
+- 2026-12-14, later: the row-shift form of the 3x3 and 5x5 stride-1 convolutions (``posenet.conv``,
+  ``ConvGeometry.shift_rows``): im2col of the ``kw`` column taps only, one product against the kernel
+  arranged as ``(kw*C_in, kh*C_out)``, and the ``kh`` kernel rows applied as row shifts of that product's
+  output, summed in the consumer's fusion. A third (3x3) or a fifth (5x5) of the im2col copies, for
+  ``(kh - 1) / H'`` extra products. Same-process A/B (8 rounds): bfloat16 923 -> 812 ms and 840 -> 774 ms,
+  float32 1313 -> 1221 ms and 1338 -> 1266 ms. By layer choice (bfloat16, one A/B): everywhere 790 ms,
+  where it adds <= 10 % of the products 790, <= 20 % 774 (the default, ``MAX_ROW_SHIFT_OVERHEAD``:
+  all but mixed9/10's 3x3 on the 5x5 grid, 40 %), none 840. Timed alone, the stem's convolutions were
+  1.7x and the 35x35 grid's 3x3 and 5x5 ones 1.2-4x faster, while the full output-shift form of the
+  7x1 kernels was 1.5-1.9x slower. Benchmark after it: bfloat16 against Keras float32 **1.14, 1.14,
+  1.19** (ours 0.78-0.81 s, Keras 0.89-0.97 s per step); float32 against float32 **0.75** (1.18 s against
+  0.89 s); bfloat16 against Keras ``mixed_bfloat16`` 0.84 (0.78 s against 0.66 s).
 - At width 0.25 (the demo's network) ``lax.conv`` is faster (0.31 s vs 0.40 s per batch-32 step at
   139x139): with 8-96 channels the copies dominate; hence ``auto`` = matmul in float32 from width 0.5
   only. In bfloat16 matmul wins at width 0.25 too (batch 16, 139x139: 94 images/s against 79 for float32

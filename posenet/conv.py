@@ -13,6 +13,16 @@ runs at ~150 GFLOP/s in float32 and ~280 GFLOP/s with bfloat16 operands on an AV
   :func:`_filter_gradient`) and ``d patches = g @ kernel^T``, scattered back onto the input by
   ``kh*kw`` interior-padded adds (col2im).
 
+The **row-shift form** (``ConvGeometry.shift_rows``, stride 1; chosen by :func:`conv_geometry`) gathers
+only the ``kw`` column taps, on every row of the H-padded input: ``patches (B, Hp, W', kw*C_in)``, a third
+of the 3x3 im2col. One product with the kernel arranged as ``(kw*C_in, kh*C_out)`` gives, per row ``i`` of
+the kernel, that row's contribution ``z_i`` at every padded row; the output is ``sum_i z_i`` shifted up by
+``i`` rows, a sum of slices that XLA fuses into its consumer. It computes ``(kh - 1) / H'`` more products
+(rows that are shifted out) and moves far less data: the training step of the 224x224 Inception v3 is
+5-7 % (float32) and 8-12 % (bfloat16) faster with it (``benchmarks/train_step.py``). Its backward pass: the cotangent of
+the shifted sum is ``g`` moved down by ``i`` rows in column block ``i`` (a concatenate of ``kh`` padded
+copies), then the same two products and a ``kw``-tap col2im.
+
 ``operand_dtype`` is the dtype of the three products' operands; they accumulate and return float32 (with
 ``bfloat16``, XLA:CPU runs them with the AVX512-BF16 dot instructions, and without a float32 result type
 it would instead upcast the whole product to float32). Inputs and outputs are float32-or-whatever the
@@ -25,7 +35,7 @@ extra one after), which is all Inception v3 uses. Layout NHWC, kernel HWIO.
 from __future__ import annotations
 
 import functools
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -43,6 +53,7 @@ class ConvGeometry(NamedTuple):
     operand_dtype: Any
     in_h: int  # input height and width (before padding)
     in_w: int
+    shift_rows: bool = False  # the kernel's rows as output shifts (see :func:`conv2d_as_matmul`)
 
 
 def same_padding(k: int) -> tuple[int, int]:
@@ -50,9 +61,20 @@ def same_padding(k: int) -> tuple[int, int]:
     return (k - 1) // 2, k // 2
 
 
-def conv_geometry(input_hw, kernel_size, strides, padding: str, operand_dtype=jnp.float32) -> ConvGeometry:
+MAX_ROW_SHIFT_OVERHEAD = 0.2  # automatic ``shift_rows``: at most this share of extra products
+
+
+def conv_geometry(
+    input_hw, kernel_size, strides, padding: str, operand_dtype=jnp.float32, shift_rows: Optional[bool] = None
+) -> ConvGeometry:
     """Validate a convolution's settings (``input_hw``: the input's ``(H, W)``) and return its
-    :class:`ConvGeometry`."""
+    :class:`ConvGeometry`.
+
+    ``shift_rows`` (stride 1 only) selects the row-shift form of :func:`conv2d_as_matmul`. ``None``
+    chooses it for stride-1 kernels with ``kh, kw > 1`` whose extra products, ``(kh - 1) / H'`` of the
+    total (the rows computed and then shifted out), are at most ``MAX_ROW_SHIFT_OVERHEAD``: in Inception
+    v3 at 224x224 the stem's and the 35x35-grid blocks' 3x3 and 5x5 convolutions, not those on the 5x5
+    grid of mixed9/10 (40 % extra). Same values either way (up to float rounding)."""
     kh, kw = (int(k) for k in kernel_size)
     sh, sw = (int(s) for s in strides)
     if padding == "SAME":
@@ -66,7 +88,12 @@ def conv_geometry(input_hw, kernel_size, strides, padding: str, operand_dtype=jn
     in_h, in_w = (int(n) for n in input_hw)
     if in_h + sum(pad_h) < kh or in_w + sum(pad_w) < kw:
         raise ValueError(f"input {in_h}x{in_w} is smaller than the {kh}x{kw} kernel")
-    return ConvGeometry(kh, kw, sh, sw, pad_h, pad_w, jnp.dtype(operand_dtype), in_h, in_w)
+    if shift_rows is None:
+        h_out = _output_size(in_h + sum(pad_h), kh, sh)
+        shift_rows = (sh, sw) == (1, 1) and kh > 1 and kw > 1 and (kh - 1) / h_out <= MAX_ROW_SHIFT_OVERHEAD
+    elif shift_rows and (sh, sw) != (1, 1):
+        raise ValueError(f"shift_rows needs stride 1, got strides {(sh, sw)}")
+    return ConvGeometry(kh, kw, sh, sw, pad_h, pad_w, jnp.dtype(operand_dtype), in_h, in_w, bool(shift_rows))
 
 
 def _output_size(padded: int, k: int, s: int) -> int:
@@ -107,17 +134,41 @@ def conv2d_as_matmul(x: jnp.ndarray, kernel: jnp.ndarray, geom: ConvGeometry) ->
 
     Same values as ``lax.conv_general_dilated`` with TensorFlow padding (up to float rounding and, with
     bfloat16 operands, their rounding). Returns float32 ``(B, H', W', C_out)``. ``geom``: from
-    :func:`conv_geometry`. Differentiable in ``x`` and ``kernel`` (by matrix products, see the module).
+    :func:`conv_geometry`; ``geom.shift_rows`` selects the row-shift form (see the module). Differentiable
+    in ``x`` and ``kernel`` (by matrix products, see the module).
     """
     return _forward(x, kernel, geom)[0]
 
 
+def _column_geometry(geom: ConvGeometry) -> ConvGeometry:
+    """The ``1 x kw`` convolution over the rows of the H-padded input that ``shift_rows`` gathers."""
+    return geom._replace(kh=1, pad_h=(0, 0), in_h=geom.in_h + sum(geom.pad_h), shift_rows=False)
+
+
+def _row_shifted_kernel(kernel: jnp.ndarray, geom: ConvGeometry) -> jnp.ndarray:
+    """``(kh, kw, C, O)`` -> ``(kw*C, kh*O)``: column taps on the rows, kernel rows on the columns."""
+    kh, kw, c_in, c_out = kernel.shape
+    return jnp.transpose(kernel, (1, 2, 0, 3)).reshape(kw * c_in, kh * c_out).astype(geom.operand_dtype)
+
+
 def _forward(x, kernel, geom):
-    patches = _patches(x, geom)
-    w = kernel.reshape(-1, kernel.shape[-1]).astype(geom.operand_dtype)
     if x.shape[1:3] != (geom.in_h, geom.in_w):
         raise ValueError(f"input spatial size {x.shape[1:3]} differs from the geometry's {(geom.in_h, geom.in_w)}")
-    return _matmul(patches, w, (3,), (0,)), (patches, w, jnp.zeros((0,), x.dtype), jnp.zeros((0,), kernel.dtype))
+    markers = (jnp.zeros((0,), x.dtype), jnp.zeros((0,), kernel.dtype))
+    if geom.shift_rows:
+        cols = _column_geometry(geom)
+        patches = _patches(jnp.pad(x, ((0, 0), geom.pad_h, (0, 0), (0, 0))), cols)  # (B, Hp, W', kw*C)
+        w = _row_shifted_kernel(kernel, geom)
+        z = _matmul(patches, w, (3,), (0,))  # (B, Hp, W', kh*O): row i's contribution, not yet shifted
+        h_out, c_out = patches.shape[1] - geom.kh + 1, kernel.shape[-1]
+        out = None
+        for i in range(geom.kh):
+            part = z[:, i : i + h_out, :, i * c_out : (i + 1) * c_out]
+            out = part if out is None else out + part
+        return out, (patches, w) + markers
+    patches = _patches(x, geom)
+    w = kernel.reshape(-1, kernel.shape[-1]).astype(geom.operand_dtype)
+    return _matmul(patches, w, (3,), (0,)), (patches, w) + markers
 
 
 def _filter_gradient(patches: jnp.ndarray, g: jnp.ndarray) -> jnp.ndarray:
@@ -139,13 +190,11 @@ def _filter_gradient(patches: jnp.ndarray, g: jnp.ndarray) -> jnp.ndarray:
     return _matmul(patches, g, (0, 1, 2), (0, 1, 2))
 
 
-def _backward(geom, residuals, g):
-    patches, w, x_dtype_marker, kernel_dtype_marker = residuals
-    g = g.astype(geom.operand_dtype)
-    d_kernel = _filter_gradient(patches, g)  # (K, C_out)
+def _col2im(d_patches: jnp.ndarray, geom: ConvGeometry) -> jnp.ndarray:
+    """The transpose of :func:`_patches`: ``(B, H', W', kh*kw*C)`` float32 -> ``(B, H, W, C)``, each tap
+    added back where it was sliced from (interior padding undoes the stride), the padding cropped."""
     h, wd = geom.in_h, geom.in_w
-    c_in = w.shape[0] // (geom.kh * geom.kw)
-    d_patches = _matmul(g, w, (3,), (1,))  # (B, H', W', K)
+    c_in = d_patches.shape[-1] // (geom.kh * geom.kw)
     hp, wp = h + sum(geom.pad_h), wd + sum(geom.pad_w)
     h_out, w_out = d_patches.shape[1], d_patches.shape[2]
     zero = jnp.zeros((), d_patches.dtype)
@@ -156,9 +205,39 @@ def _backward(geom, residuals, g):
         pads = [(0, 0, 0), (i, hp - i - span_h, geom.sh - 1), (j, wp - j - span_w, geom.sw - 1), (0, 0, 0)]
         tap = jax.lax.pad(tap, zero, pads)
         dx_padded = tap if dx_padded is None else dx_padded + tap
-    dx = dx_padded[:, geom.pad_h[0] : geom.pad_h[0] + h, geom.pad_w[0] : geom.pad_w[0] + wd, :]
-    d_kernel = d_kernel.reshape(geom.kh, geom.kw, c_in, -1)
-    return dx.astype(x_dtype_marker.dtype), d_kernel.astype(kernel_dtype_marker.dtype)
+    return dx_padded[:, geom.pad_h[0] : geom.pad_h[0] + h, geom.pad_w[0] : geom.pad_w[0] + wd, :]
+
+
+def _row_shift_cotangent(g: jnp.ndarray, geom: ConvGeometry, rows: int) -> jnp.ndarray:
+    """The transpose of the forward's shifted sum: ``(B, H', W', O)`` -> ``(B, rows, W', kh*O)`` in
+    ``operand_dtype``, block ``i`` holding ``g`` moved down by ``i`` rows (zeros elsewhere). With
+    bfloat16 the blocks are padded and concatenated as ``uint16`` bits, as in :func:`_patches`."""
+    g = g.astype(geom.operand_dtype)
+    bf16 = jnp.dtype(geom.operand_dtype) == jnp.bfloat16
+    if bf16:
+        g = jax.lax.bitcast_convert_type(g, jnp.uint16)
+    h_out = g.shape[1]
+    blocks = [jnp.pad(g, ((0, 0), (i, rows - h_out - i), (0, 0), (0, 0))) for i in range(geom.kh)]
+    dz = jnp.concatenate(blocks, axis=-1)
+    return jax.lax.bitcast_convert_type(dz, jnp.bfloat16) if bf16 else dz
+
+
+def _backward(geom, residuals, g):
+    patches, w, x_dtype_marker, kernel_dtype_marker = residuals
+    if geom.shift_rows:
+        cols = _column_geometry(geom)
+        dz = _row_shift_cotangent(g, geom, patches.shape[1])  # (B, Hp, W', kh*O)
+        d_w = _filter_gradient(patches, dz)  # (kw*C, kh*O)
+        d_x = _col2im(_matmul(dz, w, (3,), (1,)), cols)  # (B, Hp, W, C)
+        d_x = d_x[:, geom.pad_h[0] : geom.pad_h[0] + geom.in_h]
+        c_in, c_out = w.shape[0] // geom.kw, w.shape[1] // geom.kh
+        d_kernel = jnp.transpose(d_w.reshape(geom.kw, c_in, geom.kh, c_out), (2, 0, 1, 3))
+    else:
+        g = g.astype(geom.operand_dtype)
+        d_kernel = _filter_gradient(patches, g)  # (K, C_out)
+        d_x = _col2im(_matmul(g, w, (3,), (1,)), geom)  # d patches (B, H', W', K) scattered back
+        d_kernel = d_kernel.reshape(geom.kh, geom.kw, -1, d_kernel.shape[-1])
+    return d_x.astype(x_dtype_marker.dtype), d_kernel.astype(kernel_dtype_marker.dtype)
 
 
 conv2d_as_matmul.defvjp(_forward, _backward)

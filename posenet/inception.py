@@ -148,8 +148,10 @@ def resolve_conv_impl(
     Measured on a 2-core AVX-512 CPU (``benchmarks/train_step.py``, train step): width 1.0 at 224x224,
     batch 8, float32: matmul 1.39-1.55 s, lax.conv 1.72-1.95 s; width 0.5 at 139x139, batch 32: about equal
     (0.87-1.0 s); width 0.25 at 139x139, batch 16 (images/s): float32 lax.conv 79, matmul 72 (with 8-96
-    channels the im2col copies cost more than XLA's convolution kernels lose); bfloat16 matmul 94, lax.conv
-    51 (XLA:CPU upcasts bfloat16 convolutions through converts). Mixing the two per layer was slower than
+    channels the im2col copies cost more than XLA's convolution kernels lose; with the row-shift form of
+    ``posenet.conv`` about equal, 108-113 against 111-120, so ``auto`` keeps ``lax.conv`` there and the
+    demo's numbers unchanged); bfloat16 matmul 94, lax.conv 51 (XLA:CPU upcasts bfloat16 convolutions
+    through converts). Mixing the two per layer was slower than
     either. On GPU/TPU, ``lax.conv`` (cuDNN, ...) is the fast path.
     """
     if conv_impl not in CONV_IMPLS:

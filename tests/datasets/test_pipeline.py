@@ -104,11 +104,20 @@ def test_cached_training_stream_is_bitwise_the_uncached_one_and_decodes_each_fra
     pipeline_config.max_train_frames = 64  # 8 batches per epoch, 2 epochs
     calls = []
     original = pipeline.ImageTransform.__call__
+    original_post_init = pipeline.ImageTransform.__post_init__
+    ours = set()  # ids of the transforms this test's iterators build: earlier tests' iterators may still
+    # have read threads decoding ahead in the background, and those calls must not count here
+
+    def tracking_post_init(self):
+        original_post_init(self)
+        ours.add(id(self))
 
     def counting(self, *args, **kwargs):
-        calls.append(1)
+        if id(self) in ours:
+            calls.append(1)
         return original(self, *args, **kwargs)
 
+    monkeypatch.setattr(pipeline.ImageTransform, "__post_init__", tracking_post_init)
     monkeypatch.setattr(pipeline.ImageTransform, "__call__", counting)
     plain = take(pipeline.make_train_iterator(pipeline_config, process_index=0, process_count=1), 16)
     assert len(calls) == 128

@@ -7,10 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from posenet.conv import conv2d_as_matmul, conv_geometry
+from posenet.conv import MAX_ROW_SHIFT_OVERHEAD, conv2d_as_matmul, conv_geometry
 
 CASES = [((1, 1), (1, 1), "SAME"), ((3, 3), (1, 1), "SAME"), ((3, 3), (2, 2), "VALID"),
          ((3, 3), (1, 1), "VALID"), ((1, 7), (1, 1), "SAME"), ((7, 1), (1, 1), "SAME"), ((5, 5), (1, 1), "SAME")]
+# Every stride-1 case in both forms: im2col of the whole kernel, and the row-shift form (shift_rows).
+FORM_CASES = [
+    pytest.param(k, s, p, shift, id=f"{k[0]}x{k[1]}-s{s[0]}-{p}-{'shift_rows' if shift else 'im2col'}")
+    for k, s, p in CASES for shift in ((False, True) if s == (1, 1) else (False,))
+]
 
 
 def _reference(x, kernel, strides, padding):
@@ -25,10 +30,11 @@ def _inputs(kernel_size, seed=0, shape=(2, 11, 10, 4), c_out=6):
     return x, kernel
 
 
-@pytest.mark.parametrize("kernel_size,strides,padding", CASES)
-def test_matmul_convolution_and_its_gradients_equal_lax_conv(kernel_size, strides, padding):
+@pytest.mark.parametrize("kernel_size,strides,padding,shift_rows", FORM_CASES)
+def test_matmul_convolution_and_its_gradients_equal_lax_conv(kernel_size, strides, padding, shift_rows):
     x, kernel = _inputs(kernel_size)
-    geom = conv_geometry(x.shape[1:3], kernel_size, strides, padding)
+    geom = conv_geometry(x.shape[1:3], kernel_size, strides, padding, shift_rows=shift_rows)
+    assert geom.shift_rows == shift_rows
     ours = conv2d_as_matmul(x, kernel, geom)
     ref = _reference(x, kernel, strides, padding)
     assert ours.shape == ref.shape and ours.dtype == jnp.float32
@@ -71,16 +77,19 @@ def _round_bf16(a):
     return a.astype(jnp.bfloat16).astype(jnp.float32)
 
 
-# c_out = 2 is below K = kh*kw*c_in in every case: the filter gradient is the transposed product
-# (g^T patches)^T. c_out = 40 is at least K for the 1x1, 3x3 and 7-tap kernels (K = 4, 36, 28): the plain
-# patches^T g.
+# The filter-gradient product has K = kh*kw*c_in rows and c_out columns (row-shift form: kw*c_in and
+# kh*c_out). c_out = 2 puts the columns below the rows in every im2col case and most row-shift ones: the
+# transposed product (g^T patches)^T. c_out = 40 puts them at or above for the 1x1, 3x3 and 7-tap
+# kernels and every row-shift case: the plain patches^T g.
 @pytest.mark.parametrize("c_out", [2, 40])
-@pytest.mark.parametrize("kernel_size,strides,padding", CASES)
-def test_bfloat16_operands_give_the_float32_convolution_of_the_rounded_operands(kernel_size, strides, padding, c_out):
+@pytest.mark.parametrize("kernel_size,strides,padding,shift_rows", FORM_CASES)
+def test_bfloat16_operands_give_the_float32_convolution_of_the_rounded_operands(
+    kernel_size, strides, padding, shift_rows, c_out
+):
     # With bfloat16 operands every product is exact in float32, so the result and both gradients equal the
     # float32 convolution of the rounded input, kernel and cotangent up to summation order.
     x, kernel = _inputs(kernel_size, seed=3, c_out=c_out)
-    geom = conv_geometry(x.shape[1:3], kernel_size, strides, padding, jnp.bfloat16)
+    geom = conv_geometry(x.shape[1:3], kernel_size, strides, padding, jnp.bfloat16, shift_rows=shift_rows)
     x_r, kernel_r = _round_bf16(x), _round_bf16(kernel)
     out, vjp_ours = jax.jit(lambda a, b: jax.vjp(lambda u, v: conv2d_as_matmul(u, v, geom), a, b))(x, kernel)
     ref, vjp_ref = jax.vjp(lambda a, b: _reference(a, b, strides, padding), x_r, kernel_r)
@@ -108,6 +117,29 @@ def test_matmul_convolution_is_jit_and_vmap_friendly():
 def test_bad_geometry_is_rejected_with_a_clear_message(kwargs, message):
     with pytest.raises(ValueError, match=message):
         conv_geometry(**kwargs)
+
+
+@pytest.mark.parametrize("input_hw,kernel_size,strides,padding,expected", [
+    ((25, 25), (3, 3), (1, 1), "SAME", True),     # 2 extra rows on 25: 8 %
+    ((25, 25), (5, 5), (1, 1), "SAME", True),     # 4 on 25: 16 %
+    ((111, 111), (3, 3), (1, 1), "VALID", True),  # 2 on 109
+    ((5, 5), (3, 3), (1, 1), "SAME", False),      # 2 on 5: 40 %
+    ((12, 12), (3, 3), (1, 1), "VALID", True),    # 2 on 10: exactly the 20 % allowed
+    ((11, 11), (3, 3), (1, 1), "VALID", False),   # 2 on 9: 22 %
+    ((12, 12), (1, 7), (1, 1), "SAME", False),    # one row: nothing to shift
+    ((12, 12), (7, 1), (1, 1), "SAME", False),    # one column: the whole kernel would be output shifts
+    ((111, 111), (3, 3), (2, 2), "VALID", False),
+])
+def test_row_shift_form_is_chosen_where_it_adds_at_most_a_fifth_of_the_products(
+    input_hw, kernel_size, strides, padding, expected
+):
+    assert MAX_ROW_SHIFT_OVERHEAD == 0.2
+    assert conv_geometry(input_hw, kernel_size, strides, padding).shift_rows == expected
+
+
+def test_row_shift_form_needs_stride_one():
+    with pytest.raises(ValueError, match="shift_rows needs stride 1"):
+        conv_geometry((9, 9), (3, 3), (2, 2), "VALID", shift_rows=True)
 
 
 def test_input_of_another_size_than_the_geometry_is_rejected():
