@@ -4,7 +4,11 @@ Both sides train the paper's network (Inception v3 from scratch, weights=None; h
 Dense(2048) -> Dense(8); MSE on the 8 motor coefficients; Adam with the notebook's exponential decay) on
 the same random batch (``--batch`` images of ``--resolution`` squared). After warm-up (compilation) the two
 are timed in interleaved rounds (``--rounds`` x ``--steps`` steps each) so that load from other processes
-hits both alike; the per-side figure is the median over rounds of images per second.
+hits both alike; the per-side figure is the median over rounds of images per second. The Keras side
+runs in a process of its own (spawned: a fresh interpreter, TensorFlow's threads only, the C library's
+default malloc settings), driven round by round over a pipe; ours applies
+:func:`posenet.host_memory.keep_freed_memory` first (``--no-keep-freed-memory`` to leave malloc alone), as
+``experiments.train`` does by default.
 
 The Keras side is the notebook's model compiled with Keras' defaults (a ``tf.function`` graph, oneDNN
 kernels). The notebook itself compiled with ``run_eagerly=True``, which is slower still; we compare with
@@ -94,6 +98,21 @@ ratio or a same-session time, since absolute times moved 2-3x with the load from
   7x1 kernels was 1.5-1.9x slower. Benchmark after it: bfloat16 against Keras float32 **1.14, 1.14,
   1.19** (ours 0.78-0.81 s, Keras 0.89-0.97 s per step); float32 against float32 **0.75** (1.18 s against
   0.89 s); bfloat16 against Keras ``mixed_bfloat16`` 0.84 (0.78 s against 0.66 s).
+- 2026-12-14, later still: page faults. Each step made ~151,000 minor page faults (0.62 GB; float32
+  199,000) and spent ~0.3 s of kernel time (float32 0.38-0.46 s) against ~1.3 s of user time: XLA:CPU
+  takes its buffers from malloc on every call, and glibc serves blocks over 32 MB from fresh mmaps and
+  hands memory freed in a thread's arena back to the kernel, so every step faults and zeroes its pages
+  again (one 96792x96 float32 product alone: 9,075 faults, 24 ms against 12 ms without them). The
+  ``mallopt`` settings of ``posenet.host_memory`` (no mmap blocks, one arena, 2 GiB trim threshold; all
+  three needed) leave no faults and 7-13 ms of kernel time: bfloat16 steps 846-905 -> 746-769 ms,
+  float32 1274-1323 -> 1059-1089 ms (same machine, one process each). Applied to the whole benchmark
+  process, they slowed the Keras side sharing it by ~10 % (7.1-7.7 against 8.1-8.5 images/s) while
+  Keras alone is unaffected (TensorFlow's allocator caches: ~300 faults a step either way), so Keras now
+  runs in its own process. Ratios after it: bfloat16 against Keras float32 **1.25, 1.20, 1.16, 1.13,
+  1.18** (1.17 in the same session without the setting; ours alone, ``--skip-keras``: 9.7 and 10.6
+  images/s with it, 8.4 and 8.9 without); float32 against float32 0.75, 0.53, 0.76, **0.81, 0.83** (the 0.53:
+  ours at 1.75 s a step, in a spell when the machine ran slow; 0.74 without the setting); bfloat16 against Keras
+  ``mixed_bfloat16`` 0.86.
 - At width 0.25 (the demo's network) ``lax.conv`` is faster (0.31 s vs 0.40 s per batch-32 step at
   139x139): with 8-96 channels the copies dominate; hence ``auto`` = matmul in float32 from width 0.5
   only. In bfloat16 matmul wins at width 0.25 too (batch 16, 139x139: 94 images/s against 79 for float32
@@ -136,12 +155,19 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--keras-policy", default="float32", choices=["float32", "mixed_bfloat16"],
                    help="Keras dtype policy (mixed_bfloat16: bfloat16 compute, float32 variables)")
     p.add_argument("--skip-keras", action="store_true", help="time the Flax side only (ratio is null)")
+    p.add_argument("--keep-freed-memory", action=argparse.BooleanOptionalAction, default=True,
+                   help="posenet.host_memory.keep_freed_memory() for our process (Keras runs in its own, "
+                        "with the default malloc settings); default on")
     return p.parse_args()
 
 
 ARGS = _parse() if __name__ == "__main__" else None
 if ARGS is not None and XLA_PRESETS[ARGS.xla_preset]:
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + XLA_PRESETS[ARGS.xla_preset]).strip()
+if ARGS is not None and ARGS.keep_freed_memory:  # before JAX starts its threads
+    from posenet.host_memory import keep_freed_memory
+
+    ARGS.keep_freed_memory = keep_freed_memory()
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -192,10 +218,13 @@ class FlaxSide:
         jax.block_until_ready(m["loss"])
         self.compile_s = time.perf_counter() - t0
 
-    def run(self, n):
+    def run(self, n) -> float:
+        """Runs ``n`` steps; returns their wall time in seconds."""
+        t0 = time.perf_counter()
         for _ in range(n):
             self.state, m = self.step(self.state, self.batch)
         jax.block_until_ready(m["loss"])
+        return time.perf_counter() - t0
 
 
 class KerasSide:
@@ -218,28 +247,62 @@ class KerasSide:
         self.model.train_on_batch(self.x, self.y)
         self.compile_s = time.perf_counter() - t0
 
-    def run(self, n):
+    def run(self, n) -> float:
+        """Runs ``n`` steps; returns their wall time in seconds."""
+        t0 = time.perf_counter()
         for _ in range(n):
             loss = self.model.train_on_batch(self.x, self.y)
         float(np.asarray(loss))
+        return time.perf_counter() - t0
+
+
+def _keras_worker(conn, args_dict, batch) -> None:
+    """Body of the Keras process: build :class:`KerasSide`, then run steps on request until told to stop."""
+    side = KerasSide(argparse.Namespace(**args_dict), batch)
+    conn.send(side.compile_s)
+    while (steps := conn.recv()) is not None:
+        conn.send(side.run(steps))
+
+
+class KerasProcess:
+    """:class:`KerasSide` in a process of its own (started with ``spawn``, so a fresh interpreter with
+    the C library's default malloc settings and TensorFlow's own threads, none of JAX's), driven step
+    batch by step batch so that the rounds still interleave with ours."""
+
+    def __init__(self, args, batch):
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_keras_worker, args=(child, vars(args), batch), daemon=True)
+        self._proc.start()
+        self.compile_s = self._conn.recv()
+
+    def run(self, n) -> float:
+        self._conn.send(n)
+        return self._conn.recv()
+
+    def close(self) -> None:
+        self._conn.send(None)
+        self._proc.join(timeout=60)
 
 
 def main(args) -> dict:
     batch = _batch(args)
     sides = {"flax": FlaxSide(args, batch)}
     if not args.skip_keras:
-        sides["keras"] = KerasSide(args, batch)
+        sides["keras"] = KerasProcess(args, batch)
     for side in sides.values():
         side.run(args.warmup)
     rates = {name: [] for name in sides}
     for r in range(args.rounds):
         order = list(sides) if r % 2 == 0 else list(sides)[::-1]
         for name in order:
-            t0 = time.perf_counter()
-            sides[name].run(args.steps)
-            dt = time.perf_counter() - t0
+            dt = sides[name].run(args.steps)
             rates[name].append(args.batch * args.steps / dt)
             print(f"round {r} {name}: {1000 * dt / args.steps:.0f} ms/step, {rates[name][-1]:.2f} images/s", flush=True)
+    if "keras" in sides:
+        sides["keras"].close()
     flax_rate = statistics.median(rates["flax"])
     keras_rate = statistics.median(rates["keras"]) if "keras" in rates else None
     device = jax.devices()[0]
@@ -254,6 +317,7 @@ def main(args) -> dict:
         "flax_conv_impl": args.conv_impl,
         "keras_policy": args.keras_policy,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "keep_freed_memory": bool(getattr(args, "keep_freed_memory", False)),
         "flax_compile_s": round(sides["flax"].compile_s, 1),
         "keras_build_s": None if "keras" not in sides else round(sides["keras"].compile_s, 1),
     }

@@ -24,7 +24,7 @@ from absl import logging
 from clu import metric_writers
 
 from experiments import checkpointing, data as data_lib, sharding
-from posenet import train as posenet_train
+from posenet import host_memory, train as posenet_train
 
 CONFIG_FILE = "config.json"
 NORMALIZATION_FILE = "position_normalization.json"
@@ -49,7 +49,10 @@ def configure_logging() -> None:
 
 
 def configure_jax(config: ml_collections.ConfigDict) -> None:
-    """Applies the config's compilation settings (persistent cache, fewer optimisations)."""
+    """Applies the config's process settings: compilation (persistent cache, fewer optimisations) and
+    ``keep_freed_host_memory`` (:func:`posenet.host_memory.keep_freed_memory`; idempotent)."""
+    if config.get("keep_freed_host_memory"):
+        host_memory.keep_freed_memory()
     if config.get("compilation_cache_dir"):
         jax.config.update("jax_compilation_cache_dir", os.path.expanduser(config.compilation_cache_dir))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)

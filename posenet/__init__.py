@@ -8,7 +8,8 @@ Modules (imported explicitly, so that ``import posenet`` stays light):
 - :mod:`posenet.losses`: motor MSE (plain and sign-invariant), PoseNet's beta loss, learned homoscedastic;
 - :mod:`posenet.metrics`: standard and paper-compatible per-frame errors and their summaries;
 - :mod:`posenet.train`: ``TrainState``, ``make_optimizer``, ``create_train_state``, ``train_step``,
-  ``eval_step``.
+  ``eval_step``;
+- :mod:`posenet.host_memory`: an opt-in glibc malloc setting that saves XLA:CPU steps their page faults.
 
 posenet imports :mod:`cga`, never ``datasets`` or ``experiments``.
 """

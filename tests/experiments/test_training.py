@@ -252,3 +252,13 @@ def test_other_splits_default_to_their_own_directory_and_leave_the_test_reports_
     assert os.path.exists(os.path.join(out, "predictions.csv"))
     after = open(test_results).read() if os.path.exists(test_results) else None
     assert after == before
+
+
+@pytest.mark.parametrize("keep", [True, False])
+def test_keep_freed_host_memory_is_applied_only_when_configured(monkeypatch, keep):
+    import ml_collections
+
+    calls = []
+    monkeypatch.setattr(train_lib.host_memory, "keep_freed_memory", lambda: calls.append(1) or True)
+    train_lib.configure_jax(ml_collections.ConfigDict({"keep_freed_host_memory": keep}))
+    assert calls == ([1] if keep else [])
