@@ -7,8 +7,8 @@ are timed in interleaved rounds (``--rounds`` x ``--steps`` steps each) so that 
 hits both alike; the per-side figure is the median over rounds of images per second. The Keras side
 runs in a process of its own (spawned: a fresh interpreter, TensorFlow's threads only, the C library's
 default malloc settings), driven round by round over a pipe; ours applies
-:func:`posenet.host_memory.keep_freed_memory` first (``--no-keep-freed-memory`` to leave malloc alone), as
-``experiments.train`` does by default.
+:func:`posenet.host_memory.keep_freed_memory` first (``--no-keep-freed-memory`` to leave malloc alone;
+``experiments.train`` applies it with ``config.keep_freed_host_memory``, off by default).
 
 The Keras side is the notebook's model compiled with Keras' defaults (a ``tf.function`` graph, oneDNN
 kernels). The notebook itself compiled with ``run_eagerly=True``, which is slower still; we compare with

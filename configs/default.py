@@ -117,8 +117,9 @@ def get_config() -> ml_collections.ConfigDict:
     # ---- compilation (speed of short runs; results unchanged) ----
     config.compilation_cache_dir = ""  # Persistent XLA compilation cache dir; "" = off.
     config.disable_most_optimizations = False  # jax_disable_most_optimizations (faster compile, slower run).
-    config.keep_freed_host_memory = True  # posenet.host_memory.keep_freed_memory(): glibc keeps freed memory
-    #                                       for the next step instead of page-faulting it in again (XLA:CPU
-    #                                       steps 12-17 % shorter; the process keeps its peak heap). No
-    #                                       effect on results; a no-op outside glibc.
+    config.keep_freed_host_memory = False  # posenet.host_memory.keep_freed_memory(): glibc keeps freed
+    #                                        memory instead of page-faulting it in again. Width-1.0 XLA:CPU
+    #                                        train steps 12-17 % shorter (benchmarks/train_step.py), but the
+    #                                        demo (width 0.25, grain threads in the process) 8 % slower, and
+    #                                        the process keeps its peak heap. Results unchanged either way.
     return config

@@ -13,9 +13,10 @@ Inception v3 step at 224x224 in bfloat16 (199,000 and ~0.4 s in float32), which
 arenas is handed back to the kernel whatever the trim threshold says) and a trim threshold of 2 GiB
 (``M_TRIM_THRESHOLD``), so freed memory stays in the process for the next step. The cost: the process
 keeps its peak heap until it exits, and all threads allocate from one arena. It is a process-level
-setting, applied only when an entry point asks for it (``config.keep_freed_host_memory``, the
-benchmark's ``--keep-freed-memory``); it changes no result. Outside glibc (macOS, musl) it does
-nothing and says so.
+setting, applied only when an entry point asks for it (``config.keep_freed_host_memory``, off by
+default; the benchmark's ``--keep-freed-memory``, on by default); it changes no result. It is not a
+win everywhere: the demo's width-0.25 run, whose input pipeline threads share the process, trained
+8 % slower with it (511 s against 471 s). Outside glibc (macOS, musl) it does nothing and says so.
 """
 
 from __future__ import annotations
