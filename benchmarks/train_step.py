@@ -102,7 +102,8 @@ ratio or a same-session time, since absolute times moved 2-3x with the load from
   199,000) and spent ~0.3 s of kernel time (float32 0.38-0.46 s) against ~1.3 s of user time: XLA:CPU
   takes its buffers from malloc on every call, and glibc serves blocks over 32 MB from fresh mmaps and
   hands memory freed in a thread's arena back to the kernel, so every step faults and zeroes its pages
-  again (one 96792x96 float32 product alone: 9,075 faults, 24 ms against 12 ms without them). The
+  again (one (96792, 192) x (192, 96) bfloat16 product alone, 37 MB of float32 output: 9,075 faults,
+  24 ms against 12 ms without them). The
   ``mallopt`` settings of ``posenet.host_memory`` (no mmap blocks, one arena, 2 GiB trim threshold; all
   three needed) leave no faults and 7-13 ms of kernel time: bfloat16 steps 846-905 -> 746-769 ms,
   float32 1274-1323 -> 1059-1089 ms (same machine, one process each). Applied to the whole benchmark
