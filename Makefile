@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean-venv
+.PHONY: demo test quick bench clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,9 +17,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) -m experiments.demo --workdir=runs/demo
 
-## make test: create .venv on first use, install the project with its test extra, run pytest.
+## make test: create .venv on first use, install the project with its test extra, run pytest (everything).
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+## make quick: the edit loop, every test not marked slow (under 2 minutes; CI runs everything).
+quick: $(STAMP)
+	$(PY) -m pytest -q -m "not slow"
 
 ## make bench: the CPU benchmarks (each prints one JSON line last).
 bench: $(STAMP)

@@ -1,4 +1,4 @@
-"""Throughput of the training input pipeline (datasets.pipeline), images per second.
+"""Throughput of the training input pipeline (datasets.streams), images per second.
 
 Builds a Cambridge-format scene in a temporary folder (the real Shop Facade labels of
 tests/fixtures/, 334 frames, with generated 455x256 textured images, i.e. what the builder stores for a
@@ -21,13 +21,13 @@ import shutil
 import tempfile
 import time
 
-import ml_collections
 import numpy as np
 from PIL import Image
 import tensorflow_datasets as tfds
 
 import datasets  # noqa: F401  (registers the builders)
-from datasets import pipeline
+from configs import default
+from datasets import streams
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "cambridge_landmarks" / "ShopFacade"
 STORED_SIZE = (455, 256)  # (width, height) the builder stores for 16:9 frames
@@ -78,27 +78,13 @@ def main() -> None:
         builder = tfds.builder("cambridge_landmarks/shop_facade", data_dir=root / "tfds")
         builder.download_and_prepare(download_config=tfds.download.DownloadConfig(manual_dir=root / "manual"))
         prepare_s = time.perf_counter() - start
-        config = ml_collections.ConfigDict(
-            {
-                "seed": 0,
-                "dataset": "cambridge_landmarks/shop_facade",
-                "data_dir": str(root / "tfds"),
-                "manual_dir": str(root / "manual"),
-                "lam": 10.0,
-                "image_size": args.image_size,
-                "preprocessing": "inception",
-                "color_jitter": args.color_jitter,
-                "position_normalization": "center",
-                "max_train_frames": 0,
-                "validation_mode": "last_fraction",
-                "validation_fraction": 0.0,
-                "validation_sequences": (),
-                "batch_size": args.batch_size,
-                "num_epochs": 1000,
-                "num_workers": args.workers,
-            }
-        )
-        iterator = pipeline.make_train_iterator(config, process_index=0, process_count=1)
+        config = default.get_config()
+        config.update(seed=0, dataset="cambridge_landmarks/shop_facade", data_dir=str(root / "tfds"),
+                      manual_dir=str(root / "manual"), lam=10.0, image_size=args.image_size,
+                      color_jitter=args.color_jitter, position_normalization="center", validation_fraction=0.0,
+                      batch_size=args.batch_size, num_epochs=1000, num_workers=args.workers)
+        dataset, _ = streams.make_train_dataset(config, process_index=0, process_count=1)
+        iterator = iter(dataset)
         for _ in range(args.warmup):
             next(iterator)
         start = time.perf_counter()

@@ -27,9 +27,11 @@ from cga.conformal import down, up
 from cga.motor import Motor
 from cga.pose import motor_from_pose, pose_from_motor, validate_pose
 from cga.versors import (
+    canonical_quaternion,
     matrix_from_rotor,
     quaternion_from_matrix,
     quaternion_from_rotor,
+    quaternion_product,
     rotor_from_matrix,
     rotor_from_quaternion,
     translator,
@@ -41,6 +43,7 @@ __all__ = [
     "EVEN_CAYLEY_TABLE",
     "MOTOR_BLADE_NAMES",
     "Motor",
+    "canonical_quaternion",
     "down",
     "geometric_product",
     "grade",
@@ -49,6 +52,7 @@ __all__ = [
     "pose_from_motor",
     "quaternion_from_matrix",
     "quaternion_from_rotor",
+    "quaternion_product",
     "reverse",
     "rotor_from_matrix",
     "rotor_from_quaternion",

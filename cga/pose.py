@@ -16,7 +16,7 @@ import numpy as np
 
 from cga._arrays import as_float, signed_gather, squared_norm, unit
 from cga.motor import Motor, _conjugate, _quaternion_product, _split, as_motor
-from cga.versors import rotor_from_quaternion, translator
+from cga.versors import canonical_quaternion, rotor_from_quaternion, translator
 
 Array = jnp.ndarray
 
@@ -91,7 +91,7 @@ def pose_from_motor(motor, lam) -> tuple[Array, Array]:
     s = (lam1 * jnp.asarray([1, 0, 0, 0], c.dtype) + tau) / jnp.sqrt(lam1 * lam1 + squared_norm(position))
     r = 0.5 * (_quaternion_product(_conjugate(s), u) + _quaternion_product(s, v))
     q = unit(signed_gather(r, [0, 3, 2, 1], [1, -1, 1, -1]))  # rotor (1, e12, e13, e23) -> (w, x, y, z)
-    q = jnp.where(q[..., :1] < 0, -q, q)
+    q = canonical_quaternion(q)
     bad = jnp.logical_not(lam1 > 0)
     return jnp.where(bad, jnp.nan, position), jnp.where(bad, jnp.nan, q)
 

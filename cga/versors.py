@@ -19,9 +19,37 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from cga._arrays import as_float, lam_for, signed_gather, squared_norm, unit
-from cga.motor import Motor, as_motor
+from cga.motor import Motor, _quaternion_product, as_motor
 
 Array = jnp.ndarray
+
+# (w, x, y, z) <-> the rotor's coefficients on (1, e12, e13, e23), R = w - z e12 + y e13 - x e23: the
+# same signed permutation both ways (it is its own inverse).
+_QUATERNION_ROTOR = ([0, 3, 2, 1], [1, -1, 1, -1])
+
+
+def canonical_quaternion(q: Array) -> Array:
+    """``q`` or ``-q`` (the same rotation), in the canonical form: ``(*batch, 4)`` ``(w, x, y, z)``.
+
+    The one sign rule of the package (labels, decoded poses, rotation matrices), the same as scipy's
+    ``as_quat(canonical=True)``: ``w > 0``, or where ``w == 0`` the first non-zero of ``x, y, z`` positive.
+    Quaternions already in that form are returned unchanged.
+    """
+    q = as_float(q)
+    w, x, y, z = (q[..., k : k + 1] for k in range(4))
+    lead = jnp.where(w != 0, w, jnp.where(x != 0, x, jnp.where(y != 0, y, z)))  # first non-zero component
+    return jnp.where(lead < 0, -q, q)
+
+
+def quaternion_product(a: Array, b: Array) -> Array:
+    """Hamilton product ``a b`` of quaternions ``(*batch, 4)`` ``(w, x, y, z)`` (batch axes broadcast).
+
+    Evaluated in the rotor algebra: the map ``q -> w - z e12 + y e13 - x e23`` is an isomorphism onto the
+    even subalgebra of G(3,0), so ``rotor(a b) = rotor(a) rotor(b)``; no normalisation.
+    """
+    a, b = as_float(a), as_float(b)
+    ra, rb = signed_gather(a, *_QUATERNION_ROTOR), signed_gather(b, *_QUATERNION_ROTOR)
+    return signed_gather(_quaternion_product(ra, rb), *_QUATERNION_ROTOR)
 
 
 def translator(a: Array, lam) -> Motor:
@@ -103,8 +131,7 @@ def quaternion_from_matrix(m: Array) -> Array:
     )  # (*batch, 4 candidates, 4)
     best = jnp.argmax(pivots, axis=-1)
     q = jnp.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :]
-    q = unit(q)
-    return jnp.where(q[..., :1] < 0, -q, q)
+    return canonical_quaternion(unit(q))
 
 
 def rotor_from_matrix(m: Array) -> Motor:

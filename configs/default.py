@@ -2,7 +2,9 @@
 
 Scene configs (``configs/kings.py`` ...) start from :func:`get_config` and change only what the paper
 changes per scene (the dataset and ``lam``, paper Table 2). Any field can be overridden on the command
-line, e.g. ``--config.batch_size=32 --config.optimizer.learning_rate=3e-4``.
+line, e.g. ``--config.batch_size=32 --config.optimizer.learning_rate=3e-4``; a field that is not here is an
+error. This file is the only place a default is written: library code reads every field directly, and
+``experiments.config_check`` validates a whole config at the start of every entry point.
 
 Units: positions in metres, angles in degrees, learning rates per optimiser step.
 """
@@ -62,7 +64,7 @@ def get_config() -> ml_collections.ConfigDict:
     # on CPU with conv_impl "matmul" only the convolutions' products take bfloat16 operands).
     config.model.conv_impl = "auto"  # Convolutions: "xla" (lax.conv), "matmul" (im2col matrix products,
     # forward and backward, faster on XLA:CPU at width >= 0.5 or in bfloat16) or "auto" (matmul on CPU
-    # in bfloat16 or from width 0.5, xla otherwise; see posenet.inception.resolve_conv_impl).
+    # in bfloat16 or from width 0.5, xla otherwise; see posenet.conv.resolve_conv_impl).
     config.model.num_classes = 1000  # Logits of the backbone's top (the "paper" head sits on them).
     config.model.pretrained_weights = ""  # Keras legacy HDF5 ImageNet weights (KERAS_TOP_WEIGHTS for the
     #                                       "paper" head, KERAS_NOTOP_WEIGHTS otherwise); "" = random init.
@@ -118,8 +120,7 @@ def get_config() -> ml_collections.ConfigDict:
     config.compilation_cache_dir = ""  # Persistent XLA compilation cache dir; "" = off.
     config.disable_most_optimizations = False  # jax_disable_most_optimizations (faster compile, slower run).
     config.keep_freed_host_memory = False  # posenet.host_memory.keep_freed_memory(): glibc keeps freed
-    #                                        memory instead of page-faulting it in again. Width-1.0 XLA:CPU
-    #                                        train steps 12-17 % shorter (benchmarks/train_step.py), but the
-    #                                        demo (width 0.25, grain threads in the process) 8 % slower, and
-    #                                        the process keeps its peak heap. Results unchanged either way.
+    #                                        memory instead of page-faulting it in again: faster width-1.0
+    #                                        XLA:CPU steps, slower narrow ones; the process keeps its peak
+    #                                        heap (docs/2026-12-cpu-performance.md). Results unchanged.
     return config

@@ -79,3 +79,9 @@ def scene_key_of_dataset(dataset: str) -> str | None:
         if scene.dataset == dataset:
             return key
     return None
+
+
+def title(dataset: str) -> str:
+    """The paper's name of the scene whose TFDS name is ``dataset`` (Table 1), else ``dataset`` itself."""
+    key = scene_key_of_dataset(dataset)
+    return SCENES[key].title if key else dataset

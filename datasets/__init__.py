@@ -3,8 +3,12 @@
 Importing ``datasets`` registers the three builders with TFDS, so that
 ``tfds.builder("cambridge_landmarks/kings_college")``, ``tfds.builder("seven_scenes/chess")`` and
 ``tfds.builder("synthetic_scene/courtyard")`` are found by name. All of them store the same features
-(``datasets.features.pose_features``): raw camera-to-world poses, never motors. The training input
-pipeline (``datasets.pipeline``) turns them into motor labels for a given ``lam``.
+(``datasets.features.pose_features``): raw camera-to-world poses, never motors.
+
+The data path of a run, one job per module, in reading order: ``frames`` (the prepared dataset, its poses,
+the train/validation/test selection), ``targets`` (position normalisation and motor labels for a given
+``lam``), ``transforms`` (what an image becomes) and ``streams`` (the grain training and evaluation
+batches).
 """
 
 from datasets import cambridge_landmarks  # noqa: F401  (registers cambridge_landmarks)

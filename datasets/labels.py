@@ -1,20 +1,21 @@
 """Parsing and cleaning of the official pose label files (Cambridge Landmarks, 7-Scenes).
 
-Everything here is plain NumPy and works on text already read from disk or from a zip, so the builders and
-the tests share one implementation and every error can name the file and line it comes from.
+Everything here is plain NumPy (rotations through scipy, ``datasets.rotations``) and works on text already
+read from disk or from a zip, so the builders and the tests share one implementation and every error can
+name the file and line it comes from. No jax or cga: the input pipeline imports this module (for
+:func:`natural_key`) in its grain worker processes.
 
 Conventions of the values returned (the same as ``datasets.features.pose_features``):
 
 - ``position``: float64 ``(3,)``, camera centre in world coordinates, metres.
 - ``orientation``: float64 ``(4,)``, unit quaternion ``(w, x, y, z)``, scalar first, of the
-  camera-to-world rotation, canonical sign ``w >= 0`` (``q`` and ``-q`` are the same rotation; one sign
-  keeps the motor labels continuous).
+  camera-to-world rotation, scipy's canonical sign ``w >= 0`` (``q`` and ``-q`` are the same rotation; one
+  sign keeps the motor labels continuous).
 
-Cleaning policy (issue 4): a non-unit quaternion is normalised (and counted); a pose with a non-finite
-value, a zero quaternion or ``|position| > max_abs_position`` is dropped, logged with file and line and
-recorded in a :class:`DropLog` that the builders store in the dataset metadata. A line that cannot be
-parsed raises ``ValueError`` naming the file, the line and the expected format. Nothing is dropped
-silently.
+Cleaning policy: a non-unit quaternion is normalised (and counted); a pose with a non-finite value, a
+zero quaternion or ``|position| > max_abs_position`` is dropped, logged with file and line and recorded in
+a :class:`DropLog` that the builders store in the dataset metadata. A line that cannot be parsed raises
+``ValueError`` naming the file, the line and the expected format. Nothing is dropped silently.
 """
 
 from __future__ import annotations
@@ -22,9 +23,10 @@ from __future__ import annotations
 import dataclasses
 import logging
 import re
-from typing import Iterator
 
 import numpy as np
+
+from datasets import rotations
 
 log = logging.getLogger(__name__)
 
@@ -112,7 +114,8 @@ def clean_pose(
       unit_tolerance: ``| |q| - 1 |`` above this counts as a renormalised quaternion.
 
     Returns:
-      ``(position float64 (3,), orientation float64 (4,) unit, w >= 0)`` or ``None`` if dropped.
+      ``(position float64 (3,), orientation float64 (4,) unit, canonical sign w >= 0)`` or ``None`` if
+      dropped.
     """
     position = np.asarray(position, np.float64)
     quaternion = np.asarray(quaternion, np.float64)
@@ -131,16 +134,16 @@ def clean_pose(
     if error > unit_tolerance:
         drops.renormalised += 1
     drops.max_quaternion_norm_error = max(drops.max_quaternion_norm_error, error)
-    orientation = quaternion / norm
-    if orientation[0] < 0:
-        orientation = -orientation
-    return position, orientation
+    return position, rotations.to_wxyz(rotations.from_wxyz(quaternion))
 
 
 def conjugate(quaternion: np.ndarray) -> np.ndarray:
-    """Quaternion conjugate ``(w, -x, -y, -z)`` of ``(..., 4)`` ``(w, x, y, z)``: the inverse rotation."""
-    quaternion = np.asarray(quaternion, np.float64)
-    return quaternion * np.array([1.0, -1.0, -1.0, -1.0])
+    """Conjugate ``(w, -x, -y, -z)`` of a ``(4,)`` quaternion ``(w, x, y, z)``: the inverse rotation.
+
+    Exact (a sign flip) and defined for any values, so it applies to a file's raw numbers before
+    :func:`clean_pose` validates them (scipy's ``Rotation.inv`` would need a valid rotation first).
+    """
+    return np.asarray(quaternion, np.float64) * np.array([1.0, -1.0, -1.0, -1.0])
 
 
 def _parse_floats(tokens: list[str], *, where: str, expected: str) -> np.ndarray:
@@ -258,32 +261,6 @@ def parse_split_file(text: str, *, file: str) -> dict[int, int]:
     return numbers
 
 
-def rotation_matrix_to_quaternion(matrix: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` (``w >= 0``) of a ``(3, 3)`` rotation matrix (active, ``v' = M v``).
-
-    Uses the numerically stable branch on the largest of ``w, x, y, z`` (Shepperd's method).
-    """
-    m = np.asarray(matrix, np.float64)
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    candidates = np.array([trace, m[0, 0], m[1, 1], m[2, 2]])
-    k = int(np.argmax(candidates))
-    if k == 0:
-        s = 2.0 * np.sqrt(1.0 + trace)
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif k == 1:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif k == 2:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    q = np.array(q, np.float64)
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
-
-
 def parse_seven_scenes_pose(
     text: str,
     *,
@@ -333,7 +310,7 @@ def parse_seven_scenes_pose(
             drops.drop(file, 0, image_path, f"rotation block is not a rotation (max |R^T R - I| = {deviation:.3g})")
             return None
         u, _, vt = np.linalg.svd(rotation)
-        quaternion = rotation_matrix_to_quaternion(u @ vt)
+        quaternion = rotations.quaternion_from_matrix(u @ vt)
     else:
         quaternion = np.full(4, np.nan)
     return clean_pose(
@@ -351,8 +328,3 @@ def parse_seven_scenes_pose(
 def natural_key(name: str) -> tuple:
     """Sort key that orders embedded numbers numerically: ``seq2 < seq10``, ``seq-02 < seq-10``."""
     return tuple(int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name))
-
-
-def iter_sorted(records: list[PoseRecord]) -> Iterator[PoseRecord]:
-    """Records in (sequence, frame) order, sequences in natural order."""
-    return iter(sorted(records, key=lambda r: (natural_key(r.sequence), r.frame)))

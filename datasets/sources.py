@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import io
 import zipfile
-from typing import Any, Callable, Iterable, Iterator
+from typing import Iterable, Iterator
 
 from etils import epath
 import numpy as np
@@ -167,35 +167,6 @@ class ZipTree(Tree):
 def open_zip_file(path: epath.PathLike) -> ZipTree:
     """Opens the zip at ``path`` (a local or ``epath`` path) as a :class:`ZipTree` of its whole content."""
     return DirTree(epath.Path(path).parent).open_zip(epath.Path(path).name)
-
-
-def locate_scene(
-    dl_manager: Any,
-    scene: str,
-    url: str,
-    instructions: str,
-    from_zip: Callable[[epath.Path, str], Tree],
-    from_dir: Callable[[epath.Path, str], Tree],
-) -> Tree:
-    """The scene's file tree: ``<manual>/<scene>.zip``, else ``<manual>/<scene>/``, else the download of ``url``.
-
-    ``from_zip`` and ``from_dir`` open the archive or folder and check that it holds ``scene``. A failed
-    download is re-raised as a ``RuntimeError`` that carries the manual download ``instructions``.
-    """
-    try:
-        manual = dl_manager.manual_dir
-    except AssertionError:  # TFDS raises it when the manual dir is missing or empty.
-        manual = None
-    if manual is not None:
-        if (manual / f"{scene}.zip").exists():
-            return from_zip(manual / f"{scene}.zip", scene)
-        if (manual / scene).is_dir():
-            return from_dir(manual / scene, scene)
-    try:
-        extracted = dl_manager.download_and_extract(url)
-    except Exception as err:
-        raise RuntimeError(f"Could not download {url} ({type(err).__name__}: {err}). {instructions}") from err
-    return from_dir(extracted, scene)
 
 
 def resized_size(width: int, height: int, short_side: int) -> tuple[int, int]:

@@ -1,10 +1,10 @@
 """``python -m experiments.demo [--workdir=runs/demo]``: the whole method on the CPU, no download.
 
 Builds ``synthetic_scene/courtyard`` (if needed), trains CGA-PoseNet with ``configs/synthetic.py``
-(resuming if the workdir holds a run), evaluates the best checkpoint on the test trajectories, prints the
-results table, the comparison with the mean-pose baseline and where the figures are. Exits with status 1
-if the standard median errors do not beat the baseline by ``--min_position_ratio`` (position) and
-``--min_rotation_ratio`` (rotation).
+(resuming if the workdir holds a run), evaluates ``config.eval_checkpoint`` on the test walks, prints
+the results table, the comparison with the mean-pose baseline and where the figures are. Exits with
+status 1 if the standard median errors do not beat the baseline by ``--min_position_ratio`` (position)
+and ``--min_rotation_ratio`` (rotation).
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import os
 import sys
 import time
 
+import ml_collections
 from absl import app, flags, logging
 from ml_collections import config_flags
 
@@ -26,10 +27,10 @@ _MIN_POSITION_RATIO = flags.DEFINE_float("min_position_ratio", 5.0, "Required ba
 _MIN_ROTATION_RATIO = flags.DEFINE_float("min_rotation_ratio", 3.0, "Required baseline/ours median rotation ratio.")
 
 
-def main(argv):
-    if len(argv) > 1:
-        raise app.UsageError(f"unexpected arguments {argv[1:]}")
-    config, workdir = _CONFIG.value, _WORKDIR.value
+def run(config: ml_collections.ConfigDict, workdir: str, min_position_ratio: float, min_rotation_ratio: float) -> int:
+    """Trains and evaluates the demo in ``workdir``, prints the report; returns the exit status (0: the
+    bar is met). Unset ``data_dir`` and ``compilation_cache_dir`` go inside ``workdir``."""
+    config = ml_collections.ConfigDict(config.to_dict())
     if not config.data_dir:  # the rendered scene lives next to the run
         config.data_dir = os.path.join(os.path.abspath(workdir), "tfds")
     if not config.compilation_cache_dir:  # a rerun of the demo then skips compilation
@@ -46,16 +47,22 @@ def main(argv):
     print(results["table_markdown"])
     print(f"standard median errors: CGA-PoseNet {ours['median_position_m']:.3f} m, {ours['median_rotation_deg']:.2f} deg;"
           f" mean-pose baseline {base['median_position_m']:.3f} m, {base['median_rotation_deg']:.2f} deg")
-    print(f"baseline / ours: position {pos_ratio:.1f}x (need >= {_MIN_POSITION_RATIO.value:g}x), "
-          f"rotation {rot_ratio:.1f}x (need >= {_MIN_ROTATION_RATIO.value:g}x)")
+    print(f"baseline / ours: position {pos_ratio:.1f}x (need >= {min_position_ratio:g}x), "
+          f"rotation {rot_ratio:.1f}x (need >= {min_rotation_ratio:g}x)")
     print(f"test frames: {results['num_test_frames']}; checkpoint step {results['checkpoint_step']}; "
           f"training {t1 - t0:.0f} s, evaluation {t2 - t1:.0f} s")
     print(f"results: {os.path.join(workdir, 'results.json')}, per-frame: {os.path.join(workdir, 'predictions.csv')}")
     print(f"figures: {os.path.join(workdir, evaluation.FIGURES_DIR)}/  (TensorBoard: tensorboard --logdir {workdir})")
-    ok = pos_ratio >= _MIN_POSITION_RATIO.value and rot_ratio >= _MIN_ROTATION_RATIO.value
+    ok = pos_ratio >= min_position_ratio and rot_ratio >= min_rotation_ratio
     print("demo bar: " + ("PASSED" if ok else "NOT MET"))
     logging.info("demo finished in %.0f s", t2 - t0)
-    sys.exit(0 if ok else 1)
+    return 0 if ok else 1
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments {argv[1:]}")
+    sys.exit(run(_CONFIG.value, _WORKDIR.value, _MIN_POSITION_RATIO.value, _MIN_ROTATION_RATIO.value))
 
 
 if __name__ == "__main__":

@@ -12,7 +12,8 @@ import os
 
 from absl import app, flags
 
-from experiments import evaluation, sharding
+from configs import scenes
+from experiments import evaluation, rundir
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory of an experiments.train run.")
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "best | latest | STEP (default: config.eval_checkpoint).")
@@ -26,12 +27,12 @@ _OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (defau
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
-    sharding.maybe_initialize_distributed()
-    results = evaluation.evaluate(_WORKDIR.value, _CHECKPOINT.value, _SPLIT.value, _OUTPUT.value)
+    title = scenes.title(rundir.read_config(_WORKDIR.value).dataset)
+    results = evaluation.evaluate(_WORKDIR.value, _CHECKPOINT.value, _SPLIT.value, _OUTPUT.value, title=title)
     print(results["table_markdown"])
-    out = _OUTPUT.value or evaluation.default_output_dir(_WORKDIR.value, _SPLIT.value)
+    out = _OUTPUT.value or evaluation.default_output_dir(os.path.abspath(_WORKDIR.value), _SPLIT.value)
     print(f"results: {os.path.join(out, 'results.json')}; per-frame: {os.path.join(out, 'predictions.csv')}")
-    print(f"figures: {os.path.join(out, 'figures')}/")
+    print(f"figures: {os.path.join(out, evaluation.FIGURES_DIR)}/")
 
 
 if __name__ == "__main__":

@@ -16,8 +16,8 @@ import numpy as np
 from absl import logging
 
 import cga
-from configs import scenes
-from experiments import checkpointing, data as data_lib, plots, poses as poses_lib, reporting, sharding, train_lib
+from datasets import frames, streams, targets
+from experiments import config_check, plots, poses as poses_lib, reporting, rundir, runtime, sharding
 from posenet import metrics, train as posenet_train
 
 FIGURES_DIR = "figures"
@@ -68,70 +68,62 @@ def default_output_dir(workdir: str, split: str) -> str:
 
 
 def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "test",
-             output_dir: str | None = None) -> dict:
+             output_dir: str | None = None, title: str | None = None) -> dict:
     """Evaluates ``workdir``'s ``checkpoint`` ("best", "latest" or a step; default config.eval_checkpoint).
+
+    Args:
+      workdir: an ``experiments.train`` run directory.
+      checkpoint: which checkpoint; "best" falls back to the latest when the run has no best one.
+      split: "test", "validation" or "train" (the training frames, without augmentation).
+      output_dir: where the reports go (default :func:`default_output_dir`).
+      title: the scene's name in the table and figures (default: the dataset's TFDS name).
 
     Returns the results dict (also written as ``results.json``) with an extra ``table_markdown`` entry.
 
     Raises:
-      ValueError: no such checkpoint, or not a training workdir.
+      ValueError: not a training workdir, no such checkpoint, an invalid run config, or a dataset whose
+        training statistics no longer match the run's ``position_normalization.json``.
     """
     if jax.process_count() > 1:
         raise ValueError("experiments.evaluate runs in one process: start it without --coordinator_address")
     workdir = os.path.abspath(workdir)
-    config = train_lib.load_run_config(workdir)
-    train_lib.configure_jax(config)
+    config = rundir.read_config(workdir)
+    config_check.validate(config)
+    runtime.configure(config)
     out_dir = os.path.abspath(output_dir) if output_dir else default_output_dir(workdir, split)
     os.makedirs(out_dir, exist_ok=True)
-    which = checkpoint if checkpoint is not None else config.get("eval_checkpoint", "best")
+    which = checkpoint if checkpoint is not None else config.eval_checkpoint
+    title = title or config.dataset
 
     mesh = sharding.make_mesh()
-    data = data_lib.build(config)
-    saved_norm = os.path.join(workdir, train_lib.NORMALIZATION_FILE)
-    if os.path.exists(saved_norm):
-        with open(saved_norm) as f:
-            saved = data_lib.pipeline.PositionNormalization.from_dict(f.read())
-        if not (np.allclose(saved.mean, data.normalization.mean) and np.isclose(saved.scale, data.normalization.scale)):
-            raise ValueError(f"{saved_norm} differs from the training split's statistics: was the dataset rebuilt?")
-
+    frames.prepare(config)
+    train = frames.select_frames(config, "train")
+    norm = targets.PositionNormalization.from_positions(train.position, config.position_normalization)
+    rundir.check_normalization(workdir, norm)
     repl = sharding.replicated(mesh)
-    state = train_lib.template_state(config)
-    state = jax.device_put(state, repl)
-    ckpt = checkpointing.Checkpointer(workdir, config.checkpoint_keep)
-    if which == "best" and ckpt.best_step() is None and ckpt.latest_step() is not None:
-        logging.warning("%s has no best-validation checkpoint (trained without validation): using the latest",
-                        workdir)
-        which = "latest"
-    restored = ckpt.restore(state, which)
-    if restored is None:
-        raise ValueError(f"no {which!r} checkpoint in {workdir}")
-    state, _, step = restored
-    ckpt.close()
+    template = jax.device_put(rundir.template_state(config), repl)
+    state, _, step, which = rundir.restore(workdir, template, which, config.checkpoint_keep)
+    batches, _ = streams.make_eval_dataset(config, split, norm, num_workers=0)
 
     p_eval = jax.jit(posenet_train.eval_step, in_shardings=(repl, sharding.batch_sharded(mesh)))
     t0 = time.perf_counter()
-    pred = predict_split(p_eval, state, data.eval_batches(split), mesh)
+    pred = predict_split(p_eval, state, batches, mesh)
     elapsed = time.perf_counter() - t0
     n = len(pred["image_path"])
-    norm = data.normalization
     gt_t, gt_q = pred["position"].astype(np.float64), pred["orientation"].astype(np.float64)
     pred_t = norm.decode(pred["pred_position"].astype(np.float64))
     pred_q = pred["pred_orientation"].astype(np.float64)
 
     pos_err = np.asarray(metrics.position_error(pred_t, gt_t), np.float64)
     rot_err = np.asarray(metrics.rotation_error(pred_q, gt_q), np.float64)
-    decode = "ground_truth_norm" if config.get("paper_decode_with_gt_norm", True) else "exact"
+    decode = "ground_truth_norm" if config.paper_decode_with_gt_norm else "exact"
     paper = metrics.paper_compatible_errors(
         pred["pred_motor"], pred["target_position"], pred["orientation"], float(config.lam), decode=decode
     )
     paper_pos = np.asarray(paper["position"], np.float64) * norm.scale  # target units -> metres
     paper_rot = np.asarray(paper["rotation"], np.float64)
 
-    train = data_lib.train_poses(config)
     base_pos, base_rot, base_t, base_q = mean_pose_errors(train.position, train.orientation, gt_t, gt_q)
-
-    key = scenes.scene_key_of_dataset(config.dataset)
-    title = scenes.SCENES[key].title if key else config.dataset
     results = {
         "dataset": config.dataset,
         "split": split,

@@ -145,23 +145,21 @@ def format_table(result: dict) -> str:
 def run(config, output_dir: str, poses_file: str | None = None) -> dict:
     """Loads the training poses (the TFDS ``train`` split, prepared if needed, or a Cambridge label file),
     analyses them and writes the JSON and the plot into ``output_dir``; returns the result dict."""
-    from experiments import poses as poses_lib
+    from datasets import frames, targets
+    from experiments import config_check, poses as poses_lib
 
+    config_check.validate(config)
     if poses_file:
         poses = poses_lib.read_cambridge_labels(poses_file)
         source = os.fspath(poses_file)
     else:
-        from datasets import pipeline
-
-        table = pipeline.load_poses(config, "train")
+        table = frames.load_poses(config, "train")
         poses = {"position": table.position, "orientation": table.orientation}
         source = f"{config.dataset}:train"
-    from datasets import pipeline
-
     cfg = config.lambda_analysis
     # The motors training uses: positions normalised as config.position_normalization says (lam, depths
     # and distortions are in those units; converted back to metres below).
-    norm = pipeline.PositionNormalization.from_positions(poses["position"], config.position_normalization)
+    norm = targets.PositionNormalization.from_positions(poses["position"], config.position_normalization)
     result = distortion_and_coefficients(
         norm.encode(poses["position"]), poses["orientation"], cfg.lams,
         [d / norm.scale for d in cfg.depths], cfg.forward_axis,

@@ -10,10 +10,24 @@ import os
 
 import numpy as np
 
+import cga
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+
+def _save(fig, path: str) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def _scatter_pair(ax, g: np.ndarray, p: np.ndarray, size: float) -> None:
+    """Ground truth (green) and predictions (red) as points of ``ax`` (2-D or 3-D), with a legend."""
+    for points, colour, label, order in ((g, "tab:green", "ground truth", 2), (p, "tab:red", "predicted", 3)):
+        ax.scatter(*points.T, s=size, c=colour, label=label, zorder=order)
+    ax.legend()
 
 
 def _aerial_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -31,41 +45,30 @@ def aerial_view(gt: np.ndarray, pred: np.ndarray, path: str, title: str) -> None
     fig, ax = plt.subplots(figsize=(6.5, 6))
     for a, b in zip(g, p):
         ax.plot([a[0], b[0]], [a[1], b[1]], color="0.75", lw=0.4, zorder=1)
-    ax.scatter(g[:, 0], g[:, 1], s=6, c="tab:green", label="ground truth", zorder=2)
-    ax.scatter(p[:, 0], p[:, 1], s=6, c="tab:red", label="predicted", zorder=3)
+    _scatter_pair(ax, g, p, 6)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("principal axis 1 (m)")
     ax.set_ylabel("principal axis 2 (m)")
     ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def rotor_scatter(gt_rotor: np.ndarray, pred_rotor: np.ndarray, path: str, title: str) -> None:
     """Fig. 4: the rotors' bivector coefficients (e12, e13, e23) as 3D points, ground truth vs predicted.
 
-    Rotors are taken with scalar part >= 0 so that R and -R land on the same point.
+    Rotors are taken in ``cga.Motor.canonical`` form (scalar part >= 0), so that R and -R land on the same
+    point.
     """
     idx = [1, 2, 4]  # e12, e13, e23 in motor order
-
-    def canon(r):
-        return np.where(r[:, :1] < 0, -r, r)
-
-    g, p = canon(gt_rotor)[:, idx], canon(pred_rotor)[:, idx]
+    g, p = (np.asarray(cga.Motor(np.asarray(r)).canonical().coeffs)[:, idx] for r in (gt_rotor, pred_rotor))
     fig = plt.figure(figsize=(6.5, 6))
     ax = fig.add_subplot(projection="3d")
-    ax.scatter(g[:, 0], g[:, 1], g[:, 2], s=5, c="tab:green", label="ground truth")
-    ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=5, c="tab:red", label="predicted")
+    _scatter_pair(ax, g, p, 5)
     ax.set_xlabel("e12")
     ax.set_ylabel("e13")
     ax.set_zlabel("e23")
     ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def histograms(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: str) -> None:
@@ -81,9 +84,7 @@ def histograms(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: str) 
     b.set_xlabel("rotation error (deg)")
     b.legend()
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def cdfs(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: str) -> None:
@@ -97,9 +98,7 @@ def cdfs(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: str) -> Non
         ax.set_ylim(0, 1)
         ax.grid(True, alpha=0.3)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def error_scatter(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: str) -> None:
@@ -110,9 +109,7 @@ def error_scatter(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: st
     ax.set_ylabel("rotation error (deg)")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def write_all(

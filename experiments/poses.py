@@ -1,7 +1,7 @@
 """Raw poses on the host: Cambridge label files read directly, and the mean-pose baseline.
 
 ``read_cambridge_labels`` lets analyses run on the official labels without building the TFDS dataset
-(prepared datasets are read through ``datasets.pipeline.load_poses``).
+(prepared datasets are read through ``datasets.frames.load_poses``).
 """
 
 from __future__ import annotations
@@ -10,9 +10,8 @@ import os
 
 import numpy as np
 
-# Cleaning thresholds, as the Cambridge builder uses them (metres; | |q| - 1 |).
-MAX_ABS_POSITION_M = 1e4
-UNIT_QUATERNION_TOLERANCE = 1e-3
+from datasets import labels, rotations
+from datasets.cambridge_landmarks import cambridge_landmarks_dataset_builder as cambridge
 
 
 def read_cambridge_labels(path: str) -> dict[str, np.ndarray]:
@@ -20,13 +19,11 @@ def read_cambridge_labels(path: str) -> dict[str, np.ndarray]:
 
     Returns ``position`` (N, 3) camera centres (world, metres), ``orientation`` (N, 4) unit camera-to-world
     quaternions ``w x y z`` (the conjugate of the file's world-to-camera WPQR) and ``image_path`` (N,).
-    Poses the builder would drop (non-finite, |t| > ``MAX_ABS_POSITION_M``) are dropped and logged.
+    Poses the builder would drop (non-finite, farther than its ``max_abs_position``) are dropped and logged.
 
     Raises:
       ValueError: from the parser, naming the file and line of a malformed row.
     """
-    from datasets import labels
-
     with open(path) as f:
         text = f.read()
     drops = labels.DropLog()
@@ -34,8 +31,8 @@ def read_cambridge_labels(path: str) -> dict[str, np.ndarray]:
         text,
         file=os.fspath(path),
         drops=drops,
-        max_abs_position=MAX_ABS_POSITION_M,
-        unit_tolerance=UNIT_QUATERNION_TOLERANCE,
+        max_abs_position=cambridge.CambridgeConfig.max_abs_position,
+        unit_tolerance=cambridge.CambridgeConfig.unit_tolerance,
     )
     return {
         "position": np.asarray([r.position for r in records], np.float64).reshape(-1, 3),
@@ -45,17 +42,11 @@ def read_cambridge_labels(path: str) -> dict[str, np.ndarray]:
 
 
 def mean_pose(position: np.ndarray, orientation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The mean-pose baseline's constant prediction from training poses.
+    """The mean-pose baseline's constant prediction from training poses ``(N, 3)`` m, ``(N, 4)`` wxyz.
 
-    Position: arithmetic mean (3,). Rotation: the chordal L2 mean of unit quaternions, i.e. the
-    eigenvector of sum q q^T with the largest eigenvalue (sign-invariant, Markley et al. 2007), returned
-    with ``w >= 0``.
+    Position: the arithmetic mean ``(3,)``. Rotation: the chordal L2 mean of the rotations (scipy's
+    ``Rotation.mean``: the eigenvector of ``sum q q^T`` with the largest eigenvalue, sign-invariant,
+    Markley et al. 2007), as ``(w, x, y, z)`` with ``w >= 0``.
     """
-    position = np.asarray(position, np.float64)
-    q = np.asarray(orientation, np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    _, vecs = np.linalg.eigh(q.T @ q)
-    q_mean = vecs[:, -1]
-    if q_mean[0] < 0:
-        q_mean = -q_mean
-    return position.mean(axis=0), q_mean
+    mean_rotation = rotations.from_wxyz(np.asarray(orientation, np.float64).reshape(-1, 4)).mean()
+    return np.asarray(position, np.float64).mean(axis=0), rotations.to_wxyz(mean_rotation)

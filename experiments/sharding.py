@@ -1,59 +1,64 @@
 """Data parallelism: one mesh axis over every device of every process; batch sharded, state replicated.
 
-Multi-host: each process initialises ``jax.distributed`` (coordinator address, process count and id come
-from the absl flags below, or from the cluster environment when left unset), reads its own shard of the
-data (``jax.process_index()`` of ``jax.process_count()``), and the per-process batches are assembled into
-one global array with :func:`global_batch`.
+Multi-host: each process initialises ``jax.distributed`` (:func:`initialize_distributed`, with the
+coordinator address, process count and id its entry point's flags give, or from the cluster environment),
+reads its own shard of the data (``jax.process_index()`` of ``jax.process_count()``), and the per-process
+batches are assembled into one global array with :func:`global_batch`.
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import jax
 import numpy as np
-from absl import flags, logging
+from absl import logging
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 DATA_AXIS = "data"
-
-_COORDINATOR = flags.DEFINE_string(
-    "coordinator_address", None, "host:port of process 0 for jax.distributed (multi-host runs only)."
-)
-_NUM_PROCESSES = flags.DEFINE_integer("num_processes", None, "Number of processes for jax.distributed.")
-_PROCESS_ID = flags.DEFINE_integer("process_id", None, "This process's index for jax.distributed.")
-_DISTRIBUTED = flags.DEFINE_bool(
-    "distributed", False, "Call jax.distributed.initialize() with the cluster's auto-detected settings."
-)
 
 # Keys of a batch that live on the host only (strings, paths) and are never sent to devices.
 HOST_ONLY_KEYS = ("image_path",)
 
 
-def maybe_initialize_distributed() -> None:
-    """Initialises ``jax.distributed`` when the flags ask for it (call before any other JAX use).
+def initialize_distributed(coordinator_address: str | None = None, num_processes: int | None = None,
+                           process_id: int | None = None, auto_detect: bool = False) -> None:
+    """Initialises ``jax.distributed`` (call before any other JAX use); a no-op for a single process.
+
+    Args:
+      coordinator_address: ``host:port`` of process 0; None with ``auto_detect=False``: single process.
+      num_processes, process_id: this run's process count and this process's index.
+      auto_detect: call ``jax.distributed.initialize()`` with the settings JAX detects on a cluster.
 
     On CPU the cross-process collectives use gloo.
     """
-    if _COORDINATOR.value is None and not _DISTRIBUTED.value:
+    if coordinator_address is None and not auto_detect:
         return
-    if jax.config.jax_platforms in (None, "", "cpu") or _COORDINATOR.value:
+    if jax.config.jax_platforms in (None, "", "cpu") or coordinator_address:
         try:
             jax.config.update("jax_cpu_collectives_implementation", "gloo")
         except (AttributeError, ValueError) as e:  # option absent in some JAX builds
             logging.warning("could not select gloo CPU collectives: %s", e)
     kwargs = {}
-    if _COORDINATOR.value is not None:
-        kwargs = dict(
-            coordinator_address=_COORDINATOR.value,
-            num_processes=_NUM_PROCESSES.value,
-            process_id=_PROCESS_ID.value,
-        )
+    if coordinator_address is not None:
+        kwargs = dict(coordinator_address=coordinator_address, num_processes=num_processes, process_id=process_id)
     jax.distributed.initialize(**kwargs)
     logging.info(
         "jax.distributed: process %d of %d, %d local / %d global devices",
         jax.process_index(), jax.process_count(), jax.local_device_count(), jax.device_count(),
     )
+
+
+def in_process_order(fn: Callable[[], Any]) -> Any:
+    """Runs ``fn`` on process 0 first and then on the others (e.g. preparing a dataset, so that no two
+    processes write it at once); returns its result."""
+    if jax.process_count() == 1:
+        return fn()
+    from jax.experimental import multihost_utils
+
+    result = fn() if jax.process_index() == 0 else None
+    multihost_utils.sync_global_devices("experiments.sharding.in_process_order")
+    return fn() if jax.process_index() != 0 else result
 
 
 def make_mesh() -> Mesh:

@@ -12,22 +12,30 @@ import jax
 from absl import app, flags, logging
 from ml_collections import config_flags
 
+from configs import scenes
 from experiments import evaluation, sharding, train_lib
 
 _CONFIG = config_flags.DEFINE_config_file("config", None, "Training config file.", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and results.")
-_EVALUATE = flags.DEFINE_bool("evaluate", False, "Evaluate the best checkpoint on the test split afterwards.")
+_EVALUATE = flags.DEFINE_bool("evaluate", False, "Evaluate config.eval_checkpoint on the test split afterwards.")
+_COORDINATOR = flags.DEFINE_string("coordinator_address", None,
+                                   "host:port of process 0 for jax.distributed (multi-host runs only).")
+_NUM_PROCESSES = flags.DEFINE_integer("num_processes", None, "Number of processes for jax.distributed.")
+_PROCESS_ID = flags.DEFINE_integer("process_id", None, "This process's index for jax.distributed.")
+_DISTRIBUTED = flags.DEFINE_bool("distributed", False,
+                                 "Call jax.distributed.initialize() with the cluster's auto-detected settings.")
 
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
-    sharding.maybe_initialize_distributed()
-    train_lib.train_and_evaluate(_CONFIG.value, _WORKDIR.value)
+    sharding.initialize_distributed(_COORDINATOR.value, _NUM_PROCESSES.value, _PROCESS_ID.value, _DISTRIBUTED.value)
+    config = _CONFIG.value
+    train_lib.train_and_evaluate(config, _WORKDIR.value)
     if _EVALUATE.value and jax.process_count() > 1:
         logging.warning("--evaluate skipped in a multi-process run: run experiments.evaluate in one process")
     elif _EVALUATE.value:
-        results = evaluation.evaluate(_WORKDIR.value)
+        results = evaluation.evaluate(_WORKDIR.value, title=scenes.title(config.dataset))
         print(results["table_markdown"])
     logging.info("done: %s", _WORKDIR.value)
 

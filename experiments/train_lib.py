@@ -2,63 +2,36 @@
 
 One global batch per step, sharded over a 1-D ``data`` mesh of all devices (all processes); the train
 state replicated and donated. Metrics stay on the devices until they are logged (every
-``config.log_every_steps`` and before every checkpoint), then the losses are checked for finiteness.
-Validation every ``config.eval_every_epochs`` epochs drives early stopping and the best checkpoint.
-Everything needed to continue exactly is checkpointed: params, batch stats, optimiser state, step, RNG,
-the training iterator's position and the early-stopping bookkeeping; rerunning the same command resumes.
+``config.log_every_steps``, at the end of every epoch and before every checkpoint), then the losses are
+checked for finiteness. Validation every ``config.eval_every_epochs`` epochs drives early stopping
+(``flax.training.early_stopping``) and the best checkpoint. The periodic work is done by clu's periodic
+actions. Everything needed to continue exactly is checkpointed: params, batch stats, optimiser state,
+step, RNG, the training iterator's position and the early-stopping bookkeeping; rerunning the same
+command resumes.
 """
 
 from __future__ import annotations
 
-import json
-import logging as pylogging
+import dataclasses
+import math
 import os
 import time
 from typing import Any, Iterable
 
 import jax
-import jax.numpy as jnp
 import ml_collections
 import numpy as np
 from absl import logging
-from clu import metric_writers
+from clu import metric_writers, periodic_actions
+from flax.training import early_stopping
 
-from experiments import checkpointing, data as data_lib, sharding
-from posenet import host_memory, train as posenet_train
-
-CONFIG_FILE = "config.json"
-NORMALIZATION_FILE = "position_normalization.json"
+from datasets import frames, streams, targets
+from experiments import checkpointing, config_check, rundir, runtime, sharding
+from posenet import train as posenet_train
 
 
 class NonFiniteLossError(RuntimeError):
     """Raised when a training loss is NaN or infinite; the message names the step."""
-
-
-class _DropOrbaxInfo(pylogging.Filter):
-    """Keeps orbax's per-save INFO chatter out of the run's log (warnings and errors still pass)."""
-
-    def filter(self, record: pylogging.LogRecord) -> bool:
-        return record.levelno >= pylogging.WARNING or "orbax" not in record.pathname
-
-
-def configure_logging() -> None:
-    """Installs :class:`_DropOrbaxInfo` on the absl logger (once)."""
-    logger = pylogging.getLogger("absl")
-    if not any(isinstance(f, _DropOrbaxInfo) for f in logger.filters):
-        logger.addFilter(_DropOrbaxInfo())
-
-
-def configure_jax(config: ml_collections.ConfigDict) -> None:
-    """Applies the config's process settings: compilation (persistent cache, fewer optimisations) and
-    ``keep_freed_host_memory`` (:func:`posenet.host_memory.keep_freed_memory`; idempotent)."""
-    if config.get("keep_freed_host_memory"):
-        host_memory.keep_freed_memory()
-    if config.get("compilation_cache_dir"):
-        jax.config.update("jax_compilation_cache_dir", os.path.expanduser(config.compilation_cache_dir))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    if config.get("disable_most_optimizations"):
-        jax.config.update("jax_disable_most_optimizations", True)
 
 
 def resolve_config(config: ml_collections.ConfigDict, steps_per_epoch: int) -> ml_collections.ConfigDict:
@@ -71,9 +44,48 @@ def resolve_config(config: ml_collections.ConfigDict, steps_per_epoch: int) -> m
 
 def total_train_steps(config: ml_collections.ConfigDict, steps_per_epoch: int) -> int:
     """``config.num_train_steps`` if positive, else ``num_epochs * steps_per_epoch``."""
-    if config.num_train_steps and config.num_train_steps > 0:
+    if config.num_train_steps > 0:
         return int(config.num_train_steps)
     return int(config.num_epochs) * steps_per_epoch
+
+
+@dataclasses.dataclass
+class Inputs:
+    """The data of one run, for this process.
+
+    Attributes:
+      normalization: position normalisation of the training frames (target space <-> metres).
+      steps_per_epoch: global batches per epoch (the remainder of each epoch is dropped).
+      train: the training stream (``datasets.streams.make_train_dataset``), long enough for every step.
+      validation: the padded validation stream, built on first use (read in this process).
+    """
+
+    config: ml_collections.ConfigDict
+    normalization: targets.PositionNormalization
+    steps_per_epoch: int
+    train: Any
+    _validation: Any = None
+
+    @property
+    def validation(self):
+        if self._validation is None:
+            self._validation, _ = streams.make_eval_dataset(self.config, "validation", self.normalization,
+                                                            num_workers=0)
+        return self._validation
+
+
+def prepare_inputs(config: ml_collections.ConfigDict) -> Inputs:
+    """Prepares ``config.dataset`` (process 0 first) and builds this process's streams."""
+    sharding.in_process_order(lambda: frames.prepare(config))
+    train = frames.select_frames(config, "train")
+    steps_per_epoch = len(train) // int(config.batch_size)
+    if steps_per_epoch == 0:
+        raise ValueError(f"{config.dataset}: {len(train)} training frames, fewer than one batch of "
+                         f"config.batch_size={config.batch_size}")
+    normalization = targets.PositionNormalization.from_positions(train.position, config.position_normalization)
+    epochs = max(int(config.num_epochs), math.ceil(total_train_steps(config, steps_per_epoch) / steps_per_epoch))
+    dataset, _ = streams.make_train_dataset(config, normalization, num_epochs=epochs)
+    return Inputs(config, normalization, steps_per_epoch, dataset)
 
 
 class MetricsBuffer:
@@ -104,8 +116,7 @@ class MetricsBuffer:
         host = sharding.to_host(self._metrics)
         steps, self._steps, self._metrics = self._steps, [], []
         check_finite(steps, [m["loss"] for m in host])
-        keys = host[0].keys()
-        return {k: float(np.mean([np.asarray(m[k], np.float64) for m in host])) for k in keys}
+        return {k: float(np.mean([np.asarray(m[k], np.float64) for m in host])) for k in host[0]}
 
 
 def check_finite(steps: list[int], losses: Iterable[Any]) -> None:
@@ -116,14 +127,14 @@ def check_finite(steps: list[int], losses: Iterable[Any]) -> None:
             raise NonFiniteLossError(f"non-finite training loss {value} at step {step}")
 
 
-def validation_loss(p_eval, state, batches: Iterable[dict], mesh) -> float:
+def validation_loss(eval_step, state, batches: Iterable[dict], mesh) -> float:
     """Mean per-frame loss over a padded, masked split (padding frames excluded).
 
-    ``p_eval`` is the jitted ``posenet.train.eval_step`` (the same executable the evaluation uses).
+    ``eval_step`` is the jitted ``posenet.train.eval_step`` (the same executable the evaluation uses).
     """
     total, count = 0.0, 0.0
     for batch in batches:
-        out = sharding.to_host(p_eval(state, sharding.global_batch(batch, mesh)))
+        out = sharding.to_host(eval_step(state, sharding.global_batch(batch, mesh)))
         mask = sharding.to_host(sharding.global_batch({"mask": batch["mask"]}, mesh))["mask"]
         total += float(np.sum(np.asarray(out["loss"], np.float64) * mask))
         count += float(np.sum(mask))
@@ -132,43 +143,38 @@ def validation_loss(p_eval, state, batches: Iterable[dict], mesh) -> float:
     return total / count
 
 
-def save_run_files(workdir: str, config: ml_collections.ConfigDict, normalization: Any) -> None:
-    """Writes ``config.json`` and ``position_normalization.json`` (process 0 only)."""
-    if jax.process_index() != 0:
-        return
-    path = os.path.join(workdir, CONFIG_FILE)
-    text = config.to_json_best_effort(indent=2)
-    if os.path.exists(path):
-        with open(path) as f:
-            if json.load(f) != json.loads(text):
-                logging.warning("%s: the config differs from the one this workdir was started with; "
-                                "resuming with the new one (the old file is overwritten)", path)
-    with open(path, "w") as f:
-        f.write(text)
-    with open(os.path.join(workdir, NORMALIZATION_FILE), "w") as f:
-        json.dump(normalization.to_dict(), f, indent=2)
+@dataclasses.dataclass
+class Progress:
+    """The loop's bookkeeping besides the train state, checkpointed as JSON with it.
+
+    ``stopper`` is flax's ``EarlyStopping``. It stops on the first non-improving update after
+    ``patience`` of them; Keras (and so the paper's "patience 20") stops on the ``patience``-th, so it is
+    built with ``patience - 1``.
+    """
+
+    stopper: early_stopping.EarlyStopping
+    epoch: int = 0
+    best_step: int | None = None
+    finished: bool = False
+
+    @classmethod
+    def start(cls, patience: int, meta: dict | None = None) -> "Progress":
+        stopper = early_stopping.EarlyStopping(min_delta=0.0, patience=patience - 1)
+        if meta is None:
+            return cls(stopper)
+        best = meta["best_val_loss"]
+        stopper = stopper.replace(best_metric=float("inf") if best is None else float(best),
+                                  patience_count=int(meta["evals_without_improvement"]))
+        return cls(stopper, int(meta["epoch"]), meta["best_step"], bool(meta["finished"]))
+
+    def to_meta(self) -> dict:
+        best = self.stopper.best_metric
+        return {"epoch": self.epoch, "best_val_loss": None if math.isinf(best) else float(best),
+                "best_step": self.best_step, "evals_without_improvement": int(self.stopper.patience_count),
+                "finished": self.finished}
 
 
-def load_run_config(workdir: str) -> ml_collections.ConfigDict:
-    """Reads the ``config.json`` a training run wrote into ``workdir``."""
-    path = os.path.join(workdir, CONFIG_FILE)
-    if not os.path.exists(path):
-        raise ValueError(f"{path} does not exist: is {workdir} the workdir of an experiments.train run?")
-    with open(path) as f:
-        return ml_collections.ConfigDict(json.load(f))
-
-
-def template_state(config: ml_collections.ConfigDict):
-    """A train state with the run's structure, randomly initialised (no pretrained weights are read):
-    the target that checkpoints are restored into."""
-    cfg = ml_collections.ConfigDict(config.to_dict())
-    cfg.model.pretrained_weights = ""
-    return posenet_train.create_train_state(
-        jax.random.PRNGKey(cfg.seed), cfg, (1, cfg.image_size, cfg.image_size, 3)
-    )
-
-
-class _Progress:
+class ProgressBar:
     """tqdm progress bar (process 0, optional) with step, epoch, loss, images/s and ETA."""
 
     def __init__(self, enabled: bool, total: int, initial: int):
@@ -178,9 +184,9 @@ class _Progress:
 
             self._bar = tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, smoothing=0.1)
 
-    def update(self, n: int = 1) -> None:
+    def update(self) -> None:
         if self._bar is not None:
-            self._bar.update(n)
+            self._bar.update(1)
 
     def describe(self, epoch: int, loss: float, images_per_s: float) -> None:
         if self._bar is not None:
@@ -191,6 +197,107 @@ class _Progress:
             self._bar.close()
 
 
+class _Run:
+    """The pieces of one training run: state, compiled steps, checkpoints, metrics and their writer."""
+
+    def __init__(self, config, workdir: str, mesh, inputs: Inputs):
+        self.config, self.workdir, self.mesh, self.inputs = config, workdir, mesh, inputs
+        self.num_steps = total_train_steps(config, inputs.steps_per_epoch)
+        repl, batch_sh = sharding.replicated(mesh), sharding.batch_sharded(mesh)
+        state = posenet_train.create_train_state(
+            jax.random.PRNGKey(config.seed), config, (1, config.image_size, config.image_size, 3))
+        self.state = jax.device_put(state, repl)
+        self.train_step = jax.jit(posenet_train.train_step, in_shardings=(repl, batch_sh),
+                                  out_shardings=(repl, repl), donate_argnums=0)
+        self.eval_step = jax.jit(posenet_train.eval_step, in_shardings=(repl, batch_sh))
+        self.checkpointer = checkpointing.Checkpointer(workdir, config.checkpoint_keep)
+        self.iterator = iter(inputs.train)
+        self.progress = Progress.start(config.early_stopping_patience)
+        restored = self.checkpointer.restore(self.state, "latest")
+        if restored is not None:
+            self.state, meta, step = restored
+            self.iterator.set_state(meta["data_iterator"])
+            self.progress = Progress.start(config.early_stopping_patience, meta)
+            logging.info("resumed from step %d (epoch %d) in %s", step, self.progress.epoch, workdir)
+        self.step = int(jax.device_get(self.state.step))
+        self.writer = metric_writers.create_default_writer(workdir, just_logging=jax.process_index() > 0)
+        if self.step == 0:
+            self.writer.write_hparams({k: v if isinstance(v, (int, float, str, bool)) else str(v)
+                                       for k, v in config_check.flatten(config).items()})
+        self.metrics = MetricsBuffer()
+        self.bar = ProgressBar(config.progress_bar, self.num_steps, self.step)
+        self._timer = (time.perf_counter(), self.step)  # (time, step) of the last metrics written
+
+    def periodic_actions(self) -> list[periodic_actions.PeriodicAction]:
+        """Called after every step, in this order: log the metrics, validate, checkpoint."""
+        spe, config = self.inputs.steps_per_epoch, self.config
+        epoch_ends = set(range(spe, self.num_steps + 1, spe)) | {self.num_steps}
+        every = config.eval_every_epochs
+        validations = {e * spe for e in range(every, self.num_steps // spe + 1, every)} if every else set()
+        return [
+            periodic_actions.PeriodicCallback(every_steps=config.log_every_steps, on_steps=epoch_ends,
+                                              callback_fn=lambda step, t: self.log(step)),
+            periodic_actions.PeriodicCallback(on_steps=validations, callback_fn=lambda step, t: self.validate(step)),
+            periodic_actions.PeriodicCallback(every_steps=config.checkpoint_every_steps or None, on_steps=epoch_ends,
+                                              callback_fn=lambda step, t: self.save(step)),
+        ]
+
+    def train_one_step(self) -> None:
+        batch = sharding.global_batch(next(self.iterator), self.mesh)
+        self.state, metrics = self.train_step(self.state, batch)
+        self.step += 1
+        self.metrics.append(self.step, metrics)
+        self.bar.update()
+        self.progress.epoch = self.step // self.inputs.steps_per_epoch
+        self.progress.finished = self.step == self.num_steps
+
+    def log(self, step: int) -> None:
+        """Fetches the buffered metrics, checks the losses and writes their means."""
+        means = self.metrics.flush()
+        if means:
+            (start, start_step), now = self._timer, time.perf_counter()
+            means["images_per_s"] = (self.step - start_step) * self.config.batch_size / max(now - start, 1e-9)
+            self._timer = (now, self.step)
+            self.writer.write_scalars(step, {f"train/{k}": v for k, v in means.items()})
+            self.bar.describe(self.progress.epoch, means["loss"], means["images_per_s"])
+
+    def validate(self, step: int) -> None:
+        """Validation loss -> early stopping, best step, and ``finished`` when patience runs out."""
+        loss = validation_loss(self.eval_step, self.state, self.inputs.validation, self.mesh)
+        self.writer.write_scalars(step, {"validation/loss": loss})
+        progress = self.progress
+        progress.stopper = progress.stopper.update(loss)
+        if progress.stopper.has_improved:
+            progress.best_step = step
+        logging.info("step %d epoch %d: validation loss %.6g (best %.6g at step %s)", step, progress.epoch, loss,
+                     progress.stopper.best_metric, progress.best_step)
+        if progress.stopper.should_stop:
+            logging.info("early stopping at step %d: %d evaluations without improvement", step,
+                         progress.stopper.patience_count)
+            progress.finished = True
+
+    def save(self, step: int) -> None:
+        """Checkpoints the state (also as the best one when this step improved the validation loss)."""
+        self.log(step)  # losses up to this step are checked before they are checkpointed
+        meta = dict(self.progress.to_meta(), data_iterator=self.iterator.get_state())
+        self.checkpointer.save(step, self.state, meta, best=self.progress.best_step == step)
+
+    def close(self) -> None:
+        self.bar.close()
+        self.checkpointer.wait()
+        self.writer.flush()
+
+    def final_state(self):
+        """The best-validation weights when ``config.restore_best`` and a best checkpoint exists, else the
+        last step's."""
+        if self.config.restore_best and self.checkpointer.best_step() is not None:
+            self.state, _, best_step = self.checkpointer.restore(self.state, "best")
+            logging.info("restored the best-validation weights of step %d from %s", best_step, self.workdir)
+        self.checkpointer.close()
+        self.writer.close()
+        return self.state
+
+
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str):
     """Trains (or resumes training) in ``workdir`` and returns the final train state.
 
@@ -199,132 +306,26 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str):
 
     Raises:
       NonFiniteLossError: a training loss became NaN/inf (the last good checkpoint is kept).
-      ValueError: bad config values (batch not divisible by the device count, empty splits ...).
+      ValueError: an invalid config (see ``experiments.config_check``), a batch not divisible by the
+        device count, empty splits ...
     """
+    config_check.validate(config)
     workdir = os.path.abspath(workdir)  # relative workdirs (make demo's runs/demo) work everywhere below
-    configure_jax(config)
-    configure_logging()
+    runtime.configure(config)
     os.makedirs(workdir, exist_ok=True)
     mesh = sharding.make_mesh()
     sharding.check_batch_size(config.batch_size, "batch_size")
     sharding.check_batch_size(config.eval_batch_size, "eval_batch_size")
-    data = data_lib.build(config)
-    config = resolve_config(config, data.steps_per_epoch)
-    save_run_files(workdir, config, data.normalization)
-    num_steps = total_train_steps(config, data.steps_per_epoch)
-
-    repl = sharding.replicated(mesh)
-    batch_sh = sharding.batch_sharded(mesh)
-    rng = jax.random.PRNGKey(config.seed)
-    state = posenet_train.create_train_state(rng, config, (1, config.image_size, config.image_size, 3))
-    state = jax.device_put(state, repl)
-
-    ckpt = checkpointing.Checkpointer(workdir, config.checkpoint_keep)
-    meta = {
-        "epoch": 0,
-        "best_val_loss": None,
-        "best_step": None,
-        "evals_without_improvement": 0,
-        "finished": False,
-    }
-    restored = ckpt.restore(state, "latest")
-    train_iter = data.train_iterator()
-    if restored is not None:
-        state, meta, step = restored
-        data_lib.set_iterator_state(train_iter, meta["data_iterator"])
-        logging.info("resumed from step %d (epoch %d) in %s", step, meta["epoch"], workdir)
-    step = int(jax.device_get(state.step))
-
-    p_train = jax.jit(
-        posenet_train.train_step, in_shardings=(repl, batch_sh), out_shardings=(repl, repl), donate_argnums=0
-    )
-    p_eval = jax.jit(posenet_train.eval_step, in_shardings=(repl, batch_sh))
-    writer = metric_writers.create_default_writer(workdir, just_logging=jax.process_index() > 0)
-    if step == 0:
-        writer.write_hparams(_flatten(config.to_dict()))
-
-    buffer = MetricsBuffer()
-    progress = _Progress(bool(config.progress_bar), num_steps, step)
-    t_last, steps_since = time.perf_counter(), 0
-
-    def flush(step: int) -> dict:
-        nonlocal t_last, steps_since
-        means = buffer.flush()
-        if means:
-            now = time.perf_counter()
-            ips = steps_since * config.batch_size / max(now - t_last, 1e-9)
-            t_last, steps_since = now, 0
-            means["images_per_s"] = ips
-            writer.write_scalars(step, {f"train/{k}": v for k, v in means.items()})
-            progress.describe(step // data.steps_per_epoch, means["loss"], ips)
-        return means
-
-    def save(step: int, best: bool) -> None:
-        meta["data_iterator"] = data_lib.get_iterator_state(train_iter)
-        ckpt.save(step, state, dict(meta), best=best)
-
+    inputs = prepare_inputs(config)
+    config = resolve_config(config, inputs.steps_per_epoch)
+    rundir.write_run_files(workdir, config, inputs.normalization)
+    run = _Run(config, workdir, mesh, inputs)
+    actions = run.periodic_actions()
     try:
-        while step < num_steps and not meta["finished"]:
-            batch = next(train_iter)
-            state, metrics = p_train(state, sharding.global_batch(batch, mesh))
-            step += 1
-            steps_since += 1
-            buffer.append(step, metrics)
-            progress.update()
-            end_of_epoch = step % data.steps_per_epoch == 0
-            last = step == num_steps
-            if step % config.log_every_steps == 0 or end_of_epoch or last:
-                flush(step)
-            if end_of_epoch:
-                meta["epoch"] = step // data.steps_per_epoch
-            improved = False
-            evaluated = (config.eval_every_epochs > 0 and end_of_epoch
-                         and meta["epoch"] % config.eval_every_epochs == 0)
-            if evaluated:
-                val_loss = validation_loss(p_eval, state, data.eval_batches("validation"), mesh)
-                writer.write_scalars(step, {"validation/loss": val_loss})
-                best = meta["best_val_loss"]
-                improved = best is None or val_loss < best
-                if improved:
-                    meta.update(best_val_loss=val_loss, best_step=step, evals_without_improvement=0)
-                else:
-                    meta["evals_without_improvement"] += 1
-                logging.info(
-                    "step %d epoch %d: validation loss %.6g (best %.6g at step %s)",
-                    step, meta["epoch"], val_loss, meta["best_val_loss"], meta["best_step"],
-                )
-                if meta["evals_without_improvement"] >= config.early_stopping_patience:
-                    logging.info("early stopping at step %d: %d evaluations without improvement",
-                                 step, meta["evals_without_improvement"])
-                    meta["finished"] = True
-            if last:
-                meta["finished"] = True
-            periodic = config.checkpoint_every_steps and step % config.checkpoint_every_steps == 0
-            if end_of_epoch or periodic or meta["finished"]:
-                flush(step)  # losses up to this step are checked before they are checkpointed
-                save(step, best=improved)
+        while run.step < run.num_steps and not run.progress.finished:
+            run.train_one_step()
+            for action in actions:
+                action(run.step)
     finally:
-        progress.close()
-        ckpt.wait()
-        writer.flush()
-
-    if config.restore_best and ckpt.best_step() is not None:
-        state, _, best_step = ckpt.restore(state, "best")
-        logging.info("restored the best-validation weights of step %d", best_step)
-    ckpt.close()
-    writer.close()
-    return state
-
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-    """Flattens a nested dict into ``a.b`` keys with scalar/str values (for hparams)."""
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(_flatten(v, key + "."))
-        elif isinstance(v, (int, float, str, bool)):
-            out[key] = v
-        else:
-            out[key] = str(v)
-    return out
+        run.close()
+    return run.final_state()

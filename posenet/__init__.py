@@ -3,7 +3,10 @@
 Modules (imported explicitly, so that ``import posenet`` stays light):
 
 - :mod:`posenet.inception`: Inception v3, layer for layer ``keras.applications.InceptionV3``;
+- :mod:`posenet.conv`: the CPU convolution policy (``conv_impl``) and convolution as matrix products;
+- :mod:`posenet.pooling`: Inception's max and average pools as slices, with hand-written gradients;
 - :mod:`posenet.weights`: Keras' ImageNet weight files (legacy HDF5) -> Flax variables, h5py only;
+- :mod:`posenet.keras_layout`: Inception v3 as Keras layers, in the order Keras' weight files list them;
 - :mod:`posenet.model`: ``PoseNet(backbone, head)`` with the "paper", "pooled" and "baseline" heads;
 - :mod:`posenet.losses`: motor MSE (plain and sign-invariant), PoseNet's beta loss, learned homoscedastic;
 - :mod:`posenet.metrics`: standard and paper-compatible per-frame errors and their summaries;

@@ -1,32 +1,33 @@
-"""2-D convolution as matrix products, with a hand-written gradient (for XLA:CPU).
+"""Convolutions on XLA:CPU: the ``conv_impl`` policy and 2-D convolution as matrix products.
 
-On XLA:CPU a ``lax.conv`` runs in a convolution kernel that reaches only 15-50 GFLOP/s on the shapes of
-Inception v3's stem (and on most backward-filter convolutions), while a matrix product of the same size
-runs at ~150 GFLOP/s in float32 and ~280 GFLOP/s with bfloat16 operands on an AVX512-BF16 CPU (see
-``benchmarks/train_step.py``). :func:`conv2d_as_matmul` therefore writes a bias-free convolution as
+On XLA:CPU ``lax.conv`` is several times slower than a matrix product of the same size on Inception v3's
+stem and on most filter-gradient convolutions, and it upcasts bfloat16; on GPU/TPU ``lax.conv`` is the
+fast path. Measurements: docs/2026-12-cpu-performance.md.
 
-- forward: ``patches (B, H', W', kh*kw*C_in) @ kernel (kh*kw*C_in, C_out)``, the patches gathered by
-  ``kh*kw`` shifted (strided) slices of the padded input (im2col); a 1x1 stride-1 convolution is the input
-  itself times the kernel;
-- backward, by a custom VJP with three matrix products and no convolution:
-  ``d kernel = patches^T @ g`` (computed as ``(g^T @ patches)^T`` where that moves less data, see
-  :func:`_filter_gradient`) and ``d patches = g @ kernel^T``, scattered back onto the input by
-  ``kh*kw`` interior-padded adds (col2im).
+- :func:`resolve_conv_impl` turns ``config.model.conv_impl`` (``"xla"``, ``"matmul"``, ``"auto"``) into
+  the implementation to use; :class:`MatmulConv` is the Flax layer of the ``"matmul"`` one.
+- :func:`conv2d_as_matmul` computes a bias-free convolution as
+
+  - forward: ``patches (B, H', W', kh*kw*C_in) @ kernel (kh*kw*C_in, C_out)``, the patches gathered by
+    ``kh*kw`` shifted (strided) slices of the padded input (im2col); a 1x1 stride-1 convolution is the
+    input itself times the kernel;
+  - backward, by a custom VJP with three matrix products and no convolution: ``d kernel = patches^T @ g``
+    (see :func:`_filter_gradient`) and ``d patches = g @ kernel^T``, scattered back onto the input by
+    ``kh*kw`` interior-padded adds (col2im).
 
 The **row-shift form** (``ConvGeometry.shift_rows``, stride 1; chosen by :func:`conv_geometry`) gathers
 only the ``kw`` column taps, on every row of the H-padded input: ``patches (B, Hp, W', kw*C_in)``, a third
 of the 3x3 im2col. One product with the kernel arranged as ``(kw*C_in, kh*C_out)`` gives, per row ``i`` of
 the kernel, that row's contribution ``z_i`` at every padded row; the output is ``sum_i z_i`` shifted up by
 ``i`` rows, a sum of slices that XLA fuses into its consumer. It computes ``(kh - 1) / H'`` more products
-(rows that are shifted out) and moves far less data: the training step of the 224x224 Inception v3 is
-5-7 % (float32) and 8-12 % (bfloat16) faster with it (``benchmarks/train_step.py``). Its backward pass: the cotangent of
-the shifted sum is ``g`` moved down by ``i`` rows in column block ``i`` (a concatenate of ``kh`` padded
-copies), then the same two products and a ``kw``-tap col2im.
+(rows that are shifted out) and moves far less data. Its backward pass: the cotangent of the shifted sum
+is ``g`` moved down by ``i`` rows in column block ``i`` (a concatenate of ``kh`` padded copies), then the
+same two products and a ``kw``-tap col2im.
 
 ``operand_dtype`` is the dtype of the three products' operands; they accumulate and return float32 (with
 ``bfloat16``, XLA:CPU runs them with the AVX512-BF16 dot instructions, and without a float32 result type
-it would instead upcast the whole product to float32). Inputs and outputs are float32-or-whatever the
-caller passes; the result is always float32 and the input gradient has the input's dtype.
+it would instead upcast the whole product to float32). The result is always float32 and the input
+gradient has the input's dtype.
 
 Padding follows TensorFlow: ``"VALID"``, or ``"SAME"`` for stride 1 (``k - 1`` pixels in total, the
 extra one after), which is all Inception v3 uses. Layout NHWC, kernel HWIO.
@@ -37,8 +38,36 @@ from __future__ import annotations
 import functools
 from typing import Any, NamedTuple, Optional
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+KERNEL_INIT = nn.initializers.glorot_uniform()  # Keras' default for Conv2D and Dense
+CONV_IMPLS = ("xla", "matmul", "auto")
+AUTO_MATMUL_MIN_WIDTH = 0.5  # "auto" on CPU: matrix products in float32 from this width multiplier up
+
+
+def resolve_conv_impl(
+    conv_impl: str, width: float = 1.0, backend: Optional[str] = None, dtype: Any = "float32"
+) -> str:
+    """The convolution implementation to run: ``"xla"`` (``lax.conv``) or ``"matmul"`` (:class:`MatmulConv`).
+
+    ``"xla"`` and ``"matmul"`` are returned unchanged. ``"auto"`` gives ``"matmul"`` on the CPU backend
+    for bfloat16 compute at any width and for float32 networks of ``width >= AUTO_MATMUL_MIN_WIDTH``,
+    and ``"xla"`` otherwise (always off the CPU): on XLA:CPU the matrix products are faster from width
+    0.5 up and in bfloat16 (``lax.conv`` upcasts bfloat16 there), while for narrower float32 networks
+    the im2col copies cost more than they save (docs/2026-12-cpu-performance.md). ``backend`` defaults
+    to ``jax.default_backend()``; ``dtype``: the compute dtype (``"float32"``/``"bfloat16"`` or a dtype).
+    """
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
+    if conv_impl != "auto":
+        return conv_impl
+    if (backend or jax.default_backend()) != "cpu":
+        return "xla"
+    if jnp.dtype(dtype) == jnp.bfloat16:
+        return "matmul"
+    return "matmul" if width >= AUTO_MATMUL_MIN_WIDTH else "xla"
 
 
 class ConvGeometry(NamedTuple):
@@ -174,16 +203,13 @@ def _forward(x, kernel, geom):
 def _filter_gradient(patches: jnp.ndarray, g: jnp.ndarray) -> jnp.ndarray:
     """``patches^T g``: ``(B, H', W', K)``, ``(B, H', W', C_out)`` -> ``(K, C_out)`` float32.
 
-    The product contracts over the batch and the pixels, the major axes of both operands, and XLA:CPU's
-    matrix-product kernels want the contraction on the minor axis of the left operand, so one operand is
-    transposed into a copy. With bfloat16 operands and ``C_out < K`` (in Inception v3 every convolution
-    larger than 1x1 but the first, and the 1x1 ones that reduce channels) the smaller one, ``g``, is
-    transposed and the product is written as ``(g^T patches)^T``. The optimisation barriers keep XLA's
-    transpose folding from folding both transposes into the product's dimension numbers: the folded
-    product has both operands transposed, and XLA:CPU runs that in a fallback kernel without bfloat16
-    support (compilation succeeds, the run fails). They change no value. In float32 (where the transposed
-    form measured 5 % slower over the whole step) and for ``C_out >= K`` the plain ``patches^T g`` is
-    used; see ``benchmarks/train_step.py``."""
+    The product contracts over the batch and the pixels, the major axes of both operands, so XLA:CPU
+    transposes one operand into a copy. With bfloat16 operands and ``C_out < K`` (in Inception v3 every
+    convolution larger than 1x1 but the first, and the 1x1 ones that reduce channels) the smaller one, ``g``,
+    is transposed and the product is written as ``(g^T patches)^T``, which is faster there; in float32 and
+    for ``C_out >= K`` the plain ``patches^T g`` is (docs/2026-12-cpu-performance.md). The optimisation
+    barriers change no value: they keep XLA from folding both transposes into the product, which XLA:CPU
+    would then hand to a fallback kernel without bfloat16 support (compilation succeeds, the run fails)."""
     if jnp.dtype(g.dtype) == jnp.bfloat16 and g.shape[-1] < patches.shape[-1]:
         g_t = jax.lax.optimization_barrier(jnp.transpose(g, (3, 0, 1, 2)))  # (C_out, B, H', W')
         return jax.lax.optimization_barrier(_matmul(g_t, patches, (1, 2, 3), (0, 1, 2))).T
@@ -241,3 +267,26 @@ def _backward(geom, residuals, g):
 
 
 conv2d_as_matmul.defvjp(_forward, _backward)
+
+
+class MatmulConv(nn.Module):
+    """A bias-free 2-D convolution computed by :func:`conv2d_as_matmul` (``conv_impl="matmul"``).
+
+    Same parameter (``kernel`` ``(kh, kw, c_in, c_out)``, float32) and same result as
+    ``nn.Conv(use_bias=False)`` with TensorFlow padding semantics, with the forward pass and both
+    gradients as matrix products. ``dtype`` is the products' operand dtype; they accumulate in float32
+    and the output ``(B, H', W', filters)`` is float32. Input ``(B, H, W, c_in)``.
+    """
+
+    filters: int
+    kernel_size: tuple[int, int]
+    strides: tuple[int, int] = (1, 1)
+    padding: str = "SAME"
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        kh, kw = self.kernel_size
+        kernel = self.param("kernel", KERNEL_INIT, (kh, kw, x.shape[-1], self.filters), jnp.float32)
+        geom = conv_geometry(x.shape[1:3], self.kernel_size, self.strides, self.padding, self.dtype)
+        return conv2d_as_matmul(x, kernel, geom)

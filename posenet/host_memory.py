@@ -3,20 +3,18 @@
 XLA:CPU allocates an executable's buffers from the C heap on every call and frees them afterwards. With
 glibc's defaults, blocks above the mmap threshold (at most 32 MB) are fresh ``mmap`` mappings, and
 memory freed at the top of a thread's arena is handed back to the kernel, so each call touches its
-buffers' pages anew: the kernel faults and zeroes them. Measured on the 2-core CPU of
-``benchmarks/train_step.py``: 151,000 page faults (0.62 GB) and ~0.3 s of kernel time per batch-8
-Inception v3 step at 224x224 in bfloat16 (199,000 and ~0.4 s in float32), which
-:func:`keep_freed_memory` brings to none, for steps 12 % (bfloat16) and 17 % (float32) shorter.
+buffers' pages anew and the kernel faults and zeroes them: for a 224x224 Inception v3 step that is a
+sizeable share of the step (docs/2026-12-cpu-performance.md).
 
 :func:`keep_freed_memory` sets three ``mallopt`` options for the whole process: no mmap-backed blocks
 (``M_MMAP_MAX = 0``), one arena shared by all threads (``M_ARENA_MAX = 1``; memory freed in other
 arenas is handed back to the kernel whatever the trim threshold says) and a trim threshold of 2 GiB
 (``M_TRIM_THRESHOLD``), so freed memory stays in the process for the next step. The cost: the process
-keeps its peak heap until it exits, and all threads allocate from one arena. It is a process-level
-setting, applied only when an entry point asks for it (``config.keep_freed_host_memory``, off by
-default; the benchmark's ``--keep-freed-memory``, on by default); it changes no result. It is not a
-win everywhere: the demo's width-0.25 run, whose input pipeline threads share the process, trained
-8 % slower with it (511 s against 471 s). Outside glibc (macOS, musl) it does nothing and says so.
+keeps its peak heap until it exits, and all threads allocate from one arena, which can slow a process
+whose input pipeline threads allocate too. It is a process-level setting, applied only when an entry
+point asks for it (``config.keep_freed_host_memory``, off by default; the benchmark's
+``--keep-freed-memory``, on by default); it changes no result. Outside glibc (macOS, musl) it does
+nothing and says so.
 """
 
 from __future__ import annotations

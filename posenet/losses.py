@@ -7,7 +7,7 @@ is the mean over the 8 coefficients, then over the batch, which :func:`motor_mse
 - :func:`motor_mse_sign_invariant`: ``min(mse(M^, M), mse(M^, -M))``: M and -M are the same pose.
 - :func:`posenet_beta`: ``||t^ - t||_2 + beta ||q^ - q/|q| ||_2`` (Kendall et al. 2015).
 - :func:`homoscedastic`: ``L_t exp(-s_t) + s_t + L_q exp(-s_q) + s_q`` with the two norms above and
-  learned ``s_t``, ``s_q`` (Kendall & Cipolla 2017; initialised to 0 and -3).
+  learned ``s_t``, ``s_q`` (Kendall & Cipolla 2017; initialised from the config).
 
 :func:`make_loss` picks one by ``config.loss`` and adapts the network output: a motor head trained with a
 position/quaternion loss is read out with :func:`cga.pose_from_motor`; a (t, q) head trained with a motor
@@ -87,9 +87,9 @@ class PoseLoss:
 
     name: str
     lam: float
-    beta: float = 1.0
-    init_s_t: float = 0.0
-    init_s_q: float = -3.0
+    beta: float
+    init_s_t: float
+    init_s_q: float
 
     def __post_init__(self):
         if self.name not in LOSSES:
@@ -129,7 +129,7 @@ def make_loss(config: Any) -> PoseLoss:
     return PoseLoss(
         name=config.loss,
         lam=float(config.lam),
-        beta=float(config.get("beta", 1.0)),
-        init_s_t=float(config.get("homoscedastic_init_s_t", 0.0)),
-        init_s_q=float(config.get("homoscedastic_init_s_q", -3.0)),
+        beta=float(config.beta),
+        init_s_t=float(config.homoscedastic_init_s_t),
+        init_s_q=float(config.homoscedastic_init_s_q),
     )

@@ -51,21 +51,6 @@ def position_error(t_pred, t) -> jnp.ndarray:
     return jnp.linalg.norm(jnp.asarray(t_pred) - jnp.asarray(t), axis=-1)
 
 
-def quaternion_multiply(a, b) -> jnp.ndarray:
-    """Hamilton product of ``(*B, 4)`` quaternions ``(w, x, y, z)``."""
-    aw, ax, ay, az = (a[..., i] for i in range(4))
-    bw, bx, by, bz = (b[..., i] for i in range(4))
-    return jnp.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
 def rotation_error(q_pred, q) -> jnp.ndarray:
     """Geodesic angle ``2 arccos(|<q^, q>|)`` in degrees per frame, ``(*B, 4)`` x ``(*B, 4)`` -> ``(*B,)``.
 
@@ -76,7 +61,7 @@ def rotation_error(q_pred, q) -> jnp.ndarray:
     q_pred = q_pred / jnp.linalg.norm(q_pred, axis=-1, keepdims=True)
     q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
     conj = q * jnp.asarray([1.0, -1.0, -1.0, -1.0], q.dtype)
-    rel = quaternion_multiply(conj, q_pred)
+    rel = cga.quaternion_product(conj, q_pred)
     return jnp.degrees(2.0 * jnp.arctan2(jnp.linalg.norm(rel[..., 1:], axis=-1), jnp.abs(rel[..., 0])))
 
 

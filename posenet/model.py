@@ -27,15 +27,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import cga
-from posenet.inception import InceptionV3, resolve_conv_impl, resolve_dtype
+from posenet.conv import KERNEL_INIT, resolve_conv_impl
+from posenet.inception import InceptionV3, resolve_dtype
 
 HEADS = ("paper", "pooled", "baseline")
 PAPER_HIDDEN = 2048  # the authors' Dense(2048) on the logits
 BASELINE_HIDDEN = 2048  # PoseNet's fully connected layer before the regressors
 MOTOR_SIZE = 8
-DEFAULT_CONV_IMPL = "auto"  # see posenet.inception.resolve_conv_impl
-
-_KERNEL_INIT = nn.initializers.glorot_uniform()  # Keras' default, as in the authors' head
 
 Output = Union[cga.Motor, tuple[jnp.ndarray, jnp.ndarray]]
 
@@ -77,7 +75,7 @@ class PoseNet(nn.Module):
             x = nn.Dropout(self.dropout, deterministic=not train)(x)
 
         def dense(n, name):
-            return nn.Dense(n, dtype=dtype, param_dtype=jnp.float32, kernel_init=_KERNEL_INIT, name=name)
+            return nn.Dense(n, dtype=dtype, param_dtype=jnp.float32, kernel_init=KERNEL_INIT, name=name)
 
         if self.head == "paper":
             x = dense(PAPER_HIDDEN, "hidden")(x)
@@ -94,8 +92,8 @@ class PoseNet(nn.Module):
 
 def build_posenet(model_config: Any) -> PoseNet:
     """A :class:`PoseNet` from ``config.model`` (fields ``width``, ``head``, ``dropout``, ``dtype``,
-    ``num_classes``, and optionally ``conv_impl``, see :class:`posenet.inception.InceptionV3`); the
-    backbone keeps its classifier for the ``"paper"`` head only."""
+    ``num_classes`` and ``conv_impl``, see :class:`posenet.inception.InceptionV3`); the backbone keeps
+    its classifier for the ``"paper"`` head only."""
     head = model_config.head
     if head not in HEADS:
         raise ValueError(f"config.model.head must be one of {HEADS}, got {head!r}")
@@ -107,7 +105,7 @@ def build_posenet(model_config: Any) -> PoseNet:
         num_classes=int(model_config.num_classes),
         width=float(model_config.width),
         dtype=dtype,
-        conv_impl=model_config.get("conv_impl", DEFAULT_CONV_IMPL),
+        conv_impl=model_config.conv_impl,
     )
     # With matrix-product convolutions (XLA:CPU) the head computes in float32, as the backbone's
     # classifier does (see InceptionV3.dtype): XLA:CPU would upcast bfloat16 Dense layers anyway.
@@ -134,7 +132,7 @@ def outputs_to_pose(outputs: Output, lam) -> tuple[jnp.ndarray, jnp.ndarray]:
         return cga.pose_from_motor(outputs, lam)
     t, q = outputs
     q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
-    return t, jnp.where(q[..., :1] < 0, -q, q)
+    return t, cga.canonical_quaternion(q)
 
 
 def outputs_to_pose_raw(outputs: Output, lam) -> tuple[jnp.ndarray, jnp.ndarray]:

@@ -1,6 +1,6 @@
 """Training state, optimiser, and the jit-able train and eval steps.
 
-Batches are dicts of arrays (built by ``datasets.pipeline``):
+Batches are dicts of arrays (built by ``datasets.streams``):
 
 - ``"image"`` float32 ``(B, S, S, 3)``, preprocessed;
 - ``"motor"`` float32 ``(B, 8)``: the label motor of the (normalised) position and orientation;
@@ -29,8 +29,6 @@ import optax
 from posenet.losses import PoseLoss, make_loss
 from posenet.model import build_posenet, fast_init, outputs_to_motor, outputs_to_pose
 from posenet.weights import check_same_structure, load_keras_inception_v3
-
-ADAM_EPSILON = 1e-7  # Keras' Adam default (the authors' optimiser); optax's default is 1e-8
 
 
 @struct.dataclass
@@ -106,17 +104,17 @@ def decays_weight(path: tuple, leaf: Any) -> bool:
 
 
 def make_optimizer(config: Any) -> optax.GradientTransformation:
-    """Adam on :func:`make_learning_rate_schedule`, after gradient clipping by global norm when
-    ``config.optimizer.grad_clip_norm > 0``. Adam's epsilon: ``config.optimizer.adam_epsilon`` if
-    present, else Keras' 1e-7. ``config.optimizer.weight_decay > 0``: decoupled weight decay (AdamW,
-    Loshchilov & Hutter: ``w <- w - lr(step) * wd * w``) on the kernels of :func:`decays_weight`.
+    """Adam on :func:`make_learning_rate_schedule` with epsilon ``config.optimizer.adam_epsilon``, after
+    gradient clipping by global norm when ``config.optimizer.grad_clip_norm > 0``.
+    ``config.optimizer.weight_decay > 0``: decoupled weight decay (AdamW, Loshchilov & Hutter:
+    ``w <- w - lr(step) * wd * w``) on the kernels of :func:`decays_weight`.
 
     The optimiser updates the pytree ``{"model": params, "loss": loss_params}``.
     """
     opt = config.optimizer
-    clip = float(opt.get("grad_clip_norm", 0.0) or 0.0)
-    eps = float(opt.get("adam_epsilon", ADAM_EPSILON))
-    wd = float(opt.get("weight_decay", 0.0) or 0.0)
+    clip = float(opt.grad_clip_norm)
+    eps = float(opt.adam_epsilon)
+    wd = float(opt.weight_decay)
     if wd < 0:
         raise ValueError(f"config.optimizer.weight_decay must be >= 0 (0 = off), got {wd}")
     schedule = make_learning_rate_schedule(config)
@@ -131,8 +129,8 @@ def make_optimizer(config: Any) -> optax.GradientTransformation:
 
 
 def ema_decay_from_config(config: Any) -> float:
-    """``config.optimizer.ema_decay`` (absent = 0, no EMA), validated to lie in ``[0, 1)``."""
-    decay = float(config.optimizer.get("ema_decay", 0.0) or 0.0)
+    """``config.optimizer.ema_decay`` (0 = no EMA), checked to lie in ``[0, 1)``."""
+    decay = float(config.optimizer.ema_decay)
     if not 0.0 <= decay < 1.0:
         raise ValueError(f"config.optimizer.ema_decay must be in [0, 1) (0 = off), got {decay}")
     return decay
@@ -191,7 +189,7 @@ def create_train_state(rng: jax.Array, config: Any, image_shape, model: Any = No
     model = model if custom else build_posenet(config.model)
     init_rng, state_rng = jax.random.split(rng)
     variables = fast_init(model, init_rng, _image_shape(image_shape))
-    if not custom and config.model.get("pretrained_weights", ""):
+    if not custom and config.model.pretrained_weights:
         variables = load_pretrained_backbone(config, variables)
     loss_fn = make_loss(config)
     loss_params = loss_fn.init_params()

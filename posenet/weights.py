@@ -7,7 +7,7 @@ model's layers in Keras' ``model.layers`` order, and each layer's group lists it
 ``batch_normalization_94``) and need not match what another Keras generates, so, as Keras itself does for
 legacy files, the layers are matched by *order*: the file's layers that hold weights, in file order, are
 paired with the Flax network's weighted layers in the order Keras would list them (derived from the same
-architecture description, see :func:`posenet.inception.keras_layer_order`), and every array's shape is
+architecture description, see :func:`posenet.keras_layout.keras_layer_order`), and every array's shape is
 checked. Only h5py and numpy are needed (no TensorFlow).
 """
 
@@ -19,7 +19,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from posenet.inception import inception_v3_graph, keras_layer_order
+from posenet.keras_layout import inception_v3_graph, keras_layer_order
 
 WEIGHTS_URL = (
     "https://storage.googleapis.com/tensorflow/keras-applications/inception_v3/"

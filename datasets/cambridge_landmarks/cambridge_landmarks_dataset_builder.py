@@ -22,8 +22,8 @@ import logging
 
 import tensorflow_datasets as tfds
 
-from datasets import features as features_lib
 from datasets import labels as labels_lib
+from datasets import scene_builder
 from datasets import sources
 
 log = logging.getLogger(__name__)
@@ -33,23 +33,13 @@ LABEL_FILES = {"train": "dataset_train.txt", "test": "dataset_test.txt"}
 
 
 @dataclasses.dataclass(eq=False)
-class CambridgeConfig(tfds.core.BuilderConfig):
-    """One Cambridge Landmarks scene.
+class CambridgeConfig(scene_builder.SceneConfig):
+    """One Cambridge Landmarks scene (``scene`` is ``KingsCollege``...; the shared fields: ``SceneConfig``).
 
     Attributes:
-      scene: folder / zip name of the scene in the official release (``KingsCollege``).
-      url: official download URL of ``<scene>.zip``.
-      short_side: images are resized so their shorter side has this many pixels.
-      jpeg_quality: JPEG quality of the stored images.
-      max_abs_position: poses with ``||X Y Z||_2`` above this (metres) are dropped.
       unit_tolerance: quaternions with ``| |q| - 1 |`` above this are counted as renormalised.
     """
 
-    scene: str = ""
-    url: str = ""
-    short_side: int = 256
-    jpeg_quality: int = 95
-    max_abs_position: float = 1e4
     unit_tolerance: float = 1e-3
 
 
@@ -86,53 +76,22 @@ SCENE_CONFIGS = (
 )
 
 
-def _has_labels(tree: sources.Tree) -> bool:
-    return all(tree.exists(name) for name in LABEL_FILES.values())
-
-
-def scene_tree_from_zip(path, scene: str) -> sources.Tree:
-    """Opens ``<scene>.zip`` and returns the tree rooted at its ``<scene>/`` folder.
-
-    Raises:
-      ValueError: the zip does not hold ``<scene>/dataset_train.txt`` and ``<scene>/dataset_test.txt``
-        (for instance the zip of another scene).
-    """
-    archive = sources.open_zip_file(path)
-    for prefix in (f"{scene}/", ""):
-        tree = archive.subtree(prefix) if prefix else archive
-        if _has_labels(tree):
-            return tree
-    found = [name for name in archive.top_level()]
-    archive.close()
-    raise ValueError(
-        f"{path}: expected the Cambridge Landmarks scene {scene!r}, i.e. '{scene}/dataset_train.txt' and "
-        f"'{scene}/dataset_test.txt' inside the zip; its top level holds {found!r} (the zip of another scene?)"
-    )
-
-
-def scene_tree_from_dir(path, scene: str) -> sources.Tree:
-    """Returns the tree of an extracted scene folder (``<path>`` or ``<path>/<scene>``).
-
-    Raises:
-      ValueError: neither holds ``dataset_train.txt`` and ``dataset_test.txt``.
-    """
-    root = sources.DirTree(path)
-    for candidate in (root, root.subtree(scene)):
-        if _has_labels(candidate):
-            return candidate
-    raise ValueError(
-        f"{path}: expected an extracted Cambridge Landmarks {scene!r} folder holding "
-        f"{sorted(LABEL_FILES.values())} (and seqN/frameNNNNN.png images); they are not there"
-    )
-
-
-class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder):
+class Builder(scene_builder.SceneBuilder):
     """Cambridge Landmarks, one config per scene (see the module docstring)."""
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "First release: 6 scenes, camera-to-world quaternions, cleaned poses."}
+    VERSION = tfds.core.Version("1.0.1")
+    RELEASE_NOTES = {
+        "1.0.0": "First release: 6 scenes, camera-to-world quaternions, cleaned poses.",
+        "1.0.1": "Quaternions computed with scipy, differences of at most ~4e-16 from 1.0.0; float32 labels "
+                 "identical; a quaternion with w == 0 exactly takes scipy's sign (first non-zero of x, y, z > 0).",
+    }
     BUILDER_CONFIGS = list(SCENE_CONFIGS)
     DEFAULT_BUILDER_CONFIG_NAME = "kings_college"
+    HOMEPAGE = "https://www.repository.cam.ac.uk/handle/1810/251342"
+    SCENE_FILES = scene_builder.SceneFiles(
+        dataset="Cambridge Landmarks", markers=LABEL_FILES, contents="(and seqN/frameNNNNN.png images)"
+    )
+    ORIENTATION = "camera-to-world unit quaternion wxyz, w >= 0 (conjugate of the file's WPQR)"
     MANUAL_DOWNLOAD_INSTRUCTIONS = (
         "The builder downloads the scene zip itself; if the link is dead, download it by hand from the "
         "University of Cambridge repository (https://www.repository.cam.ac.uk, search 'Cambridge Landmarks' "
@@ -142,20 +101,6 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
         "folder (with dataset_train.txt, dataset_test.txt and the seq*/ image folders) in the manual "
         "directory (default <data_dir>/downloads/manual/, or --manual_dir / config.manual_dir)."
     )
-
-    def _info(self) -> tfds.core.DatasetInfo:
-        return self.dataset_info_from_configs(
-            features=features_lib.pose_features(),
-            supervised_keys=None,
-            homepage="https://www.repository.cam.ac.uk/handle/1810/251342",
-            metadata=tfds.core.MetadataDict(),
-        )
-
-    def _scene_tree(self, dl_manager: tfds.download.DownloadManager) -> sources.Tree:
-        config = self.builder_config
-        return sources.locate_scene(
-            dl_manager, config.scene, config.url, self.MANUAL_DOWNLOAD_INSTRUCTIONS, scene_tree_from_zip, scene_tree_from_dir
-        )
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
         config = self.builder_config
@@ -180,36 +125,22 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                     )
             cleaning[split] = drops.to_dict()
             log.info("%s %s: %d frames kept, %d dropped", config.scene, split, len(records[split]), len(drops.dropped))
-        self.info.metadata.update(
-            {
-                "scene": config.scene,
-                "source": tree.describe(),
-                "orientation": "camera-to-world unit quaternion wxyz, w >= 0 (conjugate of the file's WPQR)",
-                "cleaning": cleaning,
-                "short_side": config.short_side,
-                "max_abs_position": config.max_abs_position,
-            }
-        )
+        self._record_metadata(tree, cleaning)
         return {split: self._generate_examples(tree, records[split]) for split in LABEL_FILES}
 
     def _generate_examples(self, tree: sources.Tree, records: list[labels_lib.PoseRecord]):
-        config = self.builder_config
         by_path = {record.image_path: record for record in records}
         for path, data in tree.read_many(list(by_path)):
             record = by_path[path]
-            yield path, {
-                "image": sources.encode_frame(
-                    data,
-                    where=f"{tree.describe(path)} ({_where(record.source)})",
-                    short_side=config.short_side,
-                    jpeg_quality=config.jpeg_quality,
-                ),
-                "position": record.position,
-                "orientation": record.orientation,
-                "image_path": record.image_path,
-                "sequence": record.sequence,
-                "frame": record.frame,
-            }
+            yield path, self._pose_example(
+                data,
+                where=f"{tree.describe(path)} ({_where(record.source)})",
+                position=record.position,
+                orientation=record.orientation,
+                image_path=record.image_path,
+                sequence=record.sequence,
+                frame=record.frame,
+            )
 
 
 def _where(source: str) -> str:

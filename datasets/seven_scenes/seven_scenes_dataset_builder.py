@@ -23,16 +23,13 @@ and other files are ignored. Dropped poses (non-finite, not a rotation, farther 
 from __future__ import annotations
 
 import dataclasses
-import logging
 import re
 
 import tensorflow_datasets as tfds
 
-from datasets import features as features_lib
 from datasets import labels as labels_lib
+from datasets import scene_builder
 from datasets import sources
-
-log = logging.getLogger(__name__)
 
 _URL = "http://download.microsoft.com/download/2/8/5/28564B23-0828-408F-8631-23B1EFF1DAC8/{scene}.zip"
 SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
@@ -40,23 +37,13 @@ _COLOR = re.compile(r"^frame-(?P<frame>\d+)\.color\.png$")
 
 
 @dataclasses.dataclass(eq=False)
-class SevenScenesConfig(tfds.core.BuilderConfig):
-    """One 7-Scenes scene.
+class SevenScenesConfig(scene_builder.SceneConfig):
+    """One 7-Scenes scene (``scene`` is ``chess``...; the shared fields: ``SceneConfig``).
 
     Attributes:
-      scene: the scene's zip / folder name (``chess``).
-      url: official download URL.
-      short_side: images are resized so their shorter side has this many pixels.
-      jpeg_quality: JPEG quality of the stored images.
-      max_abs_position: poses with ``||t||_2`` above this (metres) are dropped.
       orthogonality_tolerance: rotation blocks with ``max |R^T R - I|`` above this are dropped.
     """
 
-    scene: str = ""
-    url: str = ""
-    short_side: int = 256
-    jpeg_quality: int = 95
-    max_abs_position: float = 1e4
     orthogonality_tolerance: float = 1e-2
 
 
@@ -78,45 +65,6 @@ SCENE_CONFIGS = (
     _config("redkitchen", "1,2,5,7,8,11,13", "3,4,6,12,14", "7000/5000"),
     _config("stairs", "2,3,5,6", "1,4", "2000/1000"),
 )
-
-
-def _has_splits(tree: sources.Tree) -> bool:
-    return all(tree.exists(name) for name in SPLIT_FILES.values())
-
-
-def scene_tree_from_zip(path, scene: str) -> sources.Tree:
-    """Opens ``<scene>.zip`` and returns the tree rooted at its ``<scene>/`` folder.
-
-    Raises:
-      ValueError: the zip holds no ``<scene>/TrainSplit.txt`` and ``<scene>/TestSplit.txt``.
-    """
-    archive = sources.open_zip_file(path)
-    for prefix in (f"{scene}/", ""):
-        tree = archive.subtree(prefix) if prefix else archive
-        if _has_splits(tree):
-            return tree
-    found = archive.top_level()
-    archive.close()
-    raise ValueError(
-        f"{path}: expected the 7-Scenes scene {scene!r}, i.e. '{scene}/TrainSplit.txt' and '{scene}/TestSplit.txt' "
-        f"inside the zip; its top level holds {found!r} (the zip of another scene?)"
-    )
-
-
-def scene_tree_from_dir(path, scene: str) -> sources.Tree:
-    """Returns the tree of an extracted scene folder (``<path>`` or ``<path>/<scene>``).
-
-    Raises:
-      ValueError: neither holds ``TrainSplit.txt`` and ``TestSplit.txt``.
-    """
-    root = sources.DirTree(path)
-    for candidate in (root, root.subtree(scene)):
-        if _has_splits(candidate):
-            return candidate
-    raise ValueError(
-        f"{path}: expected an extracted 7-Scenes {scene!r} folder holding {sorted(SPLIT_FILES.values())} "
-        "and seq-XX.zip (or seq-XX/) sequences; they are not there"
-    )
 
 
 def sequence_name(number: int) -> str:
@@ -149,13 +97,22 @@ def open_sequence(scene_tree: sources.Tree, number: int, *, split_file: str, lin
     )
 
 
-class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder):
+class Builder(scene_builder.SceneBuilder):
     """7-Scenes, one config per scene (see the module docstring)."""
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "First release: 7 scenes, official splits, camera-to-world quaternions."}
+    VERSION = tfds.core.Version("1.0.1")
+    RELEASE_NOTES = {
+        "1.0.0": "First release: 7 scenes, official splits, camera-to-world quaternions.",
+        "1.0.1": "Quaternions computed with scipy, differences of at most ~4e-16 from 1.0.0; float32 labels "
+                 "identical; a quaternion with w == 0 exactly takes scipy's sign (first non-zero of x, y, z > 0).",
+    }
     BUILDER_CONFIGS = list(SCENE_CONFIGS)
     DEFAULT_BUILDER_CONFIG_NAME = "chess"
+    HOMEPAGE = "https://www.microsoft.com/en-us/research/project/rgb-d-dataset-7-scenes/"
+    SCENE_FILES = scene_builder.SceneFiles(
+        dataset="7-Scenes", markers=SPLIT_FILES, contents="and seq-XX.zip (or seq-XX/) sequences"
+    )
+    ORIENTATION = "camera-to-world unit quaternion wxyz, w >= 0 (from the 4x4 pose matrices)"
     MANUAL_DOWNLOAD_INSTRUCTIONS = (
         "The builder downloads the scene zip itself; if the link is dead, get '<scene>.zip' (chess, fire, "
         "heads, office, pumpkin, redkitchen, stairs) from Microsoft Research's 'RGB-D Dataset 7-Scenes' page "
@@ -164,22 +121,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
         "manual directory (default <data_dir>/downloads/manual/, or --manual_dir / config.manual_dir)."
     )
 
-    def _info(self) -> tfds.core.DatasetInfo:
-        return self.dataset_info_from_configs(
-            features=features_lib.pose_features(),
-            supervised_keys=None,
-            homepage="https://www.microsoft.com/en-us/research/project/rgb-d-dataset-7-scenes/",
-            metadata=tfds.core.MetadataDict(),
-        )
-
-    def _scene_tree(self, dl_manager: tfds.download.DownloadManager) -> sources.Tree:
-        config = self.builder_config
-        return sources.locate_scene(
-            dl_manager, config.scene, config.url, self.MANUAL_DOWNLOAD_INSTRUCTIONS, scene_tree_from_zip, scene_tree_from_dir
-        )
-
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
-        config = self.builder_config
         tree = self._scene_tree(dl_manager)
         splits = {}
         generators = {}
@@ -190,17 +132,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
             splits[split] = [sequence_name(n) for n in numbers]
             cleaning[split] = labels_lib.DropLog()
             generators[split] = self._generate_examples(list(zip(splits[split], sequences)), cleaning[split])
-        self.info.metadata.update(
-            {
-                "scene": config.scene,
-                "source": tree.describe(),
-                "sequences": splits,
-                "orientation": "camera-to-world unit quaternion wxyz, w >= 0 (from the 4x4 pose matrices)",
-                "cleaning": {},
-                "short_side": config.short_side,
-                "max_abs_position": config.max_abs_position,
-            }
-        )
+        self._record_metadata(tree, {}, sequences=splits)
         self._cleaning = cleaning
         return generators
 
@@ -238,19 +170,15 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                 )
                 if cleaned is None:
                     continue
-                yield image_path, {
-                    "image": sources.encode_frame(
-                        entry["image"],
-                        where=tree.describe(path),
-                        short_side=config.short_side,
-                        jpeg_quality=config.jpeg_quality,
-                    ),
-                    "position": cleaned[0],
-                    "orientation": cleaned[1],
-                    "image_path": image_path,
-                    "sequence": name,
-                    "frame": colors[path][1],
-                }
+                yield image_path, self._pose_example(
+                    entry["image"],
+                    where=tree.describe(path),
+                    position=cleaned[0],
+                    orientation=cleaned[1],
+                    image_path=image_path,
+                    sequence=name,
+                    frame=colors[path][1],
+                )
             self._record_cleaning()
 
     def _record_cleaning(self) -> None:

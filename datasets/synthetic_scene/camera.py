@@ -1,4 +1,4 @@
-"""Pinhole camera model, pose conventions and rotation helpers for the synthetic scene.
+"""Pinhole camera model, pose conventions and heading-angle rotations for the synthetic scene.
 
 Frames and units (used by every module of ``datasets.synthetic_scene``):
 
@@ -10,7 +10,8 @@ Frames and units (used by every module of ``datasets.synthetic_scene``):
   camera's right, down and forward axes in world coordinates. A world point ``X`` has camera
   coordinates ``R.T @ (X - C)``.
 - **Quaternion**: ``(w, x, y, z)``, unit, scalar first, active, the same rotation as ``R``:
-  ``R v == scipy.spatial.transform.Rotation.from_quat([x, y, z, w]).apply(v)``; stored with ``w >= 0``.
+  ``R v == scipy.spatial.transform.Rotation.from_quat([x, y, z, w]).apply(v)``; stored with ``w >= 0``
+  (``datasets.rotations.quaternion_from_matrix``).
 - **Pixels**: ``(u, v) = (column, row)``; the centre of the top-left pixel is ``(0, 0)`` (OpenCV), so a
   pixel covers ``[u - 0.5, u + 0.5]``. ``K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` and a camera-frame
   point ``(x, y, z)`` with ``z > 0`` projects to ``(fx x / z + cx, fy y / z + cy)``.
@@ -82,49 +83,6 @@ def look_rotation(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.nd
     right = cr * right0 + sr * down0
     down = -sr * right0 + cr * down0
     return np.stack([right, down, forward], axis=-1)
-
-
-def quaternion_from_matrix(m: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(w, x, y, z)`` with ``w >= 0`` from rotation matrices.
-
-    Args:
-      m: (*batch, 3, 3) proper rotation matrices.
-
-    Returns:
-      (*batch, 4) float64, active convention (``R v R~ == m @ v``).
-    """
-    m = np.asarray(m, np.float64)
-    tr = np.trace(m, axis1=-2, axis2=-1)
-    diag = np.diagonal(m, axis1=-2, axis2=-1)
-    # Four candidate formulas (Shepperd); pick the numerically largest denominator per element.
-    cand = np.stack(
-        [
-            np.stack([1.0 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
-            np.stack([m[..., 2, 1] - m[..., 1, 2], 1.0 + 2 * diag[..., 0] - tr, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
-            np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1.0 + 2 * diag[..., 1] - tr, m[..., 1, 2] + m[..., 2, 1]], -1),
-            np.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1.0 + 2 * diag[..., 2] - tr], -1),
-        ],
-        axis=-2,
-    )  # (*batch, 4, 4)
-    choice = np.argmax(np.concatenate([tr[..., None], diag], axis=-1), axis=-1)
-    q = np.take_along_axis(cand, choice[..., None, None], axis=-2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0, -q, q)
-
-
-def matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (*batch, 3, 3) from quaternions ``(w, x, y, z)`` (*batch, 4); normalised inside."""
-    q = np.asarray(q, np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=-2,
-    )
 
 
 def project(points: np.ndarray, position: np.ndarray, rotation: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:

@@ -15,9 +15,10 @@ distance and the scene's emblem landmarks (known 3D points) are in ``info.metada
 
 Storage: TFRecord plus an ArrayRecord copy (``datasets.features.WithArrayRecordCopy``).
 
-Deterministic: the same version gives the same poses (float64 NumPy) and the same image bytes (float32
-XLA:CPU, no randomness) on a given machine and jax version; examples are serialised with sorted feature
-keys (``deterministic_example_serialization``), so two builds write byte-identical record files.
+Deterministic: the same version gives the same poses (float64 NumPy, quaternions by scipy) and the same
+image bytes (float32 XLA:CPU, no randomness) on a given machine and jax version; examples are serialised
+with sorted feature keys (``deterministic_example_serialization``), so two builds write byte-identical
+record files.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from tensorflow_datasets.core import example_serializer
 
 from datasets import features as features_lib
 from datasets.features import pose_features
-from datasets.synthetic_scene import camera, renderer, scenes, trajectories
+from datasets.synthetic_scene import camera, materials, renderer, scenes, trajectories
 
 _CAMERA_CONVENTION = (
     "OpenCV camera frame: looks along +z, x right, y down. Pixel (u, v) = (column, row), the centre of the "
@@ -91,7 +92,7 @@ ROOM = SyntheticSceneConfig(
 )
 
 
-def scene_arrays(name: str) -> renderer.SceneArrays:
+def scene_arrays(name: str) -> materials.SceneArrays:
     """The scene ``name``, built once per process and registered with the renderer under ``name``."""
     if name not in _BUILT:
         if name not in scenes.SCENES:
@@ -101,7 +102,7 @@ def scene_arrays(name: str) -> renderer.SceneArrays:
     return _BUILT[name]
 
 
-_BUILT: dict[str, renderer.SceneArrays] = {}
+_BUILT: dict[str, materials.SceneArrays] = {}
 
 
 def check_trajectories(config: SyntheticSceneConfig, sequences: dict) -> float:
@@ -182,7 +183,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
     other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work.
     """
 
-    VERSION = tfds.core.Version("1.2.0")
+    VERSION = tfds.core.Version("1.2.1")
     RELEASE_NOTES = {
         "1.0.0": "Initial release: courtyard and room, renderer 1.0.0.",
         "1.1.0": "Every training lane is also walked in the opposite direction (train_04...train_07, the same "
@@ -190,6 +191,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
         "1.2.0": "courtyard: ten training lanes 1/9 apart instead of four, each walked both ways (train_00..."
                  "train_19), 1500 training frames, radial wobble 0.04 m; the test lanes are where they were, "
                  "with new phases (350 frames). room: unchanged.",
+        "1.2.1": "Quaternions computed with scipy, differences of at most ~4e-16 from 1.2.0; float32 labels identical.",
     }
     BUILDER_CONFIGS = [COURTYARD, ROOM]
 

@@ -9,10 +9,7 @@ surrounded by training data; ``min_train_test_distance`` measures the gap.
 
 With ``return_walks`` every training lane is walked a second time, in the opposite direction and with
 its own phases, so that every place of a training lane is seen in both directions of view, as the test
-walks see it (one way or the other). What the lanes did in the courtyard demo (``configs/synthetic.py``):
-return walks on its four lanes (version 1.1.0) took the median test error from 2.56 m to 2.05 m; ten
-lanes instead of four (1.2.0) from 1.93 m to 1.54 m, but only with the return walks (ten lanes walked
-one way each, neighbours opposite, gave 1.91 m).
+walks see it (one way or the other).
 
 Along a walk (arc length ``s``, metres): the camera is at eye height ``height + bob sin(2 pi s / step)``;
 its heading follows the walking direction plus two slow look-around oscillations and a bias towards the
@@ -28,6 +25,7 @@ import dataclasses
 
 import numpy as np
 
+from datasets import rotations as rotations_lib
 from datasets.synthetic_scene import camera
 
 
@@ -154,7 +152,7 @@ def _walk(cfg: TrajectoryConfig, name: str, plan: _WalkPlan, n: int) -> Sequence
     positions = np.concatenate([xy, z[:, None]], axis=-1)
     rotations = camera.look_rotation(yaw, pitch, roll)
     return Sequence(name=name, positions=positions, rotations=rotations,
-                    quaternions=camera.quaternion_from_matrix(rotations), arc=walked)
+                    quaternions=rotations_lib.quaternion_from_matrix(rotations), arc=walked)
 
 
 def _plans(cfg: TrajectoryConfig) -> dict[str, list[_WalkPlan]]:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import pathlib
+import sys
 
 import ml_collections
 import numpy as np
@@ -10,7 +12,11 @@ import pytest
 import tensorflow_datasets as tfds
 
 import datasets  # noqa: F401  (registers the builders)
+from configs import default
 from datasets import sources
+
+# Helper modules of these tests (motor_oracle, ...) are imported by name.
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "cambridge_landmarks" / "ShopFacade"
 SHOP_FACADE_COUNTS = {"train": 231, "test": 103}
@@ -59,26 +65,19 @@ def shop_facade_data_dir(tmp_path_factory, shop_facade_manual_dir) -> pathlib.Pa
 
 @pytest.fixture()
 def pipeline_config(shop_facade_data_dir, shop_facade_manual_dir) -> ml_collections.ConfigDict:
-    """A small pipeline config on the prepared Shop Facade fixture (64 px crops, no workers)."""
-    return ml_collections.ConfigDict(
-        {
-            "seed": 7,
-            "dataset": "cambridge_landmarks/shop_facade",
-            "data_dir": str(shop_facade_data_dir),
-            "manual_dir": str(shop_facade_manual_dir),
-            "lam": 10.0,
-            "image_size": 64,
-            "preprocessing": "inception",
-            "color_jitter": 0.0,
-            "position_normalization": "center_scale",
-            "max_train_frames": 0,
-            "validation_mode": "last_fraction",
-            "validation_fraction": 0.2,
-            "validation_sequences": (),
-            "batch_size": 8,
-            "eval_batch_size": 16,
-            "num_epochs": 2,
-            "num_workers": 0,
-            "cache_train_images": False,
-        }
+    """The default config on the prepared Shop Facade fixture: 64 px crops, batch 8, 2 epochs, no workers."""
+    config = default.get_config()
+    config.update(
+        seed=7,
+        dataset="cambridge_landmarks/shop_facade",
+        data_dir=str(shop_facade_data_dir),
+        manual_dir=str(shop_facade_manual_dir),
+        lam=10.0,
+        image_size=64,
+        position_normalization="center_scale",
+        batch_size=8,
+        eval_batch_size=16,
+        num_epochs=2,
+        num_workers=0,
     )
+    return config

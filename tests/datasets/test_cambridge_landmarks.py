@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pathlib
 import shutil
+import sys
 import zipfile
-from unittest import mock
 
 import numpy as np
 import pytest
@@ -14,64 +14,27 @@ import tensorflow_datasets as tfds
 
 from datasets.cambridge_landmarks import cambridge_landmarks_dataset_builder as cambridge
 from datasets.cambridge_landmarks import dummy_data_generation
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))  # test folders are not packages
+import builder_harness  # noqa: E402
+
+DATASET = "cambridge_landmarks"
 DUMMY = pathlib.Path(dummy_data_generation.DUMMY_DIR)
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "cambridge_landmarks" / "ShopFacade"
 
-
-def _graph_session(self, *args, **kwargs):
-    """tf.test.TestCase.test_session: a graph-mode context manager the TFDS harness uses, not a test."""
-    return tfds.testing.DatasetBuilderTestCase.test_session(self, *args, **kwargs)
-
-
-_graph_session.__test__ = False  # keeps pytest from collecting (and skipping) it
-
-
-def _builder_test_case(config_name: str, splits: dict[str, int]) -> type:
-    return type(
-        f"TestCambridgeLandmarksDummyData_{config_name}",
-        (tfds.testing.DatasetBuilderTestCase,),
-        {
-            "DATASET_CLASS": cambridge.Builder,
-            "BUILDER_CONFIG_NAMES_TO_TEST": [config_name],
-            "SPLITS": splits,
-            "__doc__": f"TFDS builder checks of config {config_name} on dummy_data/ (counts after cleaning).",
-            "test_session": _graph_session,
-        },
+globals().update(
+    builder_harness.dummy_data_test_cases(
+        cambridge.Builder, dummy_data_generation.EXPECTED_SPLITS, "TestCambridgeLandmarksDummyData"
     )
+)
 
 
-for _name, _splits in dummy_data_generation.EXPECTED_SPLITS.items():
-    globals()[f"TestCambridgeLandmarksDummyData_{_name}"] = _builder_test_case(_name, _splits)
-
-
-def prepare(name: str, data_dir: pathlib.Path, manual_dir: pathlib.Path | None) -> tfds.core.DatasetBuilder:
-    builder = tfds.builder(f"cambridge_landmarks/{name}", data_dir=data_dir)
-    builder.download_and_prepare(download_config=tfds.download.DownloadConfig(manual_dir=manual_dir))
-    return builder
-
-
-def examples(builder: tfds.core.DatasetBuilder, split: str) -> dict[str, dict]:
-    source = builder.as_data_source(split=split)
-    return {source[i]["image_path"].decode(): source[i] for i in range(len(source))}
+prepare = builder_harness.preparer(DATASET)
+examples = builder_harness.examples
 
 
 def test_dummy_data_is_what_the_generator_writes(tmp_path, monkeypatch):
-    monkeypatch.setattr(dummy_data_generation, "DUMMY_DIR", tmp_path / "dummy")
-    dummy_data_generation.main()
-    written = sorted(p.relative_to(tmp_path / "dummy") for p in (tmp_path / "dummy").rglob("*") if p.is_file())
-    committed = sorted(p.relative_to(DUMMY) for p in DUMMY.rglob("*") if p.is_file())
-    assert written == committed
-    for path in written:
-        assert (tmp_path / "dummy" / path).read_bytes() == (DUMMY / path).read_bytes(), path
-
-
-def test_every_config_is_found_by_name_after_importing_datasets():
-    import datasets  # noqa: F401
-
-    names = {c.name for c in cambridge.Builder.BUILDER_CONFIGS}
-    assert names == {"kings_college", "old_hospital", "shop_facade", "st_marys_church", "great_court", "street"}
-    for name in names:
-        assert tfds.builder(f"cambridge_landmarks/{name}").builder_config.name == name
+    builder_harness.assert_generator_writes_the_committed_dummy_data(dummy_data_generation, tmp_path, monkeypatch)
 
 
 def test_real_shop_facade_labels_give_the_official_split_sizes(shop_facade_data_dir):
@@ -82,6 +45,15 @@ def test_real_shop_facade_labels_give_the_official_split_sizes(shop_facade_data_
     first = examples(builder, "train")["seq2/frame00001.png"]
     assert first["image"].shape == (256, 455, 3)  # 16:9 upsampled so the shorter side is 256
     assert first["sequence"] == b"seq2" and first["frame"] == 1
+
+
+def test_metadata_names_scene_source_conventions_and_cleaning(shop_facade_data_dir, shop_facade_manual_dir):
+    meta = tfds.builder("cambridge_landmarks/shop_facade", data_dir=shop_facade_data_dir).info.metadata
+    assert set(meta) == {"scene", "source", "orientation", "cleaning", "short_side", "max_abs_position"}
+    assert meta["scene"] == "ShopFacade" and meta["source"] == str(shop_facade_manual_dir / "ShopFacade")
+    assert "camera-to-world" in meta["orientation"] and "WPQR" in meta["orientation"]
+    assert set(meta["cleaning"]) == {"train", "test"}
+    assert meta["short_side"] == 256 and meta["max_abs_position"] == 1e4
 
 
 def test_real_shop_facade_pose_is_the_conjugate_of_the_file_quaternion(shop_facade_data_dir):
@@ -149,27 +121,15 @@ def test_street_folders_and_negative_w_quaternion(tmp_path):
 
 
 def test_official_url_is_downloaded_when_the_manual_dir_is_empty(tmp_path):
-    extracted = tmp_path / "extracted"
-    shutil.copytree(DUMMY / "ShopFacade", extracted / "ShopFacade")
-    calls = []
-
-    def fake_download_and_extract(self, url):
-        calls.append(url)
-        return extracted
-
-    with mock.patch.object(tfds.download.DownloadManager, "download_and_extract", fake_download_and_extract):
-        builder = prepare("shop_facade", tmp_path / "data", manual_dir=tmp_path / "empty_manual")
-    assert calls == ["https://www.repository.cam.ac.uk/bitstream/handle/1810/251336/ShopFacade.zip"]
+    shutil.copytree(DUMMY / "ShopFacade", tmp_path / "extracted" / "ShopFacade")
+    builder, urls = builder_harness.prepare_with_download(DATASET, "shop_facade", tmp_path, tmp_path / "extracted")
+    assert urls == ["https://www.repository.cam.ac.uk/bitstream/handle/1810/251336/ShopFacade.zip"]
     assert builder.info.splits["train"].num_examples == 3
 
 
 def test_failed_download_points_to_the_manual_instructions(tmp_path):
-    def broken(self, url):
-        raise ConnectionError("host unreachable")
-
-    with mock.patch.object(tfds.download.DownloadManager, "download_and_extract", broken):
-        with pytest.raises(RuntimeError, match=r"Could not download .*KingsCollege\.zip.*host unreachable.*manual"):
-            prepare("kings_college", tmp_path / "data", manual_dir=tmp_path / "empty_manual")
+    with pytest.raises(RuntimeError, match=r"Could not download .*KingsCollege\.zip.*host unreachable.*manual"):
+        builder_harness.prepare_with_download(DATASET, "kings_college", tmp_path, ConnectionError("host unreachable"))
 
 
 def _zip_folder(folder: pathlib.Path, target: pathlib.Path, prefix: str) -> None:

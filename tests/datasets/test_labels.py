@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from datasets import labels
+from datasets import labels, rotations
 
 HEADER = "Visual Landmark Dataset V1\nImageFile, Camera Position [X Y Z W P Q R]\n\n"
 KW = dict(max_abs_position=1e4, unit_tolerance=1e-3)
@@ -41,11 +41,17 @@ def test_blank_lines_crlf_and_exponent_notation_are_accepted():
     np.testing.assert_allclose(records[0].position, [10.0, -0.25, 3.0])
 
 
-def test_quaternions_are_normalised_counted_and_given_w_non_negative():
+def test_quaternions_are_normalised_counted_and_given_the_canonical_sign():
     drops = labels.DropLog()
-    (a, b) = parse("seq1/frame00001.png 0 0 0 0 0 1.045 0\nseq1/frame00002.png 0 0 0 -2.01 0 0 0\n", drops)
-    np.testing.assert_allclose(a.orientation, [0, 0, -1, 0])
-    np.testing.assert_allclose(b.orientation, [1, 0, 0, 0])
+    body = "".join(
+        f"seq1/frame0000{i}.png 0 0 0 {wpqr}\n"
+        for i, wpqr in enumerate(["0 0 1.045 0", "-2.01 0 0 0", "-0.6 0 0.8 0", "0 0 0 -1"], start=1)
+    )
+    a, b, c, d = parse(body, drops)
+    np.testing.assert_allclose(a.orientation, [0, 0, 1, 0])  # conjugate (0, 0, -1.045, 0): w = 0, first non-zero > 0
+    np.testing.assert_allclose(b.orientation, [1, 0, 0, 0])  # conjugate (-2.01, 0, 0, 0): w < 0 flips
+    np.testing.assert_allclose(c.orientation, [0.6, 0, 0.8, 0])  # conjugate (-0.6, 0, -0.8, 0): w < 0 flips
+    np.testing.assert_allclose(d.orientation, [0, 0, 0, 1])  # conjugate (0, 0, 0, 1): already canonical
     assert drops.renormalised == 2 and drops.max_quaternion_norm_error == pytest.approx(1.01)
 
 
@@ -110,17 +116,32 @@ def test_bad_split_files_raise_naming_file_and_line(text, message):
         labels.parse_split_file(text, file="TestSplit.txt")
 
 
-def test_matrix_to_quaternion_matches_scipy_on_random_rotations():
-    rotations = Rotation.random(200, random_state=3)
-    for matrix, xyzw in zip(rotations.as_matrix(), rotations.as_quat()):
-        q = labels.rotation_matrix_to_quaternion(matrix)
-        expected = np.array([xyzw[3], *xyzw[:3]])
-        expected = expected if expected[0] >= 0 else -expected
-        np.testing.assert_allclose(q, expected, atol=1e-12)
-    # the 180 degree turns take the non-trace branches
-    for axis in np.eye(3):
-        q = labels.rotation_matrix_to_quaternion(Rotation.from_rotvec(np.pi * axis).as_matrix())
-        np.testing.assert_allclose(np.abs(q), [0, *axis], atol=1e-12)
+S = np.sqrt(0.5)
+
+
+@pytest.mark.parametrize(
+    "matrix, quaternion",
+    [
+        (np.eye(3), [1, 0, 0, 0]),
+        ([[0, -1, 0], [1, 0, 0], [0, 0, 1]], [S, 0, 0, S]),  # +90 deg about z
+        ([[1, 0, 0], [0, 0, 1], [0, -1, 0]], [S, -S, 0, 0]),  # -90 deg about x
+        ([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], [0.5, -0.5, 0.5, -0.5]),  # 120 deg about (-1, 1, -1)
+        ([[1, 0, 0], [0, -1, 0], [0, 0, -1]], [0, 1, 0, 0]),  # 180 deg about x
+        ([[-1, 0, 0], [0, 1, 0], [0, 0, -1]], [0, 0, 1, 0]),  # 180 deg about y
+        ([[-1, 0, 0], [0, 0, -1], [0, -1, 0]], [0, 0, S, -S]),  # 180 deg about (0, -1, 1): y > 0 decides
+    ],
+)
+def test_quaternion_of_a_rotation_matrix_is_scalar_first_with_canonical_sign(matrix, quaternion):
+    np.testing.assert_allclose(rotations.quaternion_from_matrix(matrix), quaternion, atol=1e-15)
+
+
+def test_rotation_conversions_take_batches_and_keep_our_scalar_first_order():
+    matrices = np.array([np.eye(3), [[0, -1, 0], [1, 0, 0], [0, 0, 1]]], np.float64)
+    np.testing.assert_allclose(rotations.quaternion_from_matrix(matrices), [[1, 0, 0, 0], [S, 0, 0, S]], atol=1e-15)
+    # (w, x, y, z) = 90 deg about z turns x into y; scaled and negated quaternions are the same rotation.
+    for q in ([S, 0, 0, S], [-3 * S, 0, 0, -3 * S]):
+        np.testing.assert_allclose(rotations.from_wxyz(q).apply([1.0, 0.0, 0.0]), [0, 1, 0], atol=1e-15)
+        np.testing.assert_allclose(rotations.to_wxyz(rotations.from_wxyz(q)), [S, 0, 0, S], atol=1e-15)
 
 
 def seven_scenes_pose(text: str, drops=None):

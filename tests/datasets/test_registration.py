@@ -30,3 +30,18 @@ def test_every_builder_declares_the_shared_pose_features():
     for name, configs in EXPECTED_CONFIGS.items():
         builder = tfds.builder(f"{name}/{sorted(configs)[0]}")
         assert builder.info.features.get_serialized_info() == expected, name
+
+
+def test_shared_scene_builder_base_is_not_a_dataset():
+    from datasets import scene_builder
+
+    assert "scene_builder" not in tfds.list_builders(with_community_datasets=False)
+    assert all(issubclass(tfds.builder_cls(name), scene_builder.SceneBuilder)
+               for name in ("cambridge_landmarks", "seven_scenes"))
+
+
+def test_every_builder_version_has_a_release_note():
+    for name in EXPECTED_CONFIGS:
+        cls = tfds.builder_cls(name)
+        assert str(cls.VERSION) in cls.RELEASE_NOTES, name
+        assert max(tfds.core.Version(v) for v in cls.RELEASE_NOTES) == cls.VERSION, name

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pathlib
 import shutil
+import sys
 import zipfile
-from unittest import mock
 
 import numpy as np
 import pytest
@@ -15,54 +15,25 @@ import tensorflow_datasets as tfds
 from datasets.seven_scenes import dummy_data_generation
 from datasets.seven_scenes import seven_scenes_dataset_builder as seven_scenes
 
+sys.path.insert(0, str(pathlib.Path(__file__).parent))  # test folders are not packages
+import builder_harness  # noqa: E402
+
+DATASET = "seven_scenes"
 DUMMY = pathlib.Path(dummy_data_generation.DUMMY_DIR)
 
-
-def _graph_session(self, *args, **kwargs):
-    """tf.test.TestCase.test_session: a graph-mode context manager the TFDS harness uses, not a test."""
-    return tfds.testing.DatasetBuilderTestCase.test_session(self, *args, **kwargs)
-
-
-_graph_session.__test__ = False  # keeps pytest from collecting (and skipping) it
-
-
-def _builder_test_case(config_name: str, splits: dict[str, int]) -> type:
-    return type(
-        f"TestSevenScenesDummyData_{config_name}",
-        (tfds.testing.DatasetBuilderTestCase,),
-        {
-            "DATASET_CLASS": seven_scenes.Builder,
-            "BUILDER_CONFIG_NAMES_TO_TEST": [config_name],
-            "SPLITS": splits,
-            "test_session": _graph_session,
-            "__doc__": f"TFDS builder checks of config {config_name} on dummy_data/ (official splits).",
-        },
+globals().update(
+    builder_harness.dummy_data_test_cases(
+        seven_scenes.Builder, dummy_data_generation.EXPECTED_SPLITS, "TestSevenScenesDummyData"
     )
+)
 
 
-for _name, _splits in dummy_data_generation.EXPECTED_SPLITS.items():
-    globals()[f"TestSevenScenesDummyData_{_name}"] = _builder_test_case(_name, _splits)
-
-
-def prepare(name: str, data_dir: pathlib.Path, manual_dir: pathlib.Path | None) -> tfds.core.DatasetBuilder:
-    builder = tfds.builder(f"seven_scenes/{name}", data_dir=data_dir)
-    builder.download_and_prepare(download_config=tfds.download.DownloadConfig(manual_dir=manual_dir))
-    return builder
-
-
-def examples(builder: tfds.core.DatasetBuilder, split: str) -> dict[str, dict]:
-    source = builder.as_data_source(split=split)
-    return {source[i]["image_path"].decode(): source[i] for i in range(len(source))}
+prepare = builder_harness.preparer(DATASET)
+examples = builder_harness.examples
 
 
 def test_dummy_data_is_what_the_generator_writes(tmp_path, monkeypatch):
-    monkeypatch.setattr(dummy_data_generation, "DUMMY_DIR", tmp_path / "dummy")
-    dummy_data_generation.main()
-    written = sorted(p.relative_to(tmp_path / "dummy") for p in (tmp_path / "dummy").rglob("*") if p.is_file())
-    committed = sorted(p.relative_to(DUMMY) for p in DUMMY.rglob("*") if p.is_file())
-    assert written == committed
-    for path in written:
-        assert (tmp_path / "dummy" / path).read_bytes() == (DUMMY / path).read_bytes(), path
+    builder_harness.assert_generator_writes_the_committed_dummy_data(dummy_data_generation, tmp_path, monkeypatch)
 
 
 def test_pose_files_use_the_official_exponent_notation():
@@ -75,12 +46,31 @@ def test_pose_files_use_the_official_exponent_notation():
     assert first_row.endswith("\t") and "e-001" in first_row
 
 
-def test_redkitchen_reads_two_digit_sequence_numbers(tmp_path):
-    builder = prepare("redkitchen", tmp_path, DUMMY)
-    assert builder.info.metadata["sequences"]["test"] == ["seq-03", "seq-04", "seq-06", "seq-12", "seq-14"]
-    test = examples(builder, "test")
+@pytest.fixture(scope="module")
+def redkitchen(tmp_path_factory) -> tfds.core.DatasetBuilder:
+    """redkitchen prepared from dummy_data/, reloaded from disk (so its metadata is what was written)."""
+    data_dir = tmp_path_factory.mktemp("redkitchen")
+    prepare("redkitchen", data_dir, DUMMY)
+    return tfds.builder("seven_scenes/redkitchen", data_dir=data_dir)
+
+
+def test_redkitchen_reads_two_digit_sequence_numbers(redkitchen):
+    assert redkitchen.info.metadata["sequences"] == {
+        "train": ["seq-01", "seq-02", "seq-05", "seq-07", "seq-08", "seq-11", "seq-13"],
+        "test": ["seq-03", "seq-04", "seq-06", "seq-12", "seq-14"],
+    }
+    test = examples(redkitchen, "test")
     assert {e["sequence"].decode() for e in test.values()} == {"seq-03", "seq-04", "seq-06", "seq-12", "seq-14"}
     assert "seq-12/frame-000001.color.png" in test
+
+
+def test_metadata_names_scene_source_sequences_conventions_and_cleaning(redkitchen):
+    meta = redkitchen.info.metadata
+    assert set(meta) == {"scene", "source", "sequences", "orientation", "cleaning", "short_side", "max_abs_position"}
+    assert meta["scene"] == "redkitchen" and meta["source"].endswith("redkitchen.zip:redkitchen/")
+    assert "camera-to-world" in meta["orientation"]
+    assert meta["cleaning"]["train"]["num_dropped"] == meta["cleaning"]["test"]["num_dropped"] == 0
+    assert meta["short_side"] == 256 and meta["max_abs_position"] == 1e4
 
 
 @pytest.mark.parametrize("scene", ["chess", "heads", "fire"])  # zip of zips, folder of zips, extracted folders
@@ -99,18 +89,15 @@ def test_poses_match_the_camera_to_world_matrices(tmp_path, scene):
 
 
 def test_official_url_is_downloaded_when_the_manual_dir_is_empty(tmp_path):
-    extracted = tmp_path / "extracted"
-    shutil.copytree(DUMMY / "heads", extracted / "heads")
-    calls = []
-
-    def fake_download_and_extract(self, url):
-        calls.append(url)
-        return extracted
-
-    with mock.patch.object(tfds.download.DownloadManager, "download_and_extract", fake_download_and_extract):
-        builder = prepare("heads", tmp_path / "data", manual_dir=tmp_path / "empty_manual")
-    assert calls == ["http://download.microsoft.com/download/2/8/5/28564B23-0828-408F-8631-23B1EFF1DAC8/heads.zip"]
+    shutil.copytree(DUMMY / "heads", tmp_path / "extracted" / "heads")
+    builder, urls = builder_harness.prepare_with_download(DATASET, "heads", tmp_path, tmp_path / "extracted")
+    assert urls == ["http://download.microsoft.com/download/2/8/5/28564B23-0828-408F-8631-23B1EFF1DAC8/heads.zip"]
     assert builder.info.splits["train"].num_examples == 2
+
+
+def test_failed_download_points_to_the_manual_instructions(tmp_path):
+    with pytest.raises(RuntimeError, match=r"Could not download .*/chess\.zip.*host unreachable.*7-Scenes' page"):
+        builder_harness.prepare_with_download(DATASET, "chess", tmp_path, ConnectionError("host unreachable"))
 
 
 def _copy_heads(tmp_path: pathlib.Path) -> pathlib.Path:
@@ -141,6 +128,13 @@ def test_malformed_split_line_is_an_error_naming_file_and_line(tmp_path):
     scene = _copy_heads(tmp_path)
     (scene / "TrainSplit.txt").write_text("sequence2\nseq3\n")
     with pytest.raises(ValueError, match=r"TrainSplit\.txt line 2: expected 'sequence<N>' .*got 'seq3'"):
+        prepare("heads", tmp_path / "data", tmp_path / "manual")
+
+
+def test_manual_folder_without_split_files_is_an_error(tmp_path):
+    (tmp_path / "manual" / "heads" / "seq-01").mkdir(parents=True)
+    with pytest.raises(ValueError, match=r"heads: expected an extracted 7-Scenes 'heads' folder holding "
+                                         r"\['TestSplit.txt', 'TrainSplit.txt'\] and seq-XX.zip"):
         prepare("heads", tmp_path / "data", tmp_path / "manual")
 
 

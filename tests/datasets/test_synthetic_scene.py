@@ -19,7 +19,7 @@ import tensorflow_datasets as tfds
 from scipy.spatial.transform import Rotation
 
 import datasets.synthetic_scene  # noqa: F401  (registers the builder)
-from datasets.synthetic_scene import camera, renderer, scenes, trajectories
+from datasets.synthetic_scene import camera, materials, raycast, renderer, scenes, trajectories
 from datasets.synthetic_scene import synthetic_scene_dataset_builder as ssb
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
@@ -49,6 +49,11 @@ def built(tmp_path_factory):
     return out
 
 
+def matrices(quaternions: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices of (N, 4) ``(w, x, y, z)`` quaternions, by scipy (``(x, y, z, w)`` order)."""
+    return Rotation.from_quat(quaternions[:, [1, 2, 3, 0]]).as_matrix()
+
+
 def text(value) -> str:
     return value.decode() if isinstance(value, bytes) else str(value)
 
@@ -66,7 +71,7 @@ def test_builder_is_registered_with_both_configs_and_a_version():
         builder = tfds.builder(f"synthetic_scene/{name}", data_dir="/nonexistent_synthetic_scene_dir")
         assert isinstance(builder, ssb.Builder)
         assert builder.builder_config.name == name
-        assert str(builder.version) == "1.2.0"
+        assert str(builder.version) == "1.2.1"
     assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room"]
 
 
@@ -144,7 +149,7 @@ def test_stored_images_match_a_fresh_render_of_the_stored_pose(built, name):
     config = strided(name)
     ex = examples["test"] + examples["train"][:6]
     positions = np.stack([e["position"] for e in ex])
-    rotations = camera.matrix_from_quaternion(np.stack([e["orientation"] for e in ex]))
+    rotations = matrices(np.stack([e["orientation"] for e in ex]))
     fresh = np.stack(list(ssb.render_frames(config, positions, rotations))).astype(np.float64)
     stored = np.stack([e["image"] for e in ex]).astype(np.float64)
     err = np.abs(fresh - stored)
@@ -157,19 +162,23 @@ def test_stored_images_match_a_fresh_render_of_the_stored_pose(built, name):
 
 
 def test_orientation_is_camera_to_world_in_the_scipy_convention():
+    # Columns: camera right, down, forward in world coordinates (world z up), by hand for two headings.
+    level = camera.look_rotation(np.array(0.0), np.array(0.0), np.array(0.0))  # looking along +x
+    np.testing.assert_allclose(level, [[0, 0, 1], [-1, 0, 0], [0, -1, 0]], atol=1e-15)
+    north = camera.look_rotation(np.array(np.pi / 2), np.array(0.0), np.array(0.0))  # looking along +y
+    np.testing.assert_allclose(north, [[1, 0, 0], [0, 0, 1], [0, -1, 0]], atol=1e-15)
     rng = np.random.default_rng(0)
     yaw, pitch, roll = rng.uniform(-np.pi, np.pi, 64), rng.uniform(-1.2, 1.2, 64), rng.uniform(-0.5, 0.5, 64)
     m = camera.look_rotation(yaw, pitch, roll)
-    q = camera.quaternion_from_matrix(m)
-    assert np.all(q[:, 0] >= 0)
-    np.testing.assert_allclose(Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix(), m, atol=1e-12)
-    np.testing.assert_allclose(camera.matrix_from_quaternion(q), m, atol=1e-12)
-    # Columns: camera right, down, forward in world coordinates (world z up).
     forward = m[:, :, 2]
     np.testing.assert_allclose(forward, np.stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)], -1), atol=1e-12)
-    level = camera.look_rotation(np.array(0.0), np.array(0.0), np.array(0.0))
-    np.testing.assert_allclose(level, [[0, 0, 1], [-1, 0, 0], [0, -1, 0]], atol=1e-15)
     np.testing.assert_allclose(np.linalg.det(m), 1.0, atol=1e-12)
+    # The walks store each rotation as its quaternion (w, x, y, z), w >= 0 (hand-computed values of the
+    # conversion: tests/datasets/test_labels.py).
+    seqs = trajectories.make_sequences(trajectories.ROOM)
+    for seq in seqs["train"] + seqs["test"]:
+        assert np.all(seq.quaternions[:, 0] >= 0)
+        np.testing.assert_allclose(matrices(seq.quaternions), seq.rotations, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", ["courtyard", "room"])
@@ -185,7 +194,7 @@ def test_known_landmarks_project_where_the_renderer_sees_them(built, name):
     faces = np.asarray([l["face"] for l in meta["landmarks"]])
     ex = examples["train"] + examples["test"]
     positions = np.stack([e["position"] for e in ex])
-    rotations = camera.matrix_from_quaternion(np.stack([e["orientation"] for e in ex]))
+    rotations = matrices(np.stack([e["orientation"] for e in ex]))
     _, depth, face_ids = renderer.render(config.scene, k, positions, rotations)
     seen = hidden = 0
     for i in range(len(ex)):
@@ -341,8 +350,8 @@ def test_every_wall_and_facade_has_its_own_look():
         rows = []
         for f in faces:
             row = scene.materials[f]
-            has_emblem = row[renderer._EMBLEM0] != renderer.EMBLEM_NONE
-            if (f % 6) // 2 != 2 and row[renderer._SKY] == 0 and (name == "room" or has_emblem):
+            has_emblem = row[materials.EMBLEM0] != materials.EMBLEM_NONE
+            if (f % 6) // 2 != 2 and row[materials.SKY] == 0 and (name == "room" or has_emblem):
                 rows.append(row)
         rows = np.asarray(rows)
         assert len(rows) >= min_faces
@@ -358,7 +367,7 @@ def test_renderer_matches_a_direct_ray_box_intersection():
     o = np.tile([[0.3, -1.2, 1.5]], (512, 1)).astype(np.float32)
     d = rng.normal(size=(512, 3)).astype(np.float32)
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    t, face = jax.jit(lambda o, d: renderer.cast(scene, o, d))(o, d)
+    t, face = jax.jit(lambda o, d: raycast.cast(scene, o, d))(o, d)
     boxes = np.concatenate([scene.boxes])
     for i in range(len(o)):
         best, best_face = np.inf, -1

@@ -42,13 +42,13 @@ def tiny_env(tmp_path_factory):
     for them.
     """
     import tiny_config
-    from datasets import pipeline
+    from datasets import frames
 
     root = tmp_path_factory.mktemp("experiments")
     env = {"data_dir": str(root / "tfds"), "cache_dir": str(root / "xla_cache")}
     config = tiny_config.get_config()
     config.data_dir = env["data_dir"]
-    pipeline.prepare(config)
+    frames.prepare(config)
 
     four_dir = str(root / "four_devices")
     four_config = make_config(env, num_train_steps=BACKGROUND_STEPS)
@@ -73,6 +73,30 @@ def tiny_env(tmp_path_factory):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+@pytest.fixture(scope="session")
+def uninterrupted(tiny_env, tmp_path_factory):
+    """Absolute workdir of one uninterrupted 12-step run of the tiny config, trained with a relative
+    ``--workdir`` (as ``make demo`` passes ``runs/demo``). Tests that change it work on a copy."""
+    from experiments import train_lib
+
+    parent = tmp_path_factory.mktemp("uninterrupted")
+    cwd = os.getcwd()
+    os.chdir(parent)
+    try:
+        train_lib.train_and_evaluate(make_config(tiny_env), "run")
+    finally:
+        os.chdir(cwd)
+    return str(parent / "run")
+
+
+def copy_run(workdir: str, target) -> str:
+    """A copy of the run directory ``workdir`` at ``target`` (returned as str)."""
+    import shutil
+
+    shutil.copytree(workdir, target)
+    return str(target)
 
 
 def make_config(env, **overrides):

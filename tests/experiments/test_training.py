@@ -16,8 +16,11 @@ import jax
 import numpy as np
 import pytest
 
+import wrapped_stream
 from conftest import BACKGROUND_STEPS, dump, make_config, run_child, subprocess_env
-from experiments import checkpointing, evaluation, train_lib
+from experiments import checkpointing, evaluation, rundir, train_lib
+
+pytestmark = pytest.mark.slow  # trains the tiny scene
 
 TOTAL_STEPS = 12
 
@@ -28,27 +31,17 @@ KILL_CHILD = textwrap.dedent(
     import json, os, signal, sys
     import ml_collections
     import tiny_config  # registers tiny_pose_scene
-    from experiments import data, train_lib
+    import wrapped_stream
+    from experiments import train_lib
 
     kill_at = int(sys.argv[3])
-    original = data.Data.train_iterator
 
-    class SelfKilling:
-        def __init__(self, it):
-            self.it, self.n = it, 0
-        def __iter__(self):
-            return self
-        def __next__(self):
-            self.n += 1
-            if self.n == kill_at:
-                os.kill(os.getpid(), signal.SIGKILL)
-            return next(self.it)
-        def get_state(self):
-            return self.it.get_state()
-        def set_state(self, state):
-            self.it.set_state(state)
+    def kill_at_batch(n, batch):
+        if n == kill_at:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return batch
 
-    data.Data.train_iterator = lambda self: SelfKilling(original(self))
+    wrapped_stream.wrap_training_stream(train_lib, kill_at_batch)
     train_lib.train_and_evaluate(ml_collections.ConfigDict(json.loads(sys.argv[1])), sys.argv[2])
     """
 )
@@ -56,9 +49,9 @@ KILL_CHILD = textwrap.dedent(
 
 def _checkpoint(workdir: str, step: int | str):
     """``(state tree as numpy, meta)`` of a checkpoint of ``workdir``."""
-    config = train_lib.load_run_config(workdir)
+    config = rundir.read_config(workdir)
     ckpt = checkpointing.Checkpointer(workdir, keep=config.checkpoint_keep, asynchronous=False)
-    state, meta, _ = ckpt.restore(train_lib.template_state(config), step)
+    state, meta, _ = ckpt.restore(rundir.template_state(config), step)
     ckpt.close()
     return jax.tree.map(np.asarray, checkpointing.state_to_tree(state)), meta
 
@@ -66,20 +59,6 @@ def _checkpoint(workdir: str, step: int | str):
 def _max_abs_diff(a, b) -> float:
     return max(float(np.max(np.abs(x.astype(np.float64) - y.astype(np.float64))))
                for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)) if x.size)
-
-
-@pytest.fixture(scope="module")
-def uninterrupted(tiny_env, tmp_path_factory):
-    """Absolute workdir of one uninterrupted 12-step run, trained with a relative ``--workdir`` (as
-    ``make demo`` passes ``runs/demo``)."""
-    parent = tmp_path_factory.mktemp("uninterrupted")
-    cwd = os.getcwd()
-    os.chdir(parent)
-    try:
-        train_lib.train_and_evaluate(make_config(tiny_env), "run")
-    finally:
-        os.chdir(cwd)
-    return str(parent / "run")
 
 
 def test_killed_then_resumed_run_is_bitwise_identical_to_uninterrupted(tiny_env, uninterrupted, tmp_path):
@@ -131,13 +110,13 @@ def test_end_to_end_train_then_evaluate_writes_reports(uninterrupted):
 
 
 def test_training_frames_can_be_evaluated_like_the_test_set(uninterrupted, tmp_path):
-    from datasets import pipeline
+    from datasets import frames
 
     # 48 frames, 25 % held out for validation: the 36 training frames, every one once, with their own poses.
     out = str(tmp_path / "train_eval")
     results = evaluation.evaluate(uninterrupted, split="train", output_dir=out)
     assert results["split"] == "train" and results["num_test_frames"] == 36
-    train = pipeline.select_frames(train_lib.load_run_config(uninterrupted), "train")
+    train = frames.select_frames(rundir.read_config(uninterrupted), "train")
     position = dict(zip(train.image_path, train.position))
     with open(os.path.join(out, "predictions.csv")) as f:
         rows = list(csv.DictReader(f))
@@ -149,31 +128,10 @@ def test_training_frames_can_be_evaluated_like_the_test_set(uninterrupted, tmp_p
 
 
 def test_nonfinite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint(tiny_env, tmp_path, monkeypatch):
-    from experiments import data
+    def poison_fifth(n, batch):
+        return dict(batch, image=np.full_like(batch["image"], np.nan)) if n == 5 else batch
 
-    original = data.Data.train_iterator
-
-    class Poisoned:
-        def __init__(self, it):
-            self.it, self.n = it, 0
-
-        def __iter__(self):
-            return self
-
-        def __next__(self):
-            self.n += 1
-            batch = next(self.it)
-            if self.n == 5:
-                batch = dict(batch, image=np.full_like(batch["image"], np.nan))
-            return batch
-
-        def get_state(self):
-            return self.it.get_state()
-
-        def set_state(self, state):
-            self.it.set_state(state)
-
-    monkeypatch.setattr(data.Data, "train_iterator", lambda self: Poisoned(original(self)))
+    wrapped_stream.wrap_training_stream(train_lib, poison_fifth, monkeypatch)
     workdir = str(tmp_path / "nan")
     with pytest.raises(train_lib.NonFiniteLossError, match="at step 5"):
         train_lib.train_and_evaluate(make_config(tiny_env), workdir)
@@ -256,9 +214,12 @@ def test_other_splits_default_to_their_own_directory_and_leave_the_test_reports_
 
 @pytest.mark.parametrize("keep", [True, False])
 def test_keep_freed_host_memory_is_applied_only_when_configured(monkeypatch, keep):
-    import ml_collections
+    from configs import default
+    from experiments import runtime
 
     calls = []
-    monkeypatch.setattr(train_lib.host_memory, "keep_freed_memory", lambda: calls.append(1) or True)
-    train_lib.configure_jax(ml_collections.ConfigDict({"keep_freed_host_memory": keep}))
+    monkeypatch.setattr(runtime.host_memory, "keep_freed_memory", lambda: calls.append(1) or True)
+    config = default.get_config()
+    config.keep_freed_host_memory = keep
+    runtime.configure_jax(config)
     assert calls == ([1] if keep else [])

@@ -5,29 +5,26 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import ml_collections
 import numpy as np
 import pytest
 
 import cga
+from configs import default
 
 LAM = 10.0
 
 
 def make_config(loss="motor_mse", head="paper", width=0.125, lr=1e-3, num_classes=16, **optimizer):
-    c = ml_collections.ConfigDict()
-    c.seed = 0
+    """``configs.default.get_config()`` with a tiny network and the given loss, head and optimiser fields
+    (``optimizer``: any ``config.optimizer`` field, e.g. ``grad_clip_norm=1.0``). Locked: setting a field
+    that the default config lacks raises instead of adding it."""
+    c = default.get_config()
+    c.lock()
     c.lam = LAM
     c.loss = loss
     c.beta = 10.0
-    c.homoscedastic_init_s_t = 0.0
-    c.homoscedastic_init_s_q = -3.0
-    c.model = ml_collections.ConfigDict(
-        dict(width=width, head=head, dropout=0.0, dtype="float32", num_classes=num_classes, pretrained_weights="")
-    )
-    opt = dict(learning_rate=lr, decay_steps=1000, decay_rate=0.9, staircase=True, grad_clip_norm=0.0)
-    opt.update(optimizer)
-    c.optimizer = ml_collections.ConfigDict(opt)
+    c.model.update(width=width, head=head, num_classes=num_classes)
+    c.optimizer.update({"learning_rate": lr, "decay_steps": 1000, **optimizer})
     return c
 
 
@@ -60,7 +57,7 @@ def random_batch(batch=4, size=75, seed=0, lam=LAM):
 
 @pytest.fixture(name="make_config")
 def _make_config_fixture():
-    """:func:`make_config`: a ConfigDict with the fields posenet reads (tiny width by default)."""
+    """:func:`make_config`: the default config with a tiny network and the given overrides."""
     return make_config
 
 

@@ -1,13 +1,15 @@
-"""posenet.conv: convolution as matrix products equals lax.conv, values and both gradients."""
+"""posenet.conv: convolution as matrix products equals lax.conv (values and both gradients), and the
+``conv_impl`` policy."""
 
 from __future__ import annotations
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from posenet.conv import MAX_ROW_SHIFT_OVERHEAD, conv2d_as_matmul, conv_geometry
+from posenet.conv import MAX_ROW_SHIFT_OVERHEAD, MatmulConv, conv2d_as_matmul, conv_geometry, resolve_conv_impl
 
 CASES = [((1, 1), (1, 1), "SAME"), ((3, 3), (1, 1), "SAME"), ((3, 3), (2, 2), "VALID"),
          ((3, 3), (1, 1), "VALID"), ((1, 7), (1, 1), "SAME"), ((7, 1), (1, 1), "SAME"), ((5, 5), (1, 1), "SAME")]
@@ -147,3 +149,24 @@ def test_input_of_another_size_than_the_geometry_is_rejected():
     geom = conv_geometry((12, 12), (3, 3), (1, 1), "SAME")
     with pytest.raises(ValueError, match="differs from the geometry"):
         conv2d_as_matmul(x, kernel, geom)
+
+
+@pytest.mark.parametrize("kernel,strides,padding", [((1, 1), (1, 1), "SAME"), ((3, 3), (2, 2), "VALID"),
+                                                    ((1, 7), (1, 1), "SAME"), ((5, 5), (1, 1), "SAME")])
+def test_matmul_conv_layer_equals_flax_conv_with_the_same_kernel(kernel, strides, padding):
+    x = jnp.asarray(np.random.default_rng(1).normal(size=(2, 11, 10, 4)), jnp.float32)
+    ours = MatmulConv(6, kernel, strides, padding)
+    variables = ours.init(jax.random.key(0), x)
+    ref = nn.Conv(6, kernel, strides=strides, padding=padding, use_bias=False)
+    np.testing.assert_allclose(ours.apply(variables, x), ref.apply(variables, x), rtol=1e-5, atol=1e-5)
+
+
+def test_auto_conv_impl_is_matmul_on_cpu_for_wide_or_bfloat16_networks_and_xla_elsewhere():
+    assert resolve_conv_impl("auto", 1.0, "cpu") == "matmul" and resolve_conv_impl("auto", 0.5, "cpu") == "matmul"
+    assert resolve_conv_impl("auto", 0.25, "cpu") == "xla"  # narrow networks: im2col costs more than it saves
+    assert resolve_conv_impl("auto", 0.25, "cpu", "bfloat16") == "matmul"  # lax.conv upcasts bfloat16 on CPU
+    assert resolve_conv_impl("auto", 0.25, "gpu", "bfloat16") == "xla"
+    assert resolve_conv_impl("auto", 1.0, "gpu") == "xla" and resolve_conv_impl("auto", 1.0, "tpu") == "xla"
+    assert resolve_conv_impl("xla", 1.0, "cpu") == "xla" and resolve_conv_impl("matmul", 0.25, "gpu") == "matmul"
+    with pytest.raises(ValueError, match="conv_impl must be one of"):
+        resolve_conv_impl("cudnn", 1.0, "cpu")

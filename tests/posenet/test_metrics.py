@@ -24,6 +24,11 @@ def _wxyz(rotation: Rotation) -> np.ndarray:
     return np.array([w, x, y, z])
 
 
+def _rotation(wxyz) -> Rotation:
+    w, x, y, z = wxyz
+    return Rotation.from_quat([x, y, z, w])
+
+
 def test_position_error_is_euclidean_distance():
     np.testing.assert_allclose(metrics.position_error(jnp.array([[3.0, 4.0, 0.0]]), jnp.zeros((1, 3))), [5.0])
 
@@ -104,7 +109,7 @@ def test_notebook_rotor_map_gives_the_same_errors_when_labels_and_predictions_us
     # ground-truth-|x|^2 decoding the position error leaks into it (T_s is then not the true translator).
     exact = metrics.paper_compatible_errors(cga.motor_from_pose(t_pred, q_pred, LAM).coeffs, position, q, LAM,
                                             decode="exact")
-    standard = metrics.rotation_error(q_pred, q)
+    standard = np.degrees([(_rotation(a).inv() * _rotation(b)).magnitude() for a, b in zip(q, q_pred)])
     np.testing.assert_allclose(exact["rotation"], standard / 2, atol=1e-3)
     assert np.all(np.abs(ours["rotation"] - standard / 2) > 1e-3)
 

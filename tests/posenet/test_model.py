@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 import cga
-from posenet.inception import InceptionV3, inception_v3_graph, scaled_filters
+from posenet.inception import ConvBN, InceptionV3, scaled_filters
+from posenet.keras_layout import inception_v3_graph
 from posenet.model import PoseNet, build_posenet, fast_init, outputs_to_pose
+from posenet.pooling import avg_pool_3x3_same
 
 
 def _shapes(module, image_shape, **kwargs):
@@ -67,19 +69,6 @@ def test_bfloat16_computes_in_bfloat16_with_float32_parameters(conv_impl, produc
     assert bf16_results >= 94 if conv_impl == "xla" else bf16_results <= 1  # (the classifier Dense)
 
 
-def test_auto_conv_impl_is_matmul_on_cpu_for_wide_or_bfloat16_networks_and_xla_elsewhere():
-    from posenet.inception import resolve_conv_impl
-
-    assert resolve_conv_impl("auto", 1.0, "cpu") == "matmul" and resolve_conv_impl("auto", 0.5, "cpu") == "matmul"
-    assert resolve_conv_impl("auto", 0.25, "cpu") == "xla"  # narrow networks: im2col costs more than it saves
-    assert resolve_conv_impl("auto", 0.25, "cpu", "bfloat16") == "matmul"  # lax.conv upcasts bfloat16 on CPU
-    assert resolve_conv_impl("auto", 0.25, "gpu", "bfloat16") == "xla"
-    assert resolve_conv_impl("auto", 1.0, "gpu") == "xla" and resolve_conv_impl("auto", 1.0, "tpu") == "xla"
-    assert resolve_conv_impl("xla", 1.0, "cpu") == "xla" and resolve_conv_impl("matmul", 0.25, "gpu") == "matmul"
-    with pytest.raises(ValueError, match="conv_impl must be one of"):
-        resolve_conv_impl("cudnn", 1.0, "cpu")
-
-
 def test_inception_rejects_bad_inputs():
     with pytest.raises(ValueError, match=">= 75"):
         _shapes(InceptionV3(), (1, 64, 64, 3))
@@ -135,40 +124,6 @@ def test_outputs_to_pose_normalises_and_fixes_sign():
     np.testing.assert_allclose(q, [[0.6, 0.0, 0.0, -0.8]], atol=1e-6)
 
 
-def test_slice_pools_equal_reduce_window_pools_and_gradients():
-    import flax.linen as nn
-
-    from posenet.inception import avg_pool_3x3_same, max_pool_3x3_s2
-
-    x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 9, 8, 3)), jnp.float32)
-    x = jnp.maximum(x, 0.2)  # ties, as after a ReLU
-    ref_max = lambda v: nn.max_pool(v, (3, 3), strides=(2, 2), padding="VALID")  # noqa: E731
-    ref_avg = lambda v: nn.avg_pool(v, (3, 3), strides=(1, 1), padding="SAME", count_include_pad=False)  # noqa: E731
-    np.testing.assert_array_equal(max_pool_3x3_s2(x), ref_max(x))
-    np.testing.assert_allclose(avg_pool_3x3_same(x), ref_avg(x), rtol=1e-6)
-    for ours, ref in ((max_pool_3x3_s2, ref_max), (avg_pool_3x3_same, ref_avg)):
-        g_ours = jax.grad(lambda v: jnp.sum(jnp.sin(ours(v))))(x)
-        g_ref = jax.grad(lambda v: jnp.sum(jnp.sin(ref(v))))(x)
-        np.testing.assert_allclose(g_ours, g_ref, rtol=1e-6, atol=1e-7)
-    # The max-pool gradient reaches one element per window, like TensorFlow's.
-    g = jax.grad(lambda v: jnp.sum(max_pool_3x3_s2(v)))(jnp.zeros((1, 3, 3, 1)))
-    assert float(jnp.sum(g)) == 1.0 and float(g[0, 0, 0, 0]) == 1.0
-
-
-@pytest.mark.parametrize("kernel,strides,padding", [((1, 1), (1, 1), "SAME"), ((3, 3), (2, 2), "VALID"),
-                                                    ((1, 7), (1, 1), "SAME"), ((5, 5), (1, 1), "SAME")])
-def test_matmul_convolution_equals_xla_convolution(kernel, strides, padding):
-    import flax.linen as nn
-
-    from posenet.inception import MatmulConv
-
-    x = jnp.asarray(np.random.default_rng(1).normal(size=(2, 11, 10, 4)), jnp.float32)
-    ours = MatmulConv(6, kernel, strides, padding)
-    variables = ours.init(jax.random.key(0), x)
-    ref = nn.Conv(6, kernel, strides=strides, padding=padding, use_bias=False)
-    np.testing.assert_allclose(ours.apply(variables, x), ref.apply(variables, x), rtol=1e-5, atol=1e-5)
-
-
 @pytest.mark.parametrize("conv_impl,head_dtype", [("matmul", jnp.float32), ("xla", jnp.bfloat16)])
 def test_bfloat16_dense_layers_compute_in_float32_with_matmul_convolutions(conv_impl, head_dtype, make_config):
     # XLA:CPU would upcast bfloat16 Dense layers after rounding their weights: with matrix-product
@@ -191,8 +146,6 @@ def test_bfloat16_dense_layers_compute_in_float32_with_matmul_convolutions(conv_
 def test_pooled_conv_bn_equals_conv_bn_of_the_average_pool(conv_impl):
     # The pool branch computes avg_pool(x) -> 1x1 conv as 1x1 conv -> avg_pool (both linear, the pool's
     # weights channel-independent): same values, same batch statistics, same gradients.
-    from posenet.inception import ConvBN, avg_pool_3x3_same
-
     x = jnp.asarray(np.random.default_rng(5).normal(size=(2, 7, 6, 5)), jnp.float32)
     pooled = ConvBN(4, (1, 1), conv_impl=conv_impl, pooled=True)
     plain = ConvBN(4, (1, 1), conv_impl=conv_impl)
@@ -218,7 +171,5 @@ def test_pooled_conv_bn_equals_conv_bn_of_the_average_pool(conv_impl):
 
 
 def test_pooled_conv_bn_needs_a_pointwise_convolution():
-    from posenet.inception import ConvBN
-
     with pytest.raises(ValueError, match="1x1 stride-1"):
         ConvBN(4, (3, 3), pooled=True).init(jax.random.key(0), jnp.zeros((1, 5, 5, 2)), train=False)

@@ -50,6 +50,15 @@ def test_gradient_clipping_bounds_the_gradient_seen_by_adam(make_config):
     assert np.all(plain < 0) and np.all(clipped > 0)
 
 
+@pytest.mark.parametrize("eps", [1e-7, 1.0])
+def test_adam_epsilon_is_the_configs(make_config, eps):
+    # Adam's first step is -lr * g / (|g| + eps) (bias-corrected moments g and g^2): -lr / (1 + eps) at g = 1.
+    params = jnp.zeros(1)
+    tx = make_optimizer(make_config(lr=1e-2, adam_epsilon=eps))
+    update, _ = tx.update(jnp.ones(1), tx.init(params), params)
+    np.testing.assert_allclose(update, [-1e-2 / (1.0 + eps)], rtol=1e-4)
+
+
 def test_weight_decay_shrinks_kernels_only_by_lr_times_decay(make_config):
     params = {
         "model": {"conv": {"kernel": jnp.full((3, 3, 2, 4), 2.0)}, "bn": {"bias": jnp.full((4,), 2.0)},
@@ -137,7 +146,7 @@ def test_full_inception_train_step_lowers_the_loss_and_eval_step_reads_out_poses
     q = np.asarray(out["pred_orientation"])
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, rtol=1e-5)
     assert np.all(q[:, 0] >= 0)
-    per_example = losses.motor_mse(out["pred_motor"], batch["motor"])
+    per_example = np.mean((np.asarray(out["pred_motor"]) - batch["motor"]) ** 2, axis=1)
     np.testing.assert_allclose(out["loss"], per_example, rtol=1e-5)
 
 

@@ -1,6 +1,9 @@
-"""Keras parity of the Flax Inception v3 and the legacy-HDF5 weight loader."""
+"""Keras parity of the Flax Inception v3 and the legacy-HDF5 weight loader, and pretrained weights in a
+PoseNet train state."""
 
 from __future__ import annotations
+
+import shutil
 
 import h5py
 import jax
@@ -8,7 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from posenet.inception import InceptionV3, inception_v3_graph, keras_layer_order
+from posenet.inception import InceptionV3
+from posenet.keras_layout import inception_v3_graph, keras_layer_order
+from posenet.train import create_train_state
 from posenet.weights import WEIGHTS_FILE, WEIGHTS_FILE_NO_TOP, WEIGHTS_URL, load_keras_inception_v3
 
 import keras  # noqa: E402  (tensorflow-cpu with Keras 3 is a project dependency)
@@ -32,6 +37,19 @@ def _randomise_batchnorm(model, rng):
 
 def _text(value):
     return value.decode("utf8") if isinstance(value, bytes) else str(value)
+
+
+def _creation_index(name: str) -> int:
+    """Keras numbers same-type layers by creation: ``conv2d`` (0), ``conv2d_1``, ``conv2d_2``, ..."""
+    tail = name.rsplit("_", 1)[-1]
+    return int(tail) if tail.isdigit() else 0
+
+
+def _kth_created(names, prefix: str, k: int) -> str:
+    """The ``k``-th layer named ``prefix`` or ``prefix_<n>`` in creation order (the numbers of a model
+    built after others in the same process start where the earlier model's stopped)."""
+    layers = [n for n in names if n == prefix or (n.startswith(prefix + "_") and n[len(prefix) + 1:].isdigit())]
+    return sorted(layers, key=_creation_index)[k]
 
 
 def _write_legacy_h5(model, path):
@@ -90,19 +108,14 @@ def test_keras_layer_order_is_reproduced_from_the_architecture(keras_models):
     # Keras names the i-th Conv2D of a fresh model conv2d_i (creation order); our ConvBN_i is the same
     # layer, so map Keras' depth-sorted order onto creation indices and compare with ours.
     names = keras_models[True]["order"]
-
-    def index(name):
-        tail = name.rsplit("_", 1)[-1]
-        return int(tail) if tail.isdigit() else 0
-
-    offset_conv = min(index(n) for n in names if n.startswith("conv2d"))
-    offset_bn = min(index(n) for n in names if n.startswith("batch_normalization"))
+    offset_conv = min(_creation_index(n) for n in names if n.startswith("conv2d"))
+    offset_bn = min(_creation_index(n) for n in names if n.startswith("batch_normalization"))
     theirs = []
     for n in names:
         if n.startswith("conv2d"):
-            theirs.append(f"ConvBN_{index(n) - offset_conv}/conv")
+            theirs.append(f"ConvBN_{_creation_index(n) - offset_conv}/conv")
         elif n.startswith("batch_normalization"):
-            theirs.append(f"ConvBN_{index(n) - offset_bn}/bn")
+            theirs.append(f"ConvBN_{_creation_index(n) - offset_bn}/bn")
         else:
             theirs.append(n)
     nodes, output = inception_v3_graph(include_top=True, num_classes=NUM_CLASSES)
@@ -221,3 +234,59 @@ def test_non_legacy_file_is_rejected(tmp_path):
         f.create_group("layers")
     with pytest.raises(ValueError, match="not a legacy Keras HDF5 weight file"):
         load_keras_inception_v3(path, include_top=True)
+
+
+# ConvBN_50 (mixed6's first branch) has a (1, 1, 768, 192) kernel, as eleven other layers have, and 192
+# BatchNorm channels, as many more: only the layer order, not the shape check, can put them in place.
+MARKED = 50
+
+
+def _weight(group, kind: str) -> str:
+    return next(w for w in (_text(w) for w in group.attrs["weight_names"]) if kind in w.rsplit("/", 1)[-1])
+
+
+def _leaves_holding(tree, value):
+    flat = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return [jax.tree_util.keystr(p) for p, leaf in flat if leaf.shape == value.shape and np.array_equal(leaf, value)]
+
+
+def test_pretrained_weights_land_in_their_backbone_leaves_and_the_head_stays_random(
+    keras_models, tmp_path, make_config
+):
+    # A copy of the Keras file with distinctive values in ConvBN_50's kernel and moving mean, found by
+    # Keras' own layer names (numbered in creation order, which is ConvBN_i's numbering).
+    path = tmp_path / WEIGHTS_FILE
+    shutil.copy(keras_models[True]["path"], path)
+    with h5py.File(path, "r+") as f:
+        names = [_text(n) for n in f.attrs["layer_names"]]
+        conv, bn = f[_kth_created(names, "conv2d", MARKED)], f[_kth_created(names, "batch_normalization", MARKED)]
+        kernel_ds, mean_ds = conv[_weight(conv, "kernel")], bn[_weight(bn, "moving_mean")]
+        assert kernel_ds.shape == (1, 1, 768, 192) and mean_ds.shape == (192,)
+        kernel = (5.0 + np.arange(768 * 192, dtype=np.float32) / 1024).reshape(kernel_ds.shape)
+        mean = 1000.0 + np.arange(192, dtype=np.float32)
+        kernel_ds[...], mean_ds[...] = kernel, mean
+        classifier = np.asarray(f["predictions"][_weight(f["predictions"], "kernel")])
+
+    config = make_config(head="paper", width=1.0, num_classes=NUM_CLASSES)
+    config.model.pretrained_weights = str(path)
+    state = create_train_state(jax.random.key(0), config, (1, 75, 75, 3))
+    assert _leaves_holding(state.variables, kernel) == [f"['params']['backbone']['ConvBN_{MARKED}']['conv']['kernel']"]
+    assert _leaves_holding(state.variables, mean) == [f"['batch_stats']['backbone']['ConvBN_{MARKED}']['bn']['mean']"]
+    np.testing.assert_array_equal(state.params["backbone"]["predictions"]["kernel"], classifier)
+    # Every other backbone variable is the file's too.
+    loaded = load_keras_inception_v3(path, include_top=True, num_classes=NUM_CLASSES)
+    for collection in ("params", "batch_stats"):
+        ours, theirs = state.variables[collection]["backbone"], loaded[collection]
+        assert jax.tree_util.tree_structure(ours) == jax.tree_util.tree_structure(theirs)
+        for a, b in zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(theirs)):
+            np.testing.assert_array_equal(a, b)
+
+    # The head (hidden, motor) is the random initialisation that the same seed gives without weights.
+    config.model.pretrained_weights = ""
+    fresh = create_train_state(jax.random.key(0), config, (1, 75, 75, 3))
+    head = {k: v for k, v in state.params.items() if k != "backbone"}
+    assert set(head) == {"hidden", "motor"}
+    for a, b in zip(jax.tree_util.tree_leaves(head), jax.tree_util.tree_leaves({k: fresh.params[k] for k in head})):
+        np.testing.assert_array_equal(a, b)
+    assert float(jnp.std(head["hidden"]["kernel"])) > 0
+    assert not np.array_equal(fresh.params["backbone"][f"ConvBN_{MARKED}"]["conv"]["kernel"], kernel)

@@ -1,0 +1,277 @@
+"""The grain streams of a run: shuffled, augmented training batches and padded evaluation batches.
+
+No TensorFlow runs while training: records are read from the ArrayRecord copy of a prepared TFDS dataset
+(``datasets.frames``), images go through ``datasets.transforms`` and labels come from
+``datasets.targets``, in ``config.num_workers`` grain worker processes (0: in the main process, on
+``read_threads`` threads).
+
+Batches (dicts of NumPy arrays; ``B`` is the per-process batch, ``S = config.image_size``):
+
+- ``image`` float32 ``(B, S, S, 3)``: preprocessed (``datasets.transforms.ImageTransform``);
+- ``motor`` float32 ``(B, 8)``: ``cga.motor_from_pose(target_position, orientation, config.lam).coeffs``;
+- ``target_position`` float32 ``(B, 3)``: ``normalization.encode(position)``, what the network regresses;
+- ``position`` float32 ``(B, 3)``: raw camera centre, world frame, metres;
+- ``orientation`` float32 ``(B, 4)``: raw unit quaternion ``(w, x, y, z)``, camera-to-world, ``w >= 0``;
+- evaluation batches also ``image_path`` object ``(B,)`` (``""`` for padding) and ``mask`` float32
+  ``(B,)`` (1 = real frame, 0 = padding, so that the last batch keeps its static shape; no frame is dropped).
+
+Training order, built from grain's own operations: the training rows are shuffled by grain's
+``MapDataset.shuffle`` (a new permutation every epoch), each epoch keeps its first
+``steps_per_epoch * batch_size`` rows (the remainder of every epoch is dropped), and crops and colour
+jitter come from ``MapDataset.random_map``, whose generator depends only on the seed and the frame's
+position in the global stream. Process ``p`` of ``P`` receives rows ``[p*B, (p+1)*B)`` of every global
+batch of ``P*B`` frames, so the global batches do not depend on the number of processes or workers, and
+a stream is a pure function of the config: ``grain.DatasetIterator.get_state`` / ``set_state`` resume it
+exactly. Both seeds are derived from ``config.seed`` by ``numpy.random.SeedSequence`` (grain's shuffle
+seeds epoch ``e`` with ``seed + e``, so raw neighbouring seeds would share permutations).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Sequence
+
+import grain
+import numpy as np
+
+from datasets import frames as frames_lib
+from datasets import targets, transforms
+
+_SHUFFLE, _AUGMENT = 0, 1  # purposes of the seeds derived from config.seed
+
+
+def stream_seed(seed: int, purpose: int) -> int:
+    """A 32-bit grain seed for ``purpose`` derived from the run's ``seed`` (decorrelated across seeds)."""
+    return int(np.random.SeedSequence([int(seed), int(purpose)]).generate_state(1)[0])
+
+
+def _process(process_index: int | None, process_count: int | None) -> tuple[int, int]:
+    if process_index is None or process_count is None:
+        import jax
+
+        process_index = jax.process_index() if process_index is None else process_index
+        process_count = jax.process_count() if process_count is None else process_count
+    if not 0 <= process_index < process_count:
+        raise ValueError(f"process_index must be in [0, {process_count}), got {process_index}")
+    return process_index, process_count
+
+
+def _local_batch(global_batch: int, process_count: int, field: str) -> int:
+    if global_batch % process_count:
+        raise ValueError(f"config.{field} {global_batch} is not divisible by the {process_count} processes")
+    return global_batch // process_count
+
+
+def _stack(elements: Sequence[dict]) -> dict[str, np.ndarray]:
+    """grain ``batch_fn``: stacks dicts of arrays; ``image_path`` becomes an object array of str."""
+    out = {}
+    for key in elements[0]:
+        values = [element[key] for element in elements]
+        out[key] = np.array(values, dtype=object) if key == "image_path" else np.stack(values)
+    return out
+
+
+class _FrameReader:
+    """Table row -> preprocessed image and labels (picklable: grain workers run it).
+
+    Args:
+      source: the TFDS data source of the table's split (undecoded images).
+      table: the frames (``datasets.frames.PoseTable``); rows index it.
+      labels: ``datasets.targets.motor_labels`` of the table's rows.
+      transform: the ``ImageTransform``.
+    """
+
+    def __init__(self, source, table: frames_lib.PoseTable, labels: dict[str, np.ndarray],
+                 transform: transforms.ImageTransform):
+        self.source = source
+        self.records = table.record
+        self.image_paths = table.image_path
+        self.labels = labels
+        self.transform = transform
+
+    def image(self, row: int, rng: np.random.Generator | None) -> np.ndarray:
+        example = self.source[int(self.records[row])]
+        return self.transform(example["image"], rng, where=frames_lib.text(example["image_path"]))
+
+    def frame(self, row: int, image: np.ndarray) -> dict[str, Any]:
+        out = {"image": image}
+        out.update({key: value[row] for key, value in self.labels.items()})
+        return out
+
+
+class _TrainFrames(_FrameReader):
+    """``random_map`` function: training row + generator -> frame.
+
+    With ``cache_images`` the preprocessed image of each row is kept after its first use (in the process
+    that computes it: the main process, or each grain worker), so later epochs skip decoding and resizing;
+    only allowed for a deterministic transform, so the stream is the same bit for bit. (Read threads
+    working on two batches at once may both miss the cache for one frame and decode it twice, with the
+    same result.)
+    """
+
+    def __init__(self, source, table, labels, transform, cache_images: bool):
+        super().__init__(source, table, labels, transform)
+        if cache_images and not transform.deterministic:
+            raise ValueError(
+                "config.cache_train_images needs a deterministic training transform (preprocessing 'paper' "
+                f"and color_jitter 0), got preprocessing={transform.preprocessing!r}, "
+                f"color_jitter={transform.color_jitter}"
+            )
+        self.cache_images = bool(cache_images)
+        self._cache: dict[int, np.ndarray] = {}
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_cache"] = {}  # workers fill their own cache; never pickle images
+        return state
+
+    def __call__(self, row: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        row = int(row)
+        image = self._cache.get(row)
+        if image is None:
+            image = self.image(row, rng)
+            if self.cache_images:
+                image.setflags(write=False)
+                self._cache[row] = image
+        return self.frame(row, image)
+
+
+class _EvalFrames(_FrameReader):
+    """``map`` function: slot ``k`` of one process's padded evaluation stream -> frame with ``mask`` 1, or
+    a copy of row ``pad_row`` with ``mask`` 0 and ``image_path`` "" past this process's ``rows``."""
+
+    def __init__(self, source, table, labels, transform, rows: np.ndarray, pad_row: int):
+        super().__init__(source, table, labels, transform)
+        self.rows = rows
+        self.pad_row = pad_row
+
+    def __call__(self, k: int) -> dict[str, Any]:
+        real = k < len(self.rows)
+        row = int(self.rows[k]) if real else self.pad_row
+        out = self.frame(row, self.image(row, None))
+        out["image_path"] = str(self.image_paths[row]) if real else ""
+        out["mask"] = np.float32(1.0 if real else 0.0)
+        return out
+
+
+def _to_iter(dataset: grain.MapDataset, num_workers: int, read_threads: int, prefetch: int) -> grain.IterDataset:
+    dataset = dataset.to_iter_dataset(grain.ReadOptions(num_threads=read_threads, prefetch_buffer_size=prefetch))
+    if num_workers > 0:
+        dataset = dataset.mp_prefetch(grain.MultiprocessingOptions(num_workers=num_workers))
+    return dataset
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainInfo:
+    """What a training stream holds: ``num_frames`` training frames, ``steps_per_epoch`` global batches
+    per epoch, ``num_epochs``, ``local_batch_size`` (per process) and the ``normalization`` used."""
+
+    num_frames: int
+    steps_per_epoch: int
+    num_epochs: int
+    local_batch_size: int
+    normalization: targets.PositionNormalization
+
+
+def make_train_dataset(
+    config,
+    normalization: targets.PositionNormalization | None = None,
+    *,
+    num_epochs: int | None = None,
+    process_index: int | None = None,
+    process_count: int | None = None,
+    read_threads: int = 2,
+    prefetch_batches: int = 2,
+) -> tuple[grain.IterDataset, TrainInfo]:
+    """This process's training stream as a grain ``IterDataset`` (``iter()`` it for a checkpointable
+    ``grain.DatasetIterator``: ``get_state()`` / ``set_state(state)``, a JSON-serialisable dict), and its
+    :class:`TrainInfo`.
+
+    Args:
+      config: the run's config (data, seed, labels, preprocessing, batch_size (global), num_epochs,
+        num_workers, cache_train_images).
+      normalization: position normalisation; by default the statistics of the training frames.
+      num_epochs: overrides ``config.num_epochs``.
+      process_index, process_count: this process among all (default: ``jax.process_index/count()``).
+      read_threads: batches computed concurrently per worker (or in the main process).
+      prefetch_batches: batches buffered ahead per worker (each is ``B * S * S * 3 * 4`` bytes).
+
+    Each grain element is a whole batch (batched before ``to_iter_dataset``), so workers split the stream
+    batch by batch and the batches do not depend on ``num_workers``.
+    """
+    process_index, process_count = _process(process_index, process_count)
+    train = frames_lib.select_frames(config, "train")
+    if normalization is None:
+        normalization = targets.PositionNormalization.from_positions(train.position, config.position_normalization)
+    global_batch = int(config.batch_size)
+    local_batch = _local_batch(global_batch, process_count, "batch_size")
+    if len(train) < global_batch:
+        raise ValueError(
+            f"{config.dataset}: {len(train)} training frames, fewer than one batch of config.batch_size={global_batch}"
+        )
+    steps_per_epoch = len(train) // global_batch
+    epochs = int(config.num_epochs if num_epochs is None else num_epochs)
+    reader = _TrainFrames(
+        frames_lib.data_source(config, "train"),
+        train,
+        targets.motor_labels(train.position, train.orientation, config.lam, normalization),
+        transforms.train_transform(config),
+        cache_images=config.cache_train_images,
+    )
+    rows = grain.MapDataset.range(len(train)).shuffle(seed=stream_seed(config.seed, _SHUFFLE))
+    stream = rows[: steps_per_epoch * global_batch].repeat(epochs)
+    stream = stream.random_map(reader, seed=stream_seed(config.seed, _AUGMENT))
+    local = stream.batch(local_batch, drop_remainder=True, batch_fn=_stack)[process_index::process_count]
+    dataset = _to_iter(local, int(config.num_workers), read_threads, prefetch_batches)
+    return dataset, TrainInfo(len(train), steps_per_epoch, epochs, local_batch, normalization)
+
+
+def make_eval_dataset(
+    config,
+    subset: str = "test",
+    normalization: targets.PositionNormalization | None = None,
+    *,
+    num_workers: int | None = None,
+    process_index: int | None = None,
+    process_count: int | None = None,
+    read_threads: int = 2,
+    prefetch_batches: int = 2,
+) -> tuple[grain.IterDataset, frames_lib.PoseTable]:
+    """Padded evaluation batches of ``subset`` (``"test"``, ``"validation"`` or ``"train"``: the training
+    frames as ``datasets.frames.select_frames`` gives them, evaluated like the test set) for this process.
+
+    Process ``p`` of ``P`` gets the ``p``-th contiguous chunk of the frames (canonical order); every process
+    yields the same number of batches of ``config.eval_batch_size // P`` (static shapes), the missing
+    slots being copies of a real frame with ``mask = 0`` and ``image_path = ""``. Centre crop, no jitter.
+    ``num_workers`` overrides ``config.num_workers`` (0: read in this process, as for validation sets that
+    are read once per epoch, where starting worker processes costs more than decoding).
+
+    Returns:
+      ``(dataset, frames)``: a re-iterable grain ``IterDataset`` and the ``PoseTable`` of this process's
+      real frames, in the order they appear in the batches.
+    """
+    process_index, process_count = _process(process_index, process_count)
+    table = frames_lib.select_frames(config, subset)
+    if len(table) == 0:
+        raise ValueError(f"{config.dataset}: the {subset!r} subset is empty (see config.validation_*)")
+    if normalization is None:
+        train = frames_lib.select_frames(config, "train")
+        normalization = targets.PositionNormalization.from_positions(train.position, config.position_normalization)
+    local_batch = _local_batch(int(config.eval_batch_size), process_count, "eval_batch_size")
+    chunks = np.array_split(np.arange(len(table)), process_count)
+    rows = chunks[process_index]
+    num_batches = max(1, math.ceil(max(len(c) for c in chunks) / local_batch))
+    reader = _EvalFrames(
+        frames_lib.data_source(config, table.split),
+        table,
+        targets.motor_labels(table.position, table.orientation, config.lam, normalization),
+        transforms.eval_transform(config),
+        rows,
+        int(rows[0]) if len(rows) else 0,
+    )
+    slots = grain.MapDataset.range(num_batches * local_batch).map(reader)
+    workers = int(config.num_workers if num_workers is None else num_workers)
+    dataset = _to_iter(slots.batch(local_batch, drop_remainder=False, batch_fn=_stack), workers, read_threads,
+                       prefetch_batches)
+    return dataset, table.take(rows)

@@ -1,0 +1,110 @@
+"""A run directory's own files, shared by training and evaluation: config, normalisation, checkpoints.
+
+Layout of ``workdir`` (besides TensorBoard events and the evaluation reports)::
+
+    config.json                   the resolved config the run trains with
+    position_normalization.json   the map from world metres to the regressed positions
+    checkpoints/, checkpoints_best/   see :mod:`experiments.checkpointing`
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+import jax
+import ml_collections
+from absl import logging
+
+from datasets import targets
+from experiments import checkpointing
+from posenet import train as posenet_train
+
+CONFIG_FILE = "config.json"
+NORMALIZATION_FILE = "position_normalization.json"
+
+
+def write_run_files(workdir: str, config: ml_collections.ConfigDict,
+                    normalization: targets.PositionNormalization) -> None:
+    """Writes ``config.json`` and ``position_normalization.json`` (process 0 only).
+
+    A resumed run whose config differs from the one the workdir was started with logs a warning naming
+    the file, and the new config replaces the old one.
+    """
+    if jax.process_index() != 0:
+        return
+    path = os.path.join(workdir, CONFIG_FILE)
+    text = config.to_json_best_effort(indent=2)
+    if os.path.exists(path):
+        with open(path) as f:
+            if json.load(f) != json.loads(text):
+                logging.warning("%s: the config differs from the one this workdir was started with; "
+                                "resuming with the new one (the old file is overwritten)", path)
+    with open(path, "w") as f:
+        f.write(text)
+    with open(os.path.join(workdir, NORMALIZATION_FILE), "w") as f:
+        json.dump(normalization.to_dict(), f, indent=2)
+
+
+def read_config(workdir: str) -> ml_collections.ConfigDict:
+    """The ``config.json`` a training run wrote into ``workdir``."""
+    path = os.path.join(workdir, CONFIG_FILE)
+    if not os.path.exists(path):
+        raise ValueError(f"{path} does not exist: is {workdir} the workdir of an experiments.train run?")
+    with open(path) as f:
+        config = ml_collections.ConfigDict(json.load(f))
+    logging.info("run config: %s", path)
+    return config
+
+
+def check_normalization(workdir: str, normalization: targets.PositionNormalization) -> None:
+    """Raises ValueError if the run's saved normalisation differs from ``normalization`` (the statistics of
+    the training frames now), i.e. the dataset changed since the run was trained."""
+    path = os.path.join(workdir, NORMALIZATION_FILE)
+    if not os.path.exists(path):
+        raise ValueError(f"{path} does not exist: is {workdir} the workdir of an experiments.train run?")
+    with open(path) as f:
+        saved = targets.PositionNormalization.from_dict(f.read())
+    if not saved.matches(normalization):
+        raise ValueError(
+            f"{path} (mean {saved.mean.tolist()}, scale {saved.scale:g}) differs from the training split's "
+            f"statistics (mean {normalization.mean.tolist()}, scale {normalization.scale:g}): was the dataset "
+            "rebuilt or its version changed since this run was trained?")
+
+
+def template_state(config: ml_collections.ConfigDict):
+    """A train state with the run's structure, randomly initialised (no pretrained weights are read):
+    the target that checkpoints are restored into."""
+    cfg = ml_collections.ConfigDict(config.to_dict())
+    cfg.model.pretrained_weights = ""
+    return posenet_train.create_train_state(jax.random.PRNGKey(cfg.seed), cfg, (1, cfg.image_size, cfg.image_size, 3))
+
+
+def restore(workdir: str, template: Any, which: str | int, keep: int) -> tuple[Any, dict, int, str]:
+    """Restores checkpoint ``which`` ("best", "latest" or a step) of ``workdir`` into ``template``.
+
+    "best" falls back to the latest checkpoint, with a warning, when the run has none (it was trained
+    without validation). Logs the checkpoint's path.
+
+    Returns:
+      ``(state, meta, step, kind)``: ``kind`` is the checkpoint used, ``"latest"`` after a fallback.
+
+    Raises:
+      ValueError: the run has no such checkpoint (the message lists the steps it has).
+    """
+    ckpt = checkpointing.Checkpointer(workdir, keep)
+    try:
+        if which == "best" and ckpt.best_step() is None and ckpt.latest_step() is not None:
+            logging.warning("%s has no best-validation checkpoint (trained without validation): using the latest",
+                            workdir)
+            which = "latest"
+        restored = ckpt.restore(template, which)
+        if restored is None:
+            raise ValueError(f"no {which!r} checkpoint in {workdir} (latest steps {ckpt.all_steps()}, best step "
+                             f"{ckpt.best_step()})")
+    finally:
+        ckpt.close()
+    state, meta, step = restored
+    logging.info("restored the %s checkpoint (step %d) of %s", which, step, workdir)
+    return state, meta, step, str(which)

@@ -1,0 +1,117 @@
+"""datasets.frames on the prepared Shop Facade fixture (real labels) and the 7-Scenes dummy data."""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+import pytest
+
+from datasets import frames
+from datasets.seven_scenes import dummy_data_generation as seven_scenes_dummy
+
+FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "cambridge_landmarks" / "ShopFacade"
+
+
+def _file_rows(name: str) -> dict[str, list[float]]:
+    """``image path -> [X Y Z W P Q R]`` read straight from the fixture label file."""
+    rows = {}
+    for line in (FIXTURES / name).read_text().splitlines()[3:]:
+        if line.strip():
+            path, *values = line.split()
+            rows[path] = [float(v) for v in values]
+    return rows
+
+
+def test_frames_are_in_sequence_then_frame_order(pipeline_config):
+    table = frames.load_poses(pipeline_config, "train")
+    keys = [(int(s[3:]), f) for s, f in zip(table.sequence, table.frame)]
+    assert keys == sorted(keys) and len(table) == 231
+
+
+def test_raw_training_poses_are_the_file_values(pipeline_config):
+    pipeline_config.validation_fraction = 0.0
+    train = frames.select_frames(pipeline_config, "train")
+    rows = _file_rows("dataset_train.txt")
+    assert len(train) == len(rows) == 231 and train.image_path[0] == "seq2/frame00001.png"
+    for path, position, orientation in zip(train.image_path, train.position, train.orientation):
+        x, y, z, w, p, q, r = rows[path]
+        np.testing.assert_allclose(position, [x, y, z], atol=1e-12)
+        conjugate = np.array([w, -p, -q, -r]) / np.linalg.norm([w, p, q, r])  # world-to-camera -> camera-to-world
+        np.testing.assert_allclose(orientation, conjugate * np.sign(conjugate[0]), atol=1e-12)
+    assert train.position.dtype == np.float64 and train.sequence[0] == "seq2" and train.frame[0] == 1
+
+
+def test_validation_is_the_last_fraction_of_the_ordered_training_split(pipeline_config):
+    everything = frames.load_poses(pipeline_config, "train")
+    train = frames.select_frames(pipeline_config, "train")
+    validation = frames.select_frames(pipeline_config, "validation")
+    assert (len(train), len(validation)) == (185, 46)  # floor(0.2 * 231) held out
+    assert list(validation.image_path) == list(everything.image_path[-46:])
+    assert list(train.image_path) == list(everything.image_path[:185])
+
+
+def test_test_subset_is_the_whole_test_split(pipeline_config):
+    test = frames.select_frames(pipeline_config, "test")
+    assert sorted(test.image_path) == sorted(_file_rows("dataset_test.txt")) and test.split == "test"
+
+
+def test_max_train_frames_keeps_evenly_spaced_frames(pipeline_config):
+    everything = frames.select_frames(pipeline_config, "train")
+    pipeline_config.max_train_frames = 50
+    train = frames.select_frames(pipeline_config, "train")
+    rows = frames.subsample_rows(185, 50)
+    assert len(train) == 50 and set(np.diff(rows)) == {3, 4}  # 185 frames -> every 3.7th
+    assert list(train.image_path) == list(everything.image_path[rows])
+    np.testing.assert_array_equal(frames.subsample_rows(10, 4), [0, 2, 5, 7])
+    np.testing.assert_array_equal(frames.subsample_rows(10, 0), np.arange(10))
+    np.testing.assert_array_equal(frames.subsample_rows(10, 10), np.arange(10))
+
+
+def test_validation_by_sequence_on_seven_scenes(tmp_path, pipeline_config):
+    pipeline_config.dataset = "seven_scenes/chess"
+    pipeline_config.data_dir = str(tmp_path)
+    pipeline_config.manual_dir = str(seven_scenes_dummy.DUMMY_DIR)
+    pipeline_config.validation_mode = "sequences"
+    pipeline_config.validation_sequences = ("seq-02", 6)
+    validation = frames.select_frames(pipeline_config, "validation")
+    train = frames.select_frames(pipeline_config, "train")
+    assert set(validation.sequence) == {"seq-02", "seq-06"} and set(train.sequence) == {"seq-01", "seq-04"}
+    assert len(validation) == len(train) == 4
+    pipeline_config.validation_sequences = ("seq-03",)
+    with pytest.raises(ValueError, match=r"'seq-03' is not a sequence of the seven_scenes/chess training split "
+                                         r"\(its sequences: \['seq-01', 'seq-02', 'seq-04', 'seq-06'\]\)"):
+        frames.select_frames(pipeline_config, "train")
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("validation_mode", "random", r"config.validation_mode: expected one of .*got 'random'"),
+        ("validation_fraction", 1.0, r"config.validation_fraction: expected 0 <= fraction < 1, got 1.0"),
+    ],
+)
+def test_bad_split_settings_raise_clear_errors(pipeline_config, field, value, message):
+    pipeline_config[field] = value
+    with pytest.raises(ValueError, match=message):
+        frames.select_frames(pipeline_config, "train")
+
+
+def test_validation_sequences_taking_every_frame_is_an_error(pipeline_config):
+    pipeline_config.validation_mode = "sequences"
+    pipeline_config.validation_sequences = ("seq2",)
+    with pytest.raises(ValueError, match=r"take every training frame"):
+        frames.select_frames(pipeline_config, "train")
+
+
+def test_unknown_subset_is_an_error(pipeline_config):
+    with pytest.raises(ValueError, match=r"subset: expected one of \('train', 'validation', 'test'\), got 'val'"):
+        frames.select_frames(pipeline_config, "val")
+
+
+def test_dataset_is_prepared_from_the_manual_dir_on_first_use(tmp_path, pipeline_config, shop_facade_manual_dir):
+    pipeline_config.data_dir = str(tmp_path)
+    builder = frames.prepare(pipeline_config)
+    assert builder.info.splits["test"].num_examples == 103
+    assert pathlib.Path(builder.data_dir, "cambridge_landmarks-test.array_record-00000-of-00001").exists()
+    assert len(frames.data_source(pipeline_config, "test")) == 103

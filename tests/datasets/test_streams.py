@@ -1,0 +1,240 @@
+"""datasets.streams on the prepared Shop Facade fixture (real labels, generated images)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import motor_oracle
+from datasets import frames, streams, targets, transforms
+
+TRAIN_KEYS = {"image", "motor", "target_position", "position", "orientation"}
+
+
+def train_iterator(config, process_index=0, process_count=1):
+    dataset, _ = streams.make_train_dataset(config, process_index=process_index, process_count=process_count)
+    return iter(dataset)
+
+
+def take(iterator, count: int) -> list[dict]:
+    return [next(iterator) for _ in range(count)]
+
+
+def assert_batches_equal(a: list[dict], b: list[dict]) -> None:
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x.keys() == y.keys()
+        for key in x:
+            np.testing.assert_array_equal(x[key], y[key], err_msg=key)
+
+
+def test_training_batches_have_the_documented_format(pipeline_config):
+    dataset, info = streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)
+    batch = next(iter(dataset))
+    shapes = {k: (v.shape, v.dtype) for k, v in batch.items()}
+    assert shapes == {
+        "image": ((8, 64, 64, 3), np.float32),
+        "motor": ((8, 8), np.float32),
+        "target_position": ((8, 3), np.float32),
+        "position": ((8, 3), np.float32),
+        "orientation": ((8, 4), np.float32),
+    }
+    assert -1.0 <= batch["image"].min() < batch["image"].max() <= 1.0
+    assert info.num_frames == 231 - 46 and info.steps_per_epoch == 185 // 8 and info.local_batch_size == 8
+
+
+def test_training_labels_are_the_motors_of_the_normalised_poses(pipeline_config):
+    pipeline_config.lam = 3.5
+    train = frames.select_frames(pipeline_config, "train")
+    mean = train.position.mean(axis=0)
+    scale = np.sqrt(np.mean(np.sum((train.position - mean) ** 2, axis=-1)))  # center_scale, by hand
+    for batch in take(train_iterator(pipeline_config), 2):
+        np.testing.assert_allclose(batch["target_position"], (batch["position"] - mean) / scale, atol=1e-5)
+        for k in range(len(batch["motor"])):
+            expected = motor_oracle.motor(batch["target_position"][k], batch["orientation"][k], 3.5)
+            np.testing.assert_allclose(batch["motor"][k], expected, atol=2e-6)
+        np.testing.assert_allclose(np.linalg.norm(batch["orientation"], axis=-1), 1.0, atol=1e-6)
+
+
+def test_each_training_image_comes_with_its_own_pose(pipeline_config):
+    # "paper" preprocessing has no random crop: the batch image must be the stored JPEG of the labelled frame.
+    pipeline_config.preprocessing = "paper"
+    train = frames.select_frames(pipeline_config, "train")
+    source = frames.data_source(pipeline_config, "train")
+    transform = transforms.ImageTransform(64, "paper", 0.0, train=False)
+    batch = next(train_iterator(pipeline_config))
+    for image, position in zip(batch["image"], batch["position"]):
+        (row,) = np.flatnonzero(np.all(np.abs(train.position - position) < 1e-5, axis=-1))
+        np.testing.assert_array_equal(image, transform(source[int(train.record[row])]["image"], None))
+
+
+def test_resumed_iterator_yields_exactly_the_remaining_batches(pipeline_config):
+    pipeline_config.color_jitter = 0.2
+    iterator = train_iterator(pipeline_config)
+    take(iterator, 3)
+    state = json.loads(json.dumps(iterator.get_state()))  # checkpoints store it as JSON
+    expected = take(iterator, 4)
+    resumed = train_iterator(pipeline_config)
+    resumed.set_state(state)
+    assert_batches_equal(take(resumed, 4), expected)
+
+
+def test_resume_is_exact_with_worker_processes(pipeline_config):
+    pipeline_config.num_workers = 1
+    pipeline_config.max_train_frames = 64  # 8 batches per epoch
+    iterator = train_iterator(pipeline_config)
+    take(iterator, 5)
+    state = iterator.get_state()
+    expected = take(iterator, 4)  # crosses the epoch boundary
+    resumed = train_iterator(pipeline_config)
+    resumed.set_state(state)
+    got = take(resumed, 4)
+    iterator.close()
+    resumed.close()
+    pipeline_config.num_workers = 0
+    assert_batches_equal(got, expected)
+    assert_batches_equal(take(train_iterator(pipeline_config), 9)[5:], expected)  # workers change nothing
+
+
+def test_cached_training_stream_is_bitwise_the_uncached_one_and_decodes_each_frame_once(
+    pipeline_config, monkeypatch
+):
+    pipeline_config.preprocessing = "paper"
+    pipeline_config.max_train_frames = 64  # 8 batches per epoch, 2 epochs
+    calls = []
+    original = transforms.ImageTransform.__call__
+    original_post_init = transforms.ImageTransform.__post_init__
+    ours = set()  # ids of the transforms this test's iterators build: earlier tests' iterators may still
+    # have read threads decoding ahead in the background, and those calls must not count here
+
+    def tracking_post_init(self):
+        original_post_init(self)
+        ours.add(id(self))
+
+    def counting(self, *args, **kwargs):
+        if id(self) in ours:
+            calls.append(1)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(transforms.ImageTransform, "__post_init__", tracking_post_init)
+    monkeypatch.setattr(transforms.ImageTransform, "__call__", counting)
+    plain = take(train_iterator(pipeline_config), 16)
+    assert len(calls) == 128
+    calls.clear()
+    pipeline_config.cache_train_images = True
+    cached_iterator = train_iterator(pipeline_config)
+    cached = take(cached_iterator, 16)
+    # The second epoch comes from the cache. grain's 2 read threads work up to 2 batches ahead, so a frame
+    # of early epoch 2 may be asked for while its epoch-1 decode is still running, and decoded twice.
+    assert 64 <= len(calls) <= 64 + 2 * 8
+    assert_batches_equal(cached, plain)
+    state = cached_iterator.get_state()  # resuming a cached stream (cache empty again) is exact too
+    pipeline_config.num_epochs = 3
+    resumed = train_iterator(pipeline_config)
+    resumed.set_state(state)
+    pipeline_config.cache_train_images = False
+    assert_batches_equal(take(resumed, 8), take(train_iterator(pipeline_config), 24)[16:])
+
+
+@pytest.mark.parametrize("preprocessing, jitter", [("inception", 0.0), ("paper", 0.2)])
+def test_caching_a_random_training_transform_is_an_error(pipeline_config, preprocessing, jitter):
+    pipeline_config.update(preprocessing=preprocessing, color_jitter=jitter, cache_train_images=True)
+    with pytest.raises(ValueError, match=r"config.cache_train_images needs a deterministic training transform"):
+        streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)
+
+
+def test_every_epoch_is_a_new_permutation_of_full_batches(pipeline_config):
+    dataset, info = streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)
+    batches = list(dataset)
+    assert len(batches) == info.num_epochs * info.steps_per_epoch == 2 * 23
+    assert all(len(b["position"]) == 8 for b in batches)  # the remainder of each epoch is dropped
+    epochs = [np.concatenate([b["position"] for b in batches[e * 23 : (e + 1) * 23]]) for e in range(2)]
+    for positions in epochs:
+        assert len(np.unique(positions, axis=0)) == 23 * 8  # no frame twice in an epoch
+    assert not np.array_equal(epochs[0], epochs[1])
+    pipeline_config.seed = 8
+    other = next(iter(streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)[0]))
+    assert not np.array_equal(other["position"], batches[0]["position"])
+
+
+def test_neighbouring_seeds_do_not_share_epoch_orders(pipeline_config):
+    # grain seeds epoch e of a shuffle with seed + e; the derived seeds keep seed 7's second epoch from
+    # being seed 8's first.
+    seven = list(streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)[0])
+    pipeline_config.seed = 8
+    eight = list(streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)[0])
+    assert not np.array_equal(seven[23]["position"], eight[0]["position"])
+    assert len({streams.stream_seed(s, p) for s in range(50) for p in range(2)}) == 100
+
+
+def test_processes_share_each_global_batch(pipeline_config):
+    pipeline_config.color_jitter = 0.1
+    whole = take(train_iterator(pipeline_config), 3)
+    parts = [take(train_iterator(pipeline_config, process_index=p, process_count=2), 3) for p in range(2)]
+    for step in range(3):
+        assert parts[0][step]["image"].shape[0] == 4
+        for key in TRAIN_KEYS:
+            joined = np.concatenate([parts[0][step][key], parts[1][step][key]])
+            np.testing.assert_array_equal(joined, whole[step][key], err_msg=key)
+
+
+def test_eval_batches_are_padded_and_drop_no_frame(pipeline_config):
+    dataset, table = streams.make_eval_dataset(pipeline_config, "test", process_index=0, process_count=1)
+    batches = list(dataset)
+    assert len(batches) == 7 and all(b["image"].shape == (16, 64, 64, 3) for b in batches)
+    mask = np.concatenate([b["mask"] for b in batches])
+    paths = np.concatenate([b["image_path"] for b in batches])
+    assert mask.dtype == np.float32 and mask.sum() == 103 and np.all(mask[:103] == 1) and np.all(mask[103:] == 0)
+    assert list(paths[:103]) == list(table.image_path) and set(paths[103:]) == {""}
+    assert len(set(paths[:103])) == 103
+    assert set(table.image_path) == set(frames.load_poses(pipeline_config, "test").image_path)
+    assert_batches_equal(list(dataset), batches)  # re-iterable and deterministic (centre crop)
+
+
+def test_eval_labels_are_those_of_the_named_image(pipeline_config):
+    dataset, table = streams.make_eval_dataset(pipeline_config, "test", process_index=0, process_count=1)
+    by_path = {p: i for i, p in enumerate(table.image_path)}
+    train = frames.select_frames(pipeline_config, "train")
+    normalization = targets.PositionNormalization.from_positions(train.position, "center_scale")
+    batch = next(iter(dataset))
+    for k in np.flatnonzero(batch["mask"]):
+        i = by_path[batch["image_path"][k]]
+        np.testing.assert_array_equal(batch["position"][k], table.position[i].astype(np.float32))
+        np.testing.assert_array_equal(batch["orientation"][k], table.orientation[i].astype(np.float32))
+        expected = motor_oracle.motor(normalization.encode(table.position[i]), table.orientation[i], 10.0)
+        np.testing.assert_allclose(batch["motor"][k], expected, atol=2e-6)
+
+
+def test_eval_shards_have_equal_batch_counts_and_cover_every_frame_once(pipeline_config):
+    pipeline_config.eval_batch_size = 15
+    counts, paths = [], []
+    for p in range(3):
+        dataset, _ = streams.make_eval_dataset(pipeline_config, "test", process_index=p, process_count=3)
+        batches = list(dataset)
+        counts.append(len(batches))
+        assert all(b["mask"].shape == (5,) for b in batches)
+        paths += [path for b in batches for path, m in zip(b["image_path"], b["mask"]) if m]
+    assert counts == [7, 7, 7]  # ceil(35 / 5) for every process, although shards hold 35, 34, 34
+    assert sorted(paths) == sorted(frames.load_poses(pipeline_config, "test").image_path)
+
+
+def test_validation_frames_can_be_streamed_for_evaluation(pipeline_config):
+    dataset, table = streams.make_eval_dataset(pipeline_config, "validation", process_index=0, process_count=1)
+    validation = frames.select_frames(pipeline_config, "validation")
+    assert sum(b["mask"].sum() for b in dataset) == 46 and list(table.image_path) == list(validation.image_path)
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("batch_size", 7, r"config.batch_size 7 is not divisible by the 2 processes"),
+        ("batch_size", 300, r"185 training frames, fewer than one batch of config.batch_size=300"),
+        ("image_size", 300, r"seq2/frame\d+\.png: image 455x256 is smaller than the 300x300 crop"),
+    ],
+)
+def test_bad_stream_settings_raise_clear_errors(pipeline_config, field, value, message):
+    pipeline_config[field] = value
+    with pytest.raises(ValueError, match=message):
+        next(train_iterator(pipeline_config, process_index=0, process_count=2))

@@ -1,0 +1,155 @@
+"""What happens around training: early stopping, best weights, resuming, evaluating by checkpoint, the
+demo's exit status, ``train --evaluate``, and the baselines' configs end to end (tiny scene)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from conftest import REPO, copy_run, make_config, subprocess_env, config_flags
+from experiments import checkpointing, demo, evaluation, rundir, train_lib
+
+pytestmark = pytest.mark.slow  # trains the tiny scene
+
+STEPS_PER_EPOCH = 4  # 36 training frames / batch 8
+
+
+def _fake_validation(monkeypatch, losses):
+    """The trainer's validation returns ``losses`` in turn; returns the list of steps it was asked at."""
+    asked, values = [], iter(losses)
+
+    def validation_loss(eval_step, state, batches, mesh):
+        asked.append(int(jax.device_get(state.step)))
+        return next(values)
+
+    monkeypatch.setattr(train_lib, "validation_loss", validation_loss)
+    return asked
+
+
+def _params(state) -> list[np.ndarray]:
+    return [np.asarray(x) for x in jax.tree.leaves(state.ema_params)]
+
+
+def test_early_stopping_fires_after_patience_evaluations_without_improvement(tiny_env, tmp_path, monkeypatch):
+    workdir = str(tmp_path / "stopped")
+    asked = _fake_validation(monkeypatch, [1.0, 2.0, 3.0, 0.5])
+    config = make_config(tiny_env, num_epochs=4, early_stopping_patience=2, checkpoint_every_steps=0)
+    train_lib.train_and_evaluate(config, workdir)
+    # Keras semantics (the paper's patience): stop at the 2nd evaluation without improvement, i.e. epoch 3
+    # of 4; the fourth validation (which would have improved) never runs.
+    assert asked == [4, 8, 12]
+    ckpt = checkpointing.Checkpointer(workdir, keep=10)
+    assert ckpt.latest_step() == 12 and ckpt.best_step() == 4
+    _, meta, _ = ckpt.restore(rundir.template_state(rundir.read_config(workdir)), "latest")
+    assert meta["finished"] and meta["evals_without_improvement"] == 2 and meta["best_val_loss"] == 1.0
+
+
+def test_restore_best_returns_the_best_validation_weights_not_the_last(tiny_env, tmp_path, monkeypatch):
+    workdir = str(tmp_path / "best")
+    _fake_validation(monkeypatch, [3.0, 1.0, 2.0])
+    final = train_lib.train_and_evaluate(make_config(tiny_env, checkpoint_every_steps=0), workdir)
+    config = rundir.read_config(workdir)
+    ckpt = checkpointing.Checkpointer(workdir, keep=10)
+    best, _, best_step = ckpt.restore(rundir.template_state(config), "best")
+    last, _, last_step = ckpt.restore(rundir.template_state(config), "latest")
+    assert (best_step, last_step) == (8, 12) and int(final.step) == 8
+    for a, b in zip(_params(final), _params(best)):
+        np.testing.assert_array_equal(a, b)
+    assert any(not np.array_equal(a, b) for a, b in zip(_params(final), _params(last)))
+
+    # Resuming the finished run with another config warns, names the file, and keeps the weights.
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logging.getLogger("absl").addHandler(handler)
+    try:
+        again = train_lib.train_and_evaluate(make_config(tiny_env, checkpoint_every_steps=0, log_every_steps=3),
+                                             workdir)
+    finally:
+        logging.getLogger("absl").removeHandler(handler)
+    warnings = [r.getMessage() for r in records if r.levelno == logging.WARNING]
+    assert any("config.json: the config differs from the one this workdir was started with" in w for w in warnings)
+    assert int(again.step) == 8 and rundir.read_config(workdir).log_every_steps == 3
+
+
+def test_evaluate_refuses_a_run_whose_normalisation_no_longer_matches_the_data(uninterrupted, tmp_path):
+    workdir = copy_run(uninterrupted, tmp_path / "run")
+    path = os.path.join(workdir, rundir.NORMALIZATION_FILE)
+    with open(path) as f:
+        saved = json.load(f)
+    saved["mean"][0] += 0.5
+    with open(path, "w") as f:
+        json.dump(saved, f)
+    with pytest.raises(ValueError, match=r"position_normalization.json \(mean .*\) differs from the training "
+                                         r"split's statistics .*was the dataset rebuilt"):
+        evaluation.evaluate(workdir)
+
+
+def test_evaluating_best_falls_back_to_the_latest_checkpoint_when_there_is_no_best(uninterrupted, tmp_path, caplog):
+    workdir = copy_run(uninterrupted, tmp_path / "run")
+    import shutil
+
+    shutil.rmtree(os.path.join(workdir, checkpointing.BEST_DIR))
+    with caplog.at_level(logging.WARNING):
+        results = evaluation.evaluate(workdir, checkpoint="best", output_dir=str(tmp_path / "out"))
+    assert results["checkpoint_step"] == 12 and results["checkpoint"] == "latest"
+    assert "has no best-validation checkpoint (trained without validation): using the latest" in caplog.text
+
+
+def test_evaluate_restores_the_checkpoint_of_a_given_step(uninterrupted, tmp_path):
+    results = evaluation.evaluate(uninterrupted, checkpoint=4, output_dir=str(tmp_path / "step4"))
+    assert results["checkpoint_step"] == 4 and results["checkpoint"] == "4"
+    later = evaluation.evaluate(uninterrupted, checkpoint="10", output_dir=str(tmp_path / "step10"))
+    assert later["checkpoint_step"] == 10 and later["mean_eval_loss"] != results["mean_eval_loss"]
+    with pytest.raises(ValueError, match=r"no checkpoint at step 5 in .*latest steps \[2, 4, 6, 8, 10, 12\]"):
+        evaluation.evaluate(uninterrupted, checkpoint=5, output_dir=str(tmp_path / "step5"))
+
+
+def test_demo_exits_non_zero_when_its_bar_is_not_met(tiny_env, uninterrupted, tmp_path, capsys):
+    workdir = copy_run(uninterrupted, tmp_path / "demo")
+    config = make_config(tiny_env)
+    assert demo.run(config, workdir, min_position_ratio=1e6, min_rotation_ratio=0.0) == 1
+    assert "demo bar: NOT MET" in capsys.readouterr().out
+    assert demo.run(config, workdir, min_position_ratio=0.0, min_rotation_ratio=0.0) == 0
+    assert "demo bar: PASSED" in capsys.readouterr().out
+
+
+def test_train_with_evaluate_flag_writes_the_test_reports(tiny_env, uninterrupted, tmp_path):
+    import subprocess
+
+    workdir = copy_run(uninterrupted, tmp_path / "run")
+    if os.path.exists(os.path.join(workdir, "results.json")):  # another test may have evaluated the run
+        os.remove(os.path.join(workdir, "results.json"))
+    proc = subprocess.run([sys.executable, "-m", "experiments.train", *config_flags(tiny_env),
+                           f"--workdir={workdir}", "--evaluate"], cwd=REPO, env=subprocess_env(),
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert "| tiny_pose_scene |" in proc.stdout
+    with open(os.path.join(workdir, "results.json")) as f:
+        assert json.load(f)["num_test_frames"] == 12
+
+
+@pytest.mark.parametrize("baseline", ["posenet_beta", "homoscedastic"])
+def test_baseline_configs_train_and_evaluate(tiny_env, tmp_path, baseline):
+    import importlib
+
+    config = importlib.import_module(f"configs.{baseline}").get_config("shop")
+    tiny = make_config(tiny_env, num_epochs=1, checkpoint_every_steps=0)
+    for field in ("dataset", "data_dir", "compilation_cache_dir", "lam", "position_normalization", "image_size",
+                  "batch_size", "eval_batch_size", "num_epochs", "num_workers", "validation_fraction",
+                  "log_every_steps", "progress_bar", "disable_most_optimizations", "checkpoint_every_steps"):
+        config[field] = tiny[field]
+    config.model.width = tiny.model.width
+    config.model.pretrained_weights = ""
+    workdir = str(tmp_path / baseline)
+    train_lib.train_and_evaluate(config, workdir)
+    results = evaluation.evaluate(workdir)
+    assert results["loss"] == baseline and rundir.read_config(workdir).model.head == "baseline"
+    assert results["num_test_frames"] == 12 and np.isfinite(results["standard"]["median_position_m"])
+    assert np.isfinite(results["mean_eval_loss"]) and np.isfinite(results["paper"]["median_rotation_deg"])
