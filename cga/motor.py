@@ -177,8 +177,9 @@ class Motor:
 
         Rule: the scalar coefficient ``alpha`` is made non-negative; where ``alpha == 0`` the first non-zero
         coefficient in motor order is made positive. For ``M = T_t R`` one has ``alpha = lam w /
-        sqrt(lam^2 + |t|^2)``, so this is the motor of the quaternion with ``w >= 0`` (the one
-        :func:`cga.pose_from_motor` returns).
+        sqrt(lam^2 + |t|^2)``, so where ``w != 0`` this is the motor of the quaternion with ``w > 0`` (the one
+        :func:`cga.pose_from_motor` returns). At ``w == 0`` exactly the two tie rules differ (motor order
+        here, ``x, y, z`` in :func:`cga.canonical_quaternion`).
         """
         c = self.coeffs
         first = jnp.argmax(c != 0, axis=-1)
