@@ -17,13 +17,14 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) -m experiments.demo --workdir=runs/demo
 
-## make test: create .venv on first use, install the project with its test extra, run pytest (everything).
+## make test: create .venv on first use, install the project with its test extra, run pytest (everything,
+## on two worker processes; the training tests share one of them, see tests/experiments/conftest.py).
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadgroup
 
 ## make quick: the edit loop, every test not marked slow (under 2 minutes; CI runs everything).
 quick: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n 2 -m "not slow"
 
 ## make bench: the CPU benchmarks (each prints one JSON line last).
 bench: $(STAMP)

@@ -27,6 +27,15 @@ _MIN_POSITION_RATIO = flags.DEFINE_float("min_position_ratio", 5.0, "Required ba
 _MIN_ROTATION_RATIO = flags.DEFINE_float("min_rotation_ratio", 3.0, "Required baseline/ours median rotation ratio.")
 
 
+def bar(results: dict, min_position_ratio: float, min_rotation_ratio: float) -> tuple[bool, float, float]:
+    """``(met, position ratio, rotation ratio)``: the mean-pose baseline's standard median errors over ours,
+    and whether both reach their minimum."""
+    ours, base = results["standard"], results["mean_pose_baseline"]
+    pos_ratio = base["median_position_m"] / max(ours["median_position_m"], 1e-12)
+    rot_ratio = base["median_rotation_deg"] / max(ours["median_rotation_deg"], 1e-12)
+    return pos_ratio >= min_position_ratio and rot_ratio >= min_rotation_ratio, pos_ratio, rot_ratio
+
+
 def run(config: ml_collections.ConfigDict, workdir: str, min_position_ratio: float, min_rotation_ratio: float) -> int:
     """Trains and evaluates the demo in ``workdir``, prints the report; returns the exit status (0: the
     bar is met). Unset ``data_dir`` and ``compilation_cache_dir`` go inside ``workdir``."""
@@ -41,8 +50,7 @@ def run(config: ml_collections.ConfigDict, workdir: str, min_position_ratio: flo
     results = evaluation.evaluate(workdir)
     t2 = time.perf_counter()
     ours, base = results["standard"], results["mean_pose_baseline"]
-    pos_ratio = base["median_position_m"] / max(ours["median_position_m"], 1e-12)
-    rot_ratio = base["median_rotation_deg"] / max(ours["median_rotation_deg"], 1e-12)
+    ok, pos_ratio, rot_ratio = bar(results, min_position_ratio, min_rotation_ratio)
     print()
     print(results["table_markdown"])
     print(f"standard median errors: CGA-PoseNet {ours['median_position_m']:.3f} m, {ours['median_rotation_deg']:.2f} deg;"
@@ -53,7 +61,6 @@ def run(config: ml_collections.ConfigDict, workdir: str, min_position_ratio: flo
           f"training {t1 - t0:.0f} s, evaluation {t2 - t1:.0f} s")
     print(f"results: {os.path.join(workdir, 'results.json')}, per-frame: {os.path.join(workdir, 'predictions.csv')}")
     print(f"figures: {os.path.join(workdir, evaluation.FIGURES_DIR)}/  (TensorBoard: tensorboard --logdir {workdir})")
-    ok = pos_ratio >= min_position_ratio and rot_ratio >= min_rotation_ratio
     print("demo bar: " + ("PASSED" if ok else "NOT MET"))
     logging.info("demo finished in %.0f s", t2 - t0)
     return 0 if ok else 1

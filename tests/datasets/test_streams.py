@@ -81,6 +81,7 @@ def test_resumed_iterator_yields_exactly_the_remaining_batches(pipeline_config):
     assert_batches_equal(take(resumed, 4), expected)
 
 
+@pytest.mark.slow
 def test_resume_is_exact_with_worker_processes(pipeline_config):
     pipeline_config.num_workers = 1
     pipeline_config.max_train_frames = 64  # 8 batches per epoch

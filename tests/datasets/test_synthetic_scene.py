@@ -22,6 +22,8 @@ import datasets.synthetic_scene  # noqa: F401  (registers the builder)
 from datasets.synthetic_scene import camera, materials, raycast, renderer, scenes, trajectories
 from datasets.synthetic_scene import synthetic_scene_dataset_builder as ssb
 
+pytestmark = pytest.mark.slow  # renders and builds the synthetic scenes
+
 REPO = pathlib.Path(__file__).resolve().parents[2]
 STRIDE = 80
 FULL = {"courtyard": ssb.COURTYARD, "room": ssb.ROOM}

@@ -1,7 +1,9 @@
 """Session fixtures of the experiments tests: the tiny dataset and one shared XLA compilation cache.
 
 Training runs here (in-process and in subprocesses) use the same tiny config, so after the first
-compilation the others load the executables from the persistent cache instead of compiling again.
+compilation the others load the executables from the persistent cache instead of compiling again. The
+training tests form one xdist group (``tiny_scene``), so that under ``make test``'s two workers they
+share one dataset, one cache and one compilation, on one worker, while the other tests fill the other.
 """
 
 from __future__ import annotations
@@ -34,13 +36,7 @@ BACKGROUND_STEPS = 2
 
 @pytest.fixture(scope="session")
 def tiny_env(tmp_path_factory):
-    """The prepared tiny_pose_scene, the shared compilation cache, and the multi-device runs.
-
-    Yields ``{"data_dir", "cache_dir", "four_devices": (Popen, workdir), "distributed": ([Popen]*2,
-    workdir)}``. The 4-device and the 2-process runs (``BACKGROUND_STEPS`` steps each) start right away,
-    in the background, so that their compilations overlap with the in-process runs; their tests wait
-    for them.
-    """
+    """``{"data_dir", "cache_dir"}``: the prepared tiny_pose_scene and this session's compilation cache."""
     import tiny_config
     from datasets import frames
 
@@ -49,16 +45,24 @@ def tiny_env(tmp_path_factory):
     config = tiny_config.get_config()
     config.data_dir = env["data_dir"]
     frames.prepare(config)
+    return env
 
+
+@pytest.fixture(scope="session")
+def background_runs(tiny_env, tmp_path_factory):
+    """The 4-device and the 2-process runs (``BACKGROUND_STEPS`` steps each), started in the background
+    when first asked for, so that their compilations overlap with the in-process runs; their tests wait
+    for them. Yields ``{"four_devices": (Popen, workdir), "distributed": ([Popen] * 2, workdir)}``."""
+    root = tmp_path_factory.mktemp("background")
     four_dir = str(root / "four_devices")
-    four_config = make_config(env, num_train_steps=BACKGROUND_STEPS)
+    four_config = make_config(tiny_env, num_train_steps=BACKGROUND_STEPS)
     four = subprocess.Popen(
         [sys.executable, "-c", FOUR_DEVICES_CHILD, dump(four_config), four_dir], cwd=REPO,
         env=subprocess_env(XLA_FLAGS="--xla_force_host_platform_device_count=4"),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     dist_dir = str(root / "distributed")
     port = free_port()
-    flags = config_flags(env, num_train_steps=BACKGROUND_STEPS, checkpoint_every_steps=0)
+    flags = config_flags(tiny_env, num_train_steps=BACKGROUND_STEPS, checkpoint_every_steps=0)
     dist = [
         subprocess.Popen(
             [sys.executable, "-m", "experiments.train", *flags, f"--workdir={dist_dir}",
@@ -66,9 +70,7 @@ def tiny_env(tmp_path_factory):
             cwd=REPO, env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for i in range(2)
     ]
-    env["four_devices"] = (four, four_dir)
-    env["distributed"] = (dist, dist_dir)
-    yield env
+    yield {"four_devices": (four, four_dir), "distributed": (dist, dist_dir)}
     for proc in [four, *dist]:
         if proc.poll() is None:
             proc.kill()

@@ -6,6 +6,7 @@ import json
 import os
 
 import numpy as np
+import pytest
 
 from configs import shop
 from experiments import lambda_analysis, poses
@@ -35,6 +36,7 @@ def test_translation_coefficients_scale_like_t_over_lam():
     np.testing.assert_allclose(coeff["1"], 1000.0 / np.sqrt(1000.0**2 + 9.0), rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_shop_labels_distortion_matches_the_issue_scale_and_falls_with_lam(tmp_path):
     config = shop.get_config()
     result = lambda_analysis.run(config, str(tmp_path), SHOP_TRAIN)

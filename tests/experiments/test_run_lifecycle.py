@@ -15,71 +15,79 @@ import pytest
 from conftest import REPO, copy_run, make_config, subprocess_env, config_flags
 from experiments import checkpointing, demo, evaluation, rundir, train_lib
 
-pytestmark = pytest.mark.slow  # trains the tiny scene
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]  # trains the tiny scene
 
-STEPS_PER_EPOCH = 4  # 36 training frames / batch 8
+# The run all these tests start from (see stopped_early).
+STOPPED = dict(max_train_frames=16, num_epochs=5, early_stopping_patience=2, checkpoint_every_steps=0)
 
-
-def _fake_validation(monkeypatch, losses):
-    """The trainer's validation returns ``losses`` in turn; returns the list of steps it was asked at."""
-    asked, values = [], iter(losses)
-
-    def validation_loss(eval_step, state, batches, mesh):
-        asked.append(int(jax.device_get(state.step)))
-        return next(values)
-
-    monkeypatch.setattr(train_lib, "validation_loss", validation_loss)
-    return asked
 
 
 def _params(state) -> list[np.ndarray]:
     return [np.asarray(x) for x in jax.tree.leaves(state.ema_params)]
 
 
-def test_early_stopping_fires_after_patience_evaluations_without_improvement(tiny_env, tmp_path, monkeypatch):
-    workdir = str(tmp_path / "stopped")
-    asked = _fake_validation(monkeypatch, [1.0, 2.0, 3.0, 0.5])
-    config = make_config(tiny_env, num_epochs=4, early_stopping_patience=2, checkpoint_every_steps=0)
-    train_lib.train_and_evaluate(config, workdir)
-    # Keras semantics (the paper's patience): stop at the 2nd evaluation without improvement, i.e. epoch 3
-    # of 4; the fourth validation (which would have improved) never runs.
-    assert asked == [4, 8, 12]
+@pytest.fixture(scope="module")
+def stopped_early(tiny_env, tmp_path_factory):
+    """A run of up to 5 epochs of 2 steps (16 training frames) whose validation losses are 3, 1, 2, 4, 0.5
+    with patience 2: ``(workdir, steps validated at, returned state)``."""
+    monkeypatch = pytest.MonkeyPatch()
+    asked, values = [], iter([3.0, 1.0, 2.0, 4.0, 0.5])
+
+    def validation_loss(eval_step, state, batches, mesh):
+        asked.append(int(jax.device_get(state.step)))
+        return next(values)
+
+    monkeypatch.setattr(train_lib, "validation_loss", validation_loss)
+    workdir = str(tmp_path_factory.mktemp("stopped") / "run")
+    config = make_config(tiny_env, **STOPPED)
+    try:
+        final = train_lib.train_and_evaluate(config, workdir)
+    finally:
+        monkeypatch.undo()
+    return workdir, asked, final
+
+
+def test_early_stopping_fires_after_patience_evaluations_without_improvement(stopped_early):
+    workdir, asked, _ = stopped_early
+    # Keras semantics (the paper's patience): the best loss is at epoch 2 (step 4); epochs 3 and 4 do not
+    # improve on it, so the run stops at epoch 4 of 5 and the fifth validation (0.5) never runs.
+    assert asked == [2, 4, 6, 8]
     ckpt = checkpointing.Checkpointer(workdir, keep=10)
-    assert ckpt.latest_step() == 12 and ckpt.best_step() == 4
+    assert ckpt.latest_step() == 8 and ckpt.best_step() == 4
     _, meta, _ = ckpt.restore(rundir.template_state(rundir.read_config(workdir)), "latest")
     assert meta["finished"] and meta["evals_without_improvement"] == 2 and meta["best_val_loss"] == 1.0
 
 
-def test_restore_best_returns_the_best_validation_weights_not_the_last(tiny_env, tmp_path, monkeypatch):
-    workdir = str(tmp_path / "best")
-    _fake_validation(monkeypatch, [3.0, 1.0, 2.0])
-    final = train_lib.train_and_evaluate(make_config(tiny_env, checkpoint_every_steps=0), workdir)
+def test_restore_best_returns_the_best_validation_weights_not_the_last(stopped_early):
+    workdir, _, final = stopped_early
     config = rundir.read_config(workdir)
     ckpt = checkpointing.Checkpointer(workdir, keep=10)
     best, _, best_step = ckpt.restore(rundir.template_state(config), "best")
     last, _, last_step = ckpt.restore(rundir.template_state(config), "latest")
-    assert (best_step, last_step) == (8, 12) and int(final.step) == 8
+    assert (best_step, last_step) == (4, 8) and int(final.step) == 4
     for a, b in zip(_params(final), _params(best)):
         np.testing.assert_array_equal(a, b)
     assert any(not np.array_equal(a, b) for a, b in zip(_params(final), _params(last)))
 
-    # Resuming the finished run with another config warns, names the file, and keeps the weights.
+
+def test_resuming_with_another_config_warns_naming_the_file(tiny_env, stopped_early, tmp_path):
+    workdir = copy_run(stopped_early[0], tmp_path / "run")
     records = []
     handler = logging.Handler()
     handler.emit = records.append
     logging.getLogger("absl").addHandler(handler)
     try:
-        again = train_lib.train_and_evaluate(make_config(tiny_env, checkpoint_every_steps=0, log_every_steps=3),
-                                             workdir)
+        again = train_lib.train_and_evaluate(make_config(tiny_env, **STOPPED, log_every_steps=3), workdir)
     finally:
         logging.getLogger("absl").removeHandler(handler)
     warnings = [r.getMessage() for r in records if r.levelno == logging.WARNING]
-    assert any("config.json: the config differs from the one this workdir was started with" in w for w in warnings)
-    assert int(again.step) == 8 and rundir.read_config(workdir).log_every_steps == 3
+    assert any(f"{workdir}/config.json: the config differs from the one this workdir was started with" in w
+               for w in warnings)
+    assert int(again.step) == 4 and rundir.read_config(workdir).log_every_steps == 3
 
 
-def test_evaluate_refuses_a_run_whose_normalisation_no_longer_matches_the_data(uninterrupted, tmp_path):
-    workdir = copy_run(uninterrupted, tmp_path / "run")
+def test_evaluate_refuses_a_run_whose_normalisation_no_longer_matches_the_data(stopped_early, tmp_path):
+    workdir = copy_run(stopped_early[0], tmp_path / "run")
     path = os.path.join(workdir, rundir.NORMALIZATION_FILE)
     with open(path) as f:
         saved = json.load(f)
@@ -91,42 +99,42 @@ def test_evaluate_refuses_a_run_whose_normalisation_no_longer_matches_the_data(u
         evaluation.evaluate(workdir)
 
 
-def test_evaluating_best_falls_back_to_the_latest_checkpoint_when_there_is_no_best(uninterrupted, tmp_path, caplog):
-    workdir = copy_run(uninterrupted, tmp_path / "run")
+def test_evaluating_best_falls_back_to_the_latest_checkpoint_when_there_is_no_best(stopped_early, tmp_path,
+                                                                                   caplog):
+    workdir = copy_run(stopped_early[0], tmp_path / "run")
     import shutil
 
     shutil.rmtree(os.path.join(workdir, checkpointing.BEST_DIR))
     with caplog.at_level(logging.WARNING):
         results = evaluation.evaluate(workdir, checkpoint="best", output_dir=str(tmp_path / "out"))
-    assert results["checkpoint_step"] == 12 and results["checkpoint"] == "latest"
+    assert results["checkpoint_step"] == 8 and results["checkpoint"] == "latest"
     assert "has no best-validation checkpoint (trained without validation): using the latest" in caplog.text
 
 
-def test_evaluate_restores_the_checkpoint_of_a_given_step(uninterrupted, tmp_path):
-    results = evaluation.evaluate(uninterrupted, checkpoint=4, output_dir=str(tmp_path / "step4"))
-    assert results["checkpoint_step"] == 4 and results["checkpoint"] == "4"
-    later = evaluation.evaluate(uninterrupted, checkpoint="10", output_dir=str(tmp_path / "step10"))
-    assert later["checkpoint_step"] == 10 and later["mean_eval_loss"] != results["mean_eval_loss"]
-    with pytest.raises(ValueError, match=r"no checkpoint at step 5 in .*latest steps \[2, 4, 6, 8, 10, 12\]"):
-        evaluation.evaluate(uninterrupted, checkpoint=5, output_dir=str(tmp_path / "step5"))
+def test_evaluate_restores_the_checkpoint_of_a_given_step(stopped_early, tmp_path):
+    workdir = stopped_early[0]
+    results = evaluation.evaluate(workdir, checkpoint=2, output_dir=str(tmp_path / "step2"))
+    assert results["checkpoint_step"] == 2 and results["checkpoint"] == "2"
+    later = evaluation.evaluate(workdir, checkpoint="6", output_dir=str(tmp_path / "step6"))
+    assert later["checkpoint_step"] == 6 and later["mean_eval_loss"] != results["mean_eval_loss"]
+    with pytest.raises(ValueError, match=r"no checkpoint at step 5 in .*latest steps \[2, 4, 6, 8\], best step 4"):
+        evaluation.evaluate(workdir, checkpoint=5, output_dir=str(tmp_path / "step5"))
 
 
-def test_demo_exits_non_zero_when_its_bar_is_not_met(tiny_env, uninterrupted, tmp_path, capsys):
-    workdir = copy_run(uninterrupted, tmp_path / "demo")
-    config = make_config(tiny_env)
-    assert demo.run(config, workdir, min_position_ratio=1e6, min_rotation_ratio=0.0) == 1
-    assert "demo bar: NOT MET" in capsys.readouterr().out
-    assert demo.run(config, workdir, min_position_ratio=0.0, min_rotation_ratio=0.0) == 0
-    assert "demo bar: PASSED" in capsys.readouterr().out
+def test_demo_exits_non_zero_when_its_bar_is_not_met(tiny_env, stopped_early, tmp_path, capsys):
+    workdir = copy_run(stopped_early[0], tmp_path / "demo")
+    assert demo.run(make_config(tiny_env, **STOPPED), workdir, min_position_ratio=1e6, min_rotation_ratio=0.0) == 1
+    out = capsys.readouterr().out
+    assert "demo bar: NOT MET" in out and "(need >= 1e+06x)" in out
 
 
-def test_train_with_evaluate_flag_writes_the_test_reports(tiny_env, uninterrupted, tmp_path):
+def test_train_with_evaluate_flag_writes_the_test_reports(tiny_env, stopped_early, tmp_path):
     import subprocess
 
-    workdir = copy_run(uninterrupted, tmp_path / "run")
+    workdir = copy_run(stopped_early[0], tmp_path / "run")
     if os.path.exists(os.path.join(workdir, "results.json")):  # another test may have evaluated the run
         os.remove(os.path.join(workdir, "results.json"))
-    proc = subprocess.run([sys.executable, "-m", "experiments.train", *config_flags(tiny_env),
+    proc = subprocess.run([sys.executable, "-m", "experiments.train", *config_flags(tiny_env, **STOPPED),
                            f"--workdir={workdir}", "--evaluate"], cwd=REPO, env=subprocess_env(),
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-4000:]
@@ -140,10 +148,11 @@ def test_baseline_configs_train_and_evaluate(tiny_env, tmp_path, baseline):
     import importlib
 
     config = importlib.import_module(f"configs.{baseline}").get_config("shop")
-    tiny = make_config(tiny_env, num_epochs=1, checkpoint_every_steps=0)
+    tiny = make_config(tiny_env, num_train_steps=2, eval_every_epochs=0, checkpoint_every_steps=0)
     for field in ("dataset", "data_dir", "compilation_cache_dir", "lam", "position_normalization", "image_size",
-                  "batch_size", "eval_batch_size", "num_epochs", "num_workers", "validation_fraction",
-                  "log_every_steps", "progress_bar", "disable_most_optimizations", "checkpoint_every_steps"):
+                  "batch_size", "eval_batch_size", "num_train_steps", "eval_every_epochs", "num_workers",
+                  "validation_fraction", "log_every_steps", "progress_bar", "disable_most_optimizations",
+                  "checkpoint_every_steps"):
         config[field] = tiny[field]
     config.model.width = tiny.model.width
     config.model.pretrained_weights = ""

@@ -20,7 +20,12 @@ import wrapped_stream
 from conftest import BACKGROUND_STEPS, dump, make_config, run_child, subprocess_env
 from experiments import checkpointing, evaluation, rundir, train_lib
 
-pytestmark = pytest.mark.slow  # trains the tiny scene
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]  # trains the tiny scene
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _multi_device_runs_start_first(background_runs):
+    """Starts the background runs with the module, so that they compile while the other tests run."""
 
 TOTAL_STEPS = 12
 
@@ -179,15 +184,15 @@ def _assert_same_training(workdir: str, reference: str) -> None:
     assert jax.tree.structure(params) == jax.tree.structure(one)
 
 
-def test_four_cpu_devices_match_one_device(tiny_env, uninterrupted):
-    proc, workdir = tiny_env["four_devices"]
+def test_four_cpu_devices_match_one_device(background_runs, uninterrupted):
+    proc, workdir = background_runs["four_devices"]
     out, err = proc.communicate(timeout=400)
     assert proc.returncode == 0 and "devices 4" in out, err[-4000:]
     _assert_same_training(workdir, uninterrupted)
 
 
-def test_two_process_distributed_run_trains_and_writes_one_checkpoint(tiny_env, uninterrupted):
-    procs, workdir = tiny_env["distributed"]
+def test_two_process_distributed_run_trains_and_writes_one_checkpoint(background_runs, uninterrupted):
+    procs, workdir = background_runs["distributed"]
     for p in procs:
         _, err = p.communicate(timeout=400)
         assert p.returncode == 0, err[-4000:]

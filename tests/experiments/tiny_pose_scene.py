@@ -12,6 +12,7 @@ import tensorflow_datasets as tfds
 from scipy.spatial.transform import Rotation
 
 from datasets import features as features_lib
+from datasets import rotations
 
 NUM_TRAIN = 48
 NUM_TEST = 12
@@ -23,10 +24,7 @@ def frame(index: int, split_offset: float) -> tuple[np.ndarray, np.ndarray, np.n
     s = index / 8.0 + split_offset
     position = np.array([4.0 * np.sin(s), 2.0 * s - 3.0, 1.6 + 0.1 * np.cos(2 * s)])
     yaw = 0.6 * np.sin(0.7 * s)
-    xyzw = Rotation.from_euler("zyx", [yaw, 0.05 * s, 0.02]).as_quat()
-    orientation = np.r_[xyzw[3], xyzw[:3]]
-    if orientation[0] < 0:
-        orientation = -orientation
+    orientation = rotations.to_wxyz(Rotation.from_euler("zyx", [yaw, 0.05 * s, 0.02]))
     yy, xx = np.mgrid[0:HEIGHT, 0:WIDTH] / np.array([HEIGHT, WIDTH])[:, None, None]
     channels = [
         np.sin(2 * np.pi * (xx * 1.5 + position[0] / 8.0)),

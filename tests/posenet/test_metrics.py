@@ -95,6 +95,7 @@ def test_paper_errors_normalise_the_prediction_by_the_scalar_part_of_m_mtilde():
     np.testing.assert_allclose(base["rotation"], 3.0, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_notebook_rotor_map_gives_the_same_errors_when_labels_and_predictions_use_it():
     position = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 1.0]])
     q = np.stack([_wxyz(Rotation.from_euler("xyz", e, degrees=True)) for e in ([10, 20, 30], [-40, 5, 70])])

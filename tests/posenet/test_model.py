@@ -22,6 +22,7 @@ def _shapes(module, image_shape, **kwargs):
     return jax.eval_shape(run)
 
 
+@pytest.mark.slow
 def test_inception_outputs_follow_keras_shapes():
     _, logits = _shapes(InceptionV3(include_top=True, num_classes=7), (2, 299, 299, 3))
     assert logits.shape == (2, 7)
@@ -142,6 +143,7 @@ def test_bfloat16_dense_layers_compute_in_float32_with_matmul_convolutions(conv_
     assert logits.dtype == head_dtype
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("conv_impl", ["matmul", "xla"])
 def test_pooled_conv_bn_equals_conv_bn_of_the_average_pool(conv_impl):
     # The pool branch computes avg_pool(x) -> 1x1 conv as 1x1 conv -> avg_pool (both linear, the pool's

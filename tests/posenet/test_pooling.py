@@ -6,10 +6,12 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from posenet.pooling import avg_pool_3x3_same, max_pool_3x3_s2
 
 
+@pytest.mark.slow
 def test_slice_pools_equal_reduce_window_pools_and_gradients():
     x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 9, 8, 3)), jnp.float32)
     x = jnp.maximum(x, 0.2)  # ties, as after a ReLU

@@ -128,6 +128,7 @@ def test_padded_frames_do_not_count(make_config, random_batch, tiny_backbone):
     assert float(masked["loss"]) == pytest.approx(float(clean["loss"]), rel=1e-6)
 
 
+@pytest.mark.slow
 def test_full_inception_train_step_lowers_the_loss_and_eval_step_reads_out_poses(
     make_config, random_batch, fast_compile
 ):

@@ -93,6 +93,7 @@ def _flax_output(variables, images, include_top, conv_impl="xla"):
     return np.asarray(jax.jit(lambda v, x: model.apply(v, x, train=False))(variables, jnp.asarray(images)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("include_top,conv_impl", [(True, "xla"), (False, "xla"), (False, "auto")],
                          ids=["logits", "pooled_features", "pooled_features_matmul_stem"])
 def test_flax_inception_matches_keras_with_loaded_weights(keras_models, include_top, conv_impl):
@@ -250,6 +251,7 @@ def _leaves_holding(tree, value):
     return [jax.tree_util.keystr(p) for p, leaf in flat if leaf.shape == value.shape and np.array_equal(leaf, value)]
 
 
+@pytest.mark.slow
 def test_pretrained_weights_land_in_their_backbone_leaves_and_the_head_stays_random(
     keras_models, tmp_path, make_config
 ):
