@@ -9,6 +9,8 @@ Conventions (pinned by ``tests/cga``):
   ``R v R~ == scipy Rotation.from_quat([x, y, z, w]).apply(v)``.
 - Poses camera-to-world; motor ``M = T_t R``, ``T_t = (lam + t e4) / sqrt(lam^2 + |t|^2)``;
   ``up`` is the paper's ``h`` and ``down`` its closed-form inverse.
+- Bivectors ``(*batch, 6)``: ``e12 e13 e14 e23 e24 e34``; ``exp``/``log`` are the plain exponential series and
+  its principal inverse, ``interpolate`` the geodesic and ``mean`` the weighted mean on ``Spin(4)``.
 
 Every function is pure, takes leading batch axes, keeps float32/float64, and works under ``jit``,
 ``vmap`` and ``grad``.
@@ -24,6 +26,7 @@ from cga.algebra import (
     reverse,
 )
 from cga.conformal import down, up
+from cga.manifold import align, exp, interpolate, log, mean
 from cga.motor import Motor
 from cga.pose import motor_from_pose, pose_from_motor, validate_pose
 from cga.versors import (
@@ -43,11 +46,16 @@ __all__ = [
     "EVEN_CAYLEY_TABLE",
     "MOTOR_BLADE_NAMES",
     "Motor",
+    "align",
     "canonical_quaternion",
     "down",
+    "exp",
     "geometric_product",
     "grade",
+    "interpolate",
+    "log",
     "matrix_from_rotor",
+    "mean",
     "motor_from_pose",
     "pose_from_motor",
     "quaternion_from_matrix",

@@ -45,6 +45,11 @@ def pose_features() -> tfds.features.FeaturesDict:
 
 ARRAY_RECORD = file_adapters.FileFormat.ARRAY_RECORD
 
+#: Shorter side (pixels) and JPEG quality of the frames the builders store (PoseNet's resize to 256
+#: before 224 crops); TFDS's own JPEG encoder, which stores the synthetic scenes' renders, uses 95 too.
+SHORT_SIDE = 256
+JPEG_QUALITY = 95
+
 
 def add_array_record_copy(builder: tfds.core.DatasetBuilder) -> None:
     """Writes an ArrayRecord copy of every split of a prepared builder and records it in its info.

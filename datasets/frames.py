@@ -136,6 +136,24 @@ def load_poses(config, split: str) -> PoseTable:
     return _load_poses(config.dataset, config.data_dir or None, config.manual_dir or None, split)
 
 
+def stored_image_format(config) -> dict[str, int]:
+    """How ``config.dataset`` stores its frames: ``{"short_side": px, "jpeg_quality": q}``.
+
+    The short side is read off the first stored test frame (any dataset, also the tests' small ones); the
+    quality is the builder config's ``jpeg_quality`` where it has one, else ``features.JPEG_QUALITY``.
+    A photo prepared like this (``datasets.transforms.prepare_photo``) is what the network saw in training.
+    """
+    import io
+
+    from PIL import Image
+
+    example = data_source(config, "test")[0]
+    width, height = Image.open(io.BytesIO(example["image"])).size
+    builder = _builder(config.dataset, config.data_dir)
+    quality = getattr(builder.builder_config, "jpeg_quality", features_lib.JPEG_QUALITY)
+    return {"short_side": int(min(width, height)), "jpeg_quality": int(quality)}
+
+
 def _sequence_matches(name: str, wanted) -> bool:
     """``wanted`` names the sequence ``name``: the same string, or a number equal to its last number."""
     if isinstance(wanted, (int, np.integer)) or (isinstance(wanted, str) and wanted.isdigit()):

@@ -37,8 +37,8 @@ class SceneConfig(tfds.core.BuilderConfig):
 
     scene: str = ""
     url: str = ""
-    short_side: int = 256
-    jpeg_quality: int = 95
+    short_side: int = features_lib.SHORT_SIDE
+    jpeg_quality: int = features_lib.JPEG_QUALITY
     max_abs_position: float = 1e4
 
 

@@ -17,7 +17,7 @@ from typing import Iterable, Iterator
 
 from etils import epath
 import numpy as np
-from PIL import Image
+from PIL import Image, ImageOps
 
 
 class Tree:
@@ -178,8 +178,37 @@ def resized_size(width: int, height: int, short_side: int) -> tuple[int, int]:
     return max(short_side, round(width * short_side / height)), short_side
 
 
+def decode_image(data: bytes, *, where: str) -> Image.Image:
+    """An image file as the RGB picture a viewer shows: ``(W, H)`` PIL image, mode ``"RGB"``, 8 bits.
+
+    EXIF orientation is applied (a phone photo comes upright); 16-bit images (``I;16``, ``I``) are scaled
+    to 8 bits by their full range (65535 -> 255), not clipped; grayscale, palette and CMYK images become
+    RGB; transparency (RGBA, LA, palette with transparency) is composited over white.
+
+    Raises:
+      ValueError: naming ``where``, when the bytes are not a readable image.
+    """
+    try:
+        image = Image.open(io.BytesIO(data))
+        image.load()
+        image = ImageOps.exif_transpose(image)
+    except Exception as err:  # PIL raises several types for corrupt files.
+        raise ValueError(f"{where}: not a readable image ({type(err).__name__}: {err})") from None
+    if image.mode in ("I;16", "I;16B", "I;16L", "I"):
+        image = Image.fromarray((np.asarray(image, np.float64) / 257.0).round().clip(0, 255).astype(np.uint8))
+    if image.mode == "P":
+        image = image.convert("RGBA" if "transparency" in image.info else "RGB")
+    if image.mode in ("RGBA", "LA", "PA"):
+        rgba = image.convert("RGBA")
+        white = Image.new("RGBA", rgba.size, (255, 255, 255, 255))
+        image = Image.alpha_composite(white, rgba)
+    return image.convert("RGB")
+
+
 def encode_frame(data: bytes, *, where: str, short_side: int, jpeg_quality: int) -> bytes:
-    """Decodes an image file, resizes it so its shorter side is ``short_side`` px, returns JPEG bytes.
+    """Decodes an image file (:func:`decode_image`), resizes it so its shorter side is ``short_side`` px,
+    returns JPEG bytes: what the builders store for a frame, and what ``experiments.inference`` makes of
+    a user's photo before the evaluation transform.
 
     Args:
       data: the encoded image (PNG, JPEG...).
@@ -193,12 +222,7 @@ def encode_frame(data: bytes, *, where: str, short_side: int, jpeg_quality: int)
     Raises:
       ValueError: the bytes are not a readable image.
     """
-    try:
-        image = Image.open(io.BytesIO(data))
-        image.load()
-    except Exception as err:  # PIL raises several types for corrupt files.
-        raise ValueError(f"{where}: not a readable image ({type(err).__name__}: {err})") from None
-    image = image.convert("RGB")
+    image = decode_image(data, where=where)
     size = resized_size(image.width, image.height, short_side)
     if size != (image.width, image.height):
         image = image.resize(size, Image.Resampling.BICUBIC)

@@ -139,17 +139,21 @@ class _TrainFrames(_FrameReader):
 
 class _EvalFrames(_FrameReader):
     """``map`` function: slot ``k`` of one process's padded evaluation stream -> frame with ``mask`` 1, or
-    a copy of row ``pad_row`` with ``mask`` 0 and ``image_path`` "" past this process's ``rows``."""
+    a copy of row ``pad_row`` with ``mask`` 0 and ``image_path`` "" past this process's ``rows``; images
+    are test-time view ``view`` (``ImageTransform.view``; 0 is the plain evaluation transform)."""
 
-    def __init__(self, source, table, labels, transform, rows: np.ndarray, pad_row: int):
+    def __init__(self, source, table, labels, transform, rows: np.ndarray, pad_row: int, view: int):
         super().__init__(source, table, labels, transform)
         self.rows = rows
         self.pad_row = pad_row
+        self.view = view
 
     def __call__(self, k: int) -> dict[str, Any]:
         real = k < len(self.rows)
         row = int(self.rows[k]) if real else self.pad_row
-        out = self.frame(row, self.image(row, None))
+        example = self.source[int(self.records[row])]
+        image = self.transform.view(example["image"], self.view, where=frames_lib.text(example["image_path"]))
+        out = self.frame(row, image)
         out["image_path"] = str(self.image_paths[row]) if real else ""
         out["mask"] = np.float32(1.0 if real else 0.0)
         return out
@@ -232,6 +236,7 @@ def make_eval_dataset(
     subset: str = "test",
     normalization: targets.PositionNormalization | None = None,
     *,
+    view: int = 0,
     num_workers: int | None = None,
     process_index: int | None = None,
     process_count: int | None = None,
@@ -243,7 +248,8 @@ def make_eval_dataset(
 
     Process ``p`` of ``P`` gets the ``p``-th contiguous chunk of the frames (canonical order); every process
     yields the same number of batches of ``config.eval_batch_size // P`` (static shapes), the missing
-    slots being copies of a real frame with ``mask = 0`` and ``image_path = ""``. Centre crop, no jitter.
+    slots being copies of a real frame with ``mask = 0`` and ``image_path = ""``. Centre crop, no jitter;
+    ``view > 0`` gives test-time view ``view`` instead (``datasets.transforms.ImageTransform.view``).
     ``num_workers`` overrides ``config.num_workers`` (0: read in this process, as for validation sets that
     are read once per epoch, where starting worker processes costs more than decoding).
 
@@ -269,6 +275,7 @@ def make_eval_dataset(
         transforms.eval_transform(config),
         rows,
         int(rows[0]) if len(rows) else 0,
+        view,
     )
     slots = grain.MapDataset.range(num_batches * local_batch).map(reader)
     workers = int(config.num_workers if num_workers is None else num_workers)

@@ -15,6 +15,14 @@ from PIL import Image, ImageEnhance
 
 PREPROCESSING_MODES = ("inception", "paper")
 
+# Test-time views (``ImageTransform.view``): fractional positions of the view inside the image, the plain
+# evaluation view first. "inception" crops the S x S window there (training crops cover the whole range);
+# "paper" squashes a box of PAPER_VIEW_FRACTION of the frame there. No flips: a mirrored image is the view
+# of no camera pose, so a flip does not preserve the label.
+VIEW_POSITIONS = ((0.5, 0.5), (0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75),
+                  (0.5, 0.25), (0.5, 0.75), (0.25, 0.5), (0.75, 0.5))
+PAPER_VIEW_FRACTION = 0.92
+
 
 @dataclasses.dataclass(frozen=True)
 class ImageTransform:
@@ -56,9 +64,7 @@ class ImageTransform:
         if self.preprocessing == "paper":
             image = image.resize((size, size), Image.Resampling.BILINEAR)
         else:
-            width, height = image.size
-            if width < size or height < size:
-                raise ValueError(f"{where}: image {width}x{height} is smaller than the {size}x{size} crop")
+            width, height = self._check_crop(image, where)
             if self.train:
                 left = int(rng.integers(0, width - size + 1))
                 top = int(rng.integers(0, height - size + 1))
@@ -67,6 +73,39 @@ class ImageTransform:
             image = image.crop((left, top, left + size, top + size))
         if self.train and self.color_jitter > 0:
             image = color_jitter(image, rng, self.color_jitter)
+        return self._scale(image)
+
+    def view(self, jpeg: bytes, index: int, where: str = "") -> np.ndarray:
+        """Test-time view ``index`` (0 .. ``len(VIEW_POSITIONS) - 1``) of an evaluation transform, float32
+        ``(S, S, 3)``: view 0 is exactly ``self(jpeg, None)``; the others are the crops (or the squashed
+        boxes) at ``VIEW_POSITIONS[index]``, the kind of shift training crops make."""
+        if self.train:
+            raise ValueError("test-time views are views of an evaluation transform (train=False)")
+        if not 0 <= index < len(VIEW_POSITIONS):
+            raise ValueError(f"view index must be in [0, {len(VIEW_POSITIONS)}), got {index}")
+        if index == 0:
+            return self(jpeg, None, where)
+        image = Image.open(io.BytesIO(jpeg)).convert("RGB")
+        fx, fy = VIEW_POSITIONS[index]
+        size = self.image_size
+        if self.preprocessing == "paper":
+            box_w, box_h = round(image.width * PAPER_VIEW_FRACTION), round(image.height * PAPER_VIEW_FRACTION)
+            left, top = round(fx * (image.width - box_w)), round(fy * (image.height - box_h))
+            image = image.crop((left, top, left + box_w, top + box_h)).resize((size, size), Image.Resampling.BILINEAR)
+        else:
+            width, height = self._check_crop(image, where)
+            left, top = round(fx * (width - size)), round(fy * (height - size))
+            image = image.crop((left, top, left + size, top + size))
+        return self._scale(image)
+
+    def _check_crop(self, image: Image.Image, where: str) -> tuple[int, int]:
+        width, height = image.size
+        if width < self.image_size or height < self.image_size:
+            raise ValueError(f"{where}: image {width}x{height} is smaller than the {self.image_size}x"
+                             f"{self.image_size} crop")
+        return width, height
+
+    def _scale(self, image: Image.Image) -> np.ndarray:
         pixels = np.asarray(image, np.float32)
         if self.preprocessing == "paper":
             low, high = float(pixels.min()), float(pixels.max())
@@ -84,6 +123,18 @@ def color_jitter(image: Image.Image, rng: np.random.Generator, strength: float) 
     image = ImageEnhance.Brightness(image).enhance(brightness)
     image = ImageEnhance.Contrast(image).enhance(contrast)
     return ImageEnhance.Color(image).enhance(saturation)
+
+
+def prepare_photo(data: bytes, transform: ImageTransform, *, short_side: int, jpeg_quality: int, where: str,
+                  view: int = 0) -> np.ndarray:
+    """An image file (any size, any format PIL reads) -> float32 ``(S, S, 3)`` network input, exactly as the
+    evaluation pipeline prepares a stored test frame: ``sources.encode_frame`` (what the builders store:
+    upright RGB, shorter side ``short_side``, JPEG ``jpeg_quality``), then ``transform.view(..., view)``
+    (view 0: the evaluation transform itself)."""
+    from datasets import sources
+
+    stored = sources.encode_frame(data, where=where, short_side=short_side, jpeg_quality=jpeg_quality)
+    return transform.view(stored, view, where=where)
 
 
 def train_transform(config) -> ImageTransform:

@@ -32,3 +32,12 @@ def check_datasets_package() -> None:
 
 
 check_datasets_package()
+
+
+def __getattr__(name: str):
+    """``experiments.load_run`` and ``experiments.Run`` (``experiments.inference``), imported on first use."""
+    if name in ("load_run", "Run"):
+        from experiments import inference
+
+        return getattr(inference, name)
+    raise AttributeError(f"module 'experiments' has no attribute {name!r}")

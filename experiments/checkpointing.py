@@ -125,7 +125,8 @@ class Checkpointer:
           ``(state, meta, step)``, or None when the requested kind has no checkpoint yet.
 
         Raises:
-          ValueError: an unknown ``which`` or a step that does not exist.
+          ValueError: an unknown ``which``, a step that does not exist, or a checkpoint whose arrays do not
+            fit ``template`` (another network), naming the checkpoint's directory.
         """
         if which == "latest":
             manager, step = self._latest, self._latest.latest_step()
@@ -148,9 +149,15 @@ class Checkpointer:
         if step is None:
             return None
         abstract = _abstract(state_to_tree(template))
-        restored = manager.restore(
-            step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore())
-        )
+        try:
+            restored = manager.restore(
+                step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore())
+            )
+        except ValueError as err:  # orbax: "Requested shape ... is not compatible with the stored shape ..."
+            raise ValueError(
+                f"{os.path.join(manager.directory, str(step))}: the checkpoint's arrays do not fit the train "
+                f"state it is restored into (a checkpoint of another network, e.g. another model width?): {err}"
+            ) from err
         return tree_to_state(template, restored["state"]), dict(restored["meta"]), int(step)
 
     def wait(self) -> None:

@@ -3,7 +3,9 @@
 Runs the trained network of a workdir on the test split and writes, into the workdir (or
 ``--output_dir``): ``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/fig*.png``.
 ``--split=train`` or ``validation`` writes the same files into ``DIR/eval_<split>/`` instead (unless
-``--output_dir`` is given), leaving the test reports alone. Prints the Markdown table and where the files are.
+``--output_dir`` is given), leaving the test reports alone. ``--tta=K`` and ``--sequence_smoothing=W``
+evaluate with test-time views or the sequence smoother (``experiments.inference``). Prints the Markdown
+table and where the files are.
 """
 
 from __future__ import annotations
@@ -20,6 +22,10 @@ _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "best | latest | STEP (def
 _SPLIT = flags.DEFINE_enum("split", "test", ["test", "validation", "train"],
                            "Frames to evaluate: the test split, the held-out validation frames, or the "
                            "training frames (no augmentation; to tell under- from overfitting).")
+_TTA = flags.DEFINE_integer("tta", 1, "Test-time views averaged on the motor manifold (1 = off; see "
+                            "experiments.inference).")
+_SMOOTHING = flags.DEFINE_integer("sequence_smoothing", 0, "Window (frames) of the smoother over each test "
+                                  "sequence's motors (0 = off).")
 _OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (default: the workdir for the test "
                               "split, DIR/eval_<split> for the others).")
 
@@ -28,7 +34,8 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
     title = scenes.title(rundir.read_config(_WORKDIR.value).dataset)
-    results = evaluation.evaluate(_WORKDIR.value, _CHECKPOINT.value, _SPLIT.value, _OUTPUT.value, title=title)
+    results = evaluation.evaluate(_WORKDIR.value, _CHECKPOINT.value, _SPLIT.value, _OUTPUT.value, title=title,
+                                  tta=_TTA.value, sequence_smoothing=_SMOOTHING.value)
     print(results["table_markdown"])
     out = _OUTPUT.value or evaluation.default_output_dir(os.path.abspath(_WORKDIR.value), _SPLIT.value)
     print(f"results: {os.path.join(out, 'results.json')}; per-frame: {os.path.join(out, 'predictions.csv')}")

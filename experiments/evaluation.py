@@ -12,12 +12,13 @@ import os
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from absl import logging
 
 import cga
 from datasets import frames, streams, targets
-from experiments import config_check, plots, poses as poses_lib, reporting, rundir, runtime, sharding
+from experiments import config_check, inference, plots, poses as poses_lib, reporting, rundir, runtime, sharding
 from posenet import metrics, train as posenet_train
 
 FIGURES_DIR = "figures"
@@ -61,6 +62,21 @@ def predict_split(p_eval, state, batches, mesh) -> dict[str, np.ndarray]:
     return {k: np.concatenate(v) for k, v in collected.items()}
 
 
+def _averaged_predictions(config, split, norm, tta, window, table, motors, predict) -> dict[str, np.ndarray]:
+    """``pred_motor``, ``pred_position``, ``pred_orientation`` (target space) after averaging ``tta`` views
+    (``predict(batches)`` runs the network over another view's batches) and smoothing each sequence."""
+    inference.check_tta(tta)
+    views = [motors] + [predict(streams.make_eval_dataset(config, split, norm, view=v, num_workers=0)[0])["pred_motor"]
+                        for v in range(1, tta)]
+    motor = views[0] if tta == 1 else inference.average_views(np.stack(views))
+    smoothed = np.array(motor)
+    starts = np.flatnonzero(np.r_[True, table.sequence[1:] != table.sequence[:-1]])
+    for start, stop in zip(starts, np.r_[starts[1:], len(motor)]):
+        smoothed[start:stop] = inference.smooth_sequence(motor[start:stop], window)
+    position, orientation = cga.pose_from_motor(jnp.asarray(smoothed, jnp.float32), float(config.lam))
+    return {"pred_motor": smoothed, "pred_position": np.asarray(position), "pred_orientation": np.asarray(orientation)}
+
+
 def default_output_dir(workdir: str, split: str) -> str:
     """Where :func:`evaluate` writes without ``output_dir``: the workdir itself for the test split, and
     ``<workdir>/eval_<split>`` for ``train``/``validation``, so that they never overwrite the test reports."""
@@ -68,7 +84,8 @@ def default_output_dir(workdir: str, split: str) -> str:
 
 
 def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "test",
-             output_dir: str | None = None, title: str | None = None) -> dict:
+             output_dir: str | None = None, title: str | None = None, tta: int = 1,
+             sequence_smoothing: int = 0) -> dict:
     """Evaluates ``workdir``'s ``checkpoint`` ("best", "latest" or a step; default config.eval_checkpoint).
 
     Args:
@@ -77,6 +94,9 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
       split: "test", "validation" or "train" (the training frames, without augmentation).
       output_dir: where the reports go (default :func:`default_output_dir`).
       title: the scene's name in the table and figures (default: the dataset's TFDS name).
+      tta: test-time views averaged on the motor manifold (``experiments.inference``; 1 = off).
+      sequence_smoothing: window (frames) of the smoother over each sequence's motors, frames in
+        sequence order (0 or 1 = off).
 
     Returns the results dict (also written as ``results.json``) with an extra ``table_markdown`` entry.
 
@@ -103,11 +123,14 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
     repl = sharding.replicated(mesh)
     template = jax.device_put(rundir.template_state(config), repl)
     state, _, step, which = rundir.restore(workdir, template, which, config.checkpoint_keep)
-    batches, _ = streams.make_eval_dataset(config, split, norm, num_workers=0)
+    batches, table = streams.make_eval_dataset(config, split, norm, num_workers=0)
 
     p_eval = jax.jit(posenet_train.eval_step, in_shardings=(repl, sharding.batch_sharded(mesh)))
     t0 = time.perf_counter()
     pred = predict_split(p_eval, state, batches, mesh)
+    if tta > 1 or sequence_smoothing > 1:
+        pred.update(_averaged_predictions(config, split, norm, tta, sequence_smoothing, table, pred["pred_motor"],
+                                          lambda view_batches: predict_split(p_eval, state, view_batches, mesh)))
     elapsed = time.perf_counter() - t0
     n = len(pred["image_path"])
     gt_t, gt_q = pred["position"].astype(np.float64), pred["orientation"].astype(np.float64)
@@ -132,6 +155,8 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
         "num_test_frames": int(n),
         "lam": float(config.lam),
         "loss": config.loss,
+        "tta": int(tta),
+        "sequence_smoothing": int(sequence_smoothing),
         "mean_eval_loss": float(np.mean(pred["loss"])),
         "standard": {
             "metric": "position ||t^ - t||_2 (m); rotation 2 arccos|<q^, q>| (deg), geodesic",

@@ -4,6 +4,7 @@ Layout of ``workdir`` (besides TensorBoard events and the evaluation reports)::
 
     config.json                   the resolved config the run trains with
     position_normalization.json   the map from world metres to the regressed positions
+    input_format.json             how the dataset stores frames (short side, JPEG quality), for photos
     checkpoints/, checkpoints_best/   see :mod:`experiments.checkpointing`
 """
 
@@ -23,11 +24,13 @@ from posenet import train as posenet_train
 
 CONFIG_FILE = "config.json"
 NORMALIZATION_FILE = "position_normalization.json"
+INPUT_FORMAT_FILE = "input_format.json"
 
 
 def write_run_files(workdir: str, config: ml_collections.ConfigDict,
-                    normalization: targets.PositionNormalization) -> None:
-    """Writes ``config.json`` and ``position_normalization.json`` (process 0 only).
+                    normalization: targets.PositionNormalization, input_format: dict[str, int]) -> None:
+    """Writes ``config.json``, ``position_normalization.json`` and ``input_format.json`` (process 0 only;
+    ``input_format``: ``datasets.frames.stored_image_format``).
 
     A resumed run whose config differs from the one the workdir was started with logs a warning naming
     the file, and the new config replaces the old one.
@@ -45,13 +48,33 @@ def write_run_files(workdir: str, config: ml_collections.ConfigDict,
         f.write(text)
     with open(os.path.join(workdir, NORMALIZATION_FILE), "w") as f:
         json.dump(normalization.to_dict(), f, indent=2)
+    with open(os.path.join(workdir, INPUT_FORMAT_FILE), "w") as f:
+        json.dump(input_format, f, indent=2)
+
+
+def _run_file(workdir: str, name: str) -> str:
+    path = os.path.join(workdir, name)
+    if not os.path.exists(path):
+        raise ValueError(f"{path} does not exist: is {workdir} the workdir of an experiments.train run?")
+    return path
+
+
+def read_normalization(workdir: str) -> targets.PositionNormalization:
+    """The run's ``position_normalization.json``."""
+    with open(_run_file(workdir, NORMALIZATION_FILE)) as f:
+        return targets.PositionNormalization.from_dict(f.read())
+
+
+def read_input_format(workdir: str) -> dict[str, int]:
+    """The run's ``input_format.json``: ``{"short_side", "jpeg_quality"}`` of its dataset's stored frames."""
+    with open(_run_file(workdir, INPUT_FORMAT_FILE)) as f:
+        data = json.load(f)
+    return {"short_side": int(data["short_side"]), "jpeg_quality": int(data["jpeg_quality"])}
 
 
 def read_config(workdir: str) -> ml_collections.ConfigDict:
     """The ``config.json`` a training run wrote into ``workdir``."""
-    path = os.path.join(workdir, CONFIG_FILE)
-    if not os.path.exists(path):
-        raise ValueError(f"{path} does not exist: is {workdir} the workdir of an experiments.train run?")
+    path = _run_file(workdir, CONFIG_FILE)
     with open(path) as f:
         config = ml_collections.ConfigDict(json.load(f))
     logging.info("run config: %s", path)
@@ -62,10 +85,7 @@ def check_normalization(workdir: str, normalization: targets.PositionNormalizati
     """Raises ValueError if the run's saved normalisation differs from ``normalization`` (the statistics of
     the training frames now), i.e. the dataset changed since the run was trained."""
     path = os.path.join(workdir, NORMALIZATION_FILE)
-    if not os.path.exists(path):
-        raise ValueError(f"{path} does not exist: is {workdir} the workdir of an experiments.train run?")
-    with open(path) as f:
-        saved = targets.PositionNormalization.from_dict(f.read())
+    saved = read_normalization(workdir)
     if not saved.matches(normalization):
         raise ValueError(
             f"{path} (mean {saved.mean.tolist()}, scale {saved.scale:g}) differs from the training split's "

@@ -318,7 +318,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str):
     sharding.check_batch_size(config.eval_batch_size, "eval_batch_size")
     inputs = prepare_inputs(config)
     config = resolve_config(config, inputs.steps_per_epoch)
-    rundir.write_run_files(workdir, config, inputs.normalization)
+    rundir.write_run_files(workdir, config, inputs.normalization, frames.stored_image_format(config))
     run = _Run(config, workdir, mesh, inputs)
     actions = run.periodic_actions()
     try:

@@ -280,21 +280,23 @@ def predict(state: TrainState, images: jnp.ndarray):
     return state.apply_fn(state.eval_variables, images, train=False)
 
 
-def eval_step(state: TrainState, batch: Mapping[str, Any]) -> dict[str, jnp.ndarray]:
-    """Per-example predictions and losses in inference mode (jit-able; no state change).
-
-    Returns:
-      ``pred_motor`` ``(B, 8)``: the raw network motor (a ``(t, q)`` head's output encoded with
-      ``config.lam``); ``pred_position`` ``(B, 3)`` and ``pred_orientation`` ``(B, 4)`` (unit, ``w >= 0``)
-      in the target (normalised) space; ``loss`` ``(B,)`` per example (same loss as training).
-    """
-    outputs = predict(state, batch["image"])
+def _read_out(state: TrainState, outputs) -> dict[str, jnp.ndarray]:
     lam = state.loss_fn.lam
     position, orientation = outputs_to_pose(outputs, lam)
+    return {"pred_motor": outputs_to_motor(outputs, lam).coeffs, "pred_position": position,
+            "pred_orientation": orientation}
+
+
+def inference_step(state: TrainState, images: jnp.ndarray) -> dict[str, jnp.ndarray]:
+    """Predictions for images ``(B, S, S, 3)`` in inference mode (jit-able): ``pred_motor`` ``(B, 8)``, the
+    raw network motor (a ``(t, q)`` head's output encoded with ``config.lam``); ``pred_position`` ``(B, 3)``
+    and ``pred_orientation`` ``(B, 4)`` (unit, ``w >= 0``), in the target (normalised) space."""
+    return _read_out(state, predict(state, images))
+
+
+def eval_step(state: TrainState, batch: Mapping[str, Any]) -> dict[str, jnp.ndarray]:
+    """:func:`inference_step` on ``batch["image"]`` plus ``loss`` ``(B,)``, the per-example training loss
+    (jit-able; no state change)."""
+    outputs = predict(state, batch["image"])
     per_example, _ = state.loss_fn(state.loss_params, outputs, batch)
-    return {
-        "pred_motor": outputs_to_motor(outputs, lam).coeffs,
-        "pred_position": position,
-        "pred_orientation": orientation,
-        "loss": per_example,
-    }
+    return {**_read_out(state, outputs), "loss": per_example}

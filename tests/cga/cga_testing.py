@@ -337,3 +337,94 @@ def canonical_reference(q) -> np.ndarray:
 def scipy_quaternion(rotation: Rotation, batch_shape: Sequence[int]) -> np.ndarray:
     """SciPy rotations back to our ``(w, x, y, z)``, reshaped to ``(*batch_shape, 4)``."""
     return rotation.as_quat()[:, [3, 0, 1, 2]].reshape(tuple(batch_shape) + (4,))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Spin(4) = S^3 x S^3: the quaternion pair of a motor, bivectors and the exponential series, by clifford
+
+#: The bivector order, as documented: the motor order without ``1`` and ``e1234``.
+BIVECTOR_BLADES = ("e12", "e13", "e14", "e23", "e24", "e34")
+#: The quaternion basis of each half, as documented: ``(1, e12, e13, e23)``.
+HALF_BLADES = ("1", "e12", "e13", "e23")
+
+
+@functools.cache
+def _quaternion_pair_matrix() -> np.ndarray:
+    """``(8, 8)``: motor-order coefficients of ``P+ U + P- V`` (``P+- = (1 +- e1234)/2``) from ``[U, V]``.
+
+    Built by clifford's product from the blade names; the coefficient norm is ``(|U|^2 + |V|^2)/2``, so the
+    matrix is ``1/sqrt(2)`` times an orthogonal one and its inverse is twice its transpose.
+    """
+    one, pseudo = np.zeros(16), np.zeros(16)
+    one[0], pseudo[FULL_BLADES.index("e1234")] = 1.0, 1.0
+    columns = []
+    for sign in (1.0, -1.0):
+        projector = to_clifford(0.5 * (one + sign * pseudo))
+        for name in HALF_BLADES:
+            blade = np.zeros(16)
+            blade[FULL_BLADES.index(name)] = 1.0
+            columns.append(full_to_motor(from_clifford(projector * to_clifford(blade))))
+    matrix = np.stack(columns, axis=-1)
+    matrix.setflags(write=False)
+    return matrix
+
+
+def motor_from_pair(u, v) -> np.ndarray:
+    """``P+ U + P- V`` for quaternions ``(*, 4)`` on ``(1, e12, e13, e23)``: motor order ``(*, 8)``, float64."""
+    uv = np.concatenate([np.asarray(u, np.float64), np.asarray(v, np.float64)], axis=-1)
+    return uv @ _quaternion_pair_matrix().T
+
+
+def pair_from_motor(m) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`motor_from_pair`: motor-order ``(*, 8)`` -> ``(U, V)``, each ``(*, 4)``, float64."""
+    uv = np.asarray(m, np.float64) @ (2.0 * _quaternion_pair_matrix())
+    return uv[..., :4], uv[..., 4:]
+
+
+def half_angles(m) -> np.ndarray:
+    """The angles ``atan2(|x|, w)`` in ``[0, pi]`` of the two halves of motors ``(*, 8)``: ``(*, 2)``, float64."""
+    angles = [np.arctan2(np.linalg.norm(q[..., 1:], axis=-1), q[..., 0]) for q in pair_from_motor(m)]
+    return np.stack(angles, axis=-1)
+
+
+def spin4_motor(sample: Sampler, batch_shape: Sequence[int]) -> np.ndarray:
+    """Motors uniform on ``Spin(4)`` (independent uniform halves), motor order, in ``sample``'s dtype.
+
+    :meth:`Sampler.motor` draws only poses with ``|t| <= lam``, a part of ``Spin(4)``; these cover all of it.
+    """
+    return sample._cast(motor_from_pair(sample.quaternion(batch_shape), sample.quaternion(batch_shape)))
+
+
+def bivector_to_full(b) -> np.ndarray:
+    """Bivector coefficients ``(*, 6)`` (documented order) -> full multivectors ``(*, 16)``, by blade name."""
+    b = np.asarray(b, np.float64)
+    out = np.zeros(b.shape[:-1] + (16,))
+    for k, name in enumerate(BIVECTOR_BLADES):
+        out[..., FULL_BLADES.index(name)] = b[..., k]
+    return out
+
+
+def full_to_bivector(x) -> np.ndarray:
+    """Full multivectors ``(*, 16)`` -> their ``(*, 6)`` bivector coefficients (other grades dropped)."""
+    x = np.asarray(x, np.float64)
+    return np.stack([x[..., FULL_BLADES.index(name)] for name in BIVECTOR_BLADES], axis=-1)
+
+
+def _series_exp(x: clifford.MultiVector, terms: int = 24) -> clifford.MultiVector:
+    """``sum_k x^k / k!`` by clifford's products, ``x`` first scaled by ``2^-s`` below coefficient norm 1/2 and
+    the sum then squared ``s`` times."""
+    squarings = max(0, int(np.ceil(np.log2(max(float(np.linalg.norm(x.value)), 1e-300) / 0.5))))
+    x = x * (0.5**squarings)
+    term, total = 1.0 + 0.0 * x, 1.0 + 0.0 * x
+    for k in range(1, terms):
+        term = term * x * (1.0 / k)
+        total = total + term
+    for _ in range(squarings):
+        total = total * total
+    return total
+
+
+def exp_reference(b) -> np.ndarray:
+    """``exp(B)`` of bivectors ``(*, 6)`` as the power series of clifford's geometric product: motor order
+    ``(*, 8)``, float64 (no closed form, no quaternion split)."""
+    return full_to_motor(clifford_map(_series_exp, bivector_to_full(b)))

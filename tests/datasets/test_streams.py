@@ -239,3 +239,29 @@ def test_bad_stream_settings_raise_clear_errors(pipeline_config, field, value, m
     pipeline_config[field] = value
     with pytest.raises(ValueError, match=message):
         next(train_iterator(pipeline_config, process_index=0, process_count=2))
+
+
+def test_photos_prepared_for_inference_are_exactly_the_evaluation_inputs(pipeline_config, shop_facade_manual_dir):
+    # The original PNGs of the test frames, through the photo path (what experiments.localize does),
+    # against the stored frames through the evaluation stream.
+    dataset, table = streams.make_eval_dataset(pipeline_config, "test", process_index=0, process_count=1)
+    batch = next(iter(dataset))
+    image_format = frames.stored_image_format(pipeline_config)
+    assert image_format == {"short_side": 256, "jpeg_quality": 95}
+    transform = transforms.eval_transform(pipeline_config)
+    for k in range(4):
+        png = (shop_facade_manual_dir / "ShopFacade" / batch["image_path"][k]).read_bytes()
+        prepared = transforms.prepare_photo(png, transform, where=batch["image_path"][k], **image_format)
+        np.testing.assert_array_equal(prepared, batch["image"][k])
+
+
+def test_test_time_views_start_with_the_evaluation_input(pipeline_config):
+    reference = next(iter(streams.make_eval_dataset(pipeline_config, "test", process_index=0, process_count=1)[0]))
+    views = [next(iter(streams.make_eval_dataset(pipeline_config, "test", view=v, process_index=0,
+                                                 process_count=1)[0]))["image"] for v in range(3)]
+    np.testing.assert_array_equal(views[0], reference["image"])
+    assert not np.array_equal(views[1], views[0]) and not np.array_equal(views[2], views[1])
+    for key in ("motor", "position", "image_path", "mask"):
+        np.testing.assert_array_equal(
+            next(iter(streams.make_eval_dataset(pipeline_config, "test", view=2, process_index=0,
+                                                process_count=1)[0]))[key], reference[key])

@@ -75,3 +75,27 @@ def test_a_crop_larger_than_the_image_names_the_frame():
 def test_bad_transform_settings_raise_clear_errors(preprocessing, jitter, message):
     with pytest.raises(ValueError, match=message):
         transforms.ImageTransform(64, preprocessing, jitter, train=True)
+
+
+def test_test_time_views_are_the_documented_crops():
+    jpeg = _stored_jpeg()
+    decoded = np.asarray(Image.open(io.BytesIO(jpeg)).convert("RGB"), np.float32)
+    inception = transforms.ImageTransform(224, "inception", 0.0, train=False)
+    np.testing.assert_array_equal(inception.view(jpeg, 0), inception(jpeg, None))
+    # view 1 sits at (0.25, 0.25) of the crop range: 455 - 224 = 231 -> left 58, 256 - 224 = 32 -> top 8
+    np.testing.assert_allclose(inception.view(jpeg, 1), decoded[8:232, 58:282] / 127.5 - 1.0, atol=1e-6)
+    paper = transforms.ImageTransform(64, "paper", 0.0, train=False)
+    # view 6 squashes the 92 % box (419x236) at (0.5, 0.75) of its range: left 0.5 * 36 = 18, top 0.75 * 20 = 15
+    box = Image.open(io.BytesIO(jpeg)).convert("RGB").crop((18, 15, 18 + 419, 15 + 236))
+    squashed = np.asarray(box.resize((64, 64), Image.Resampling.BILINEAR), np.float32)
+    expected = (squashed - squashed.min()) / (squashed.max() - squashed.min())
+    np.testing.assert_allclose(paper.view(jpeg, 6), expected, atol=1e-6)
+    assert len({paper.view(jpeg, v).tobytes() for v in range(len(transforms.VIEW_POSITIONS))}) == 9
+
+
+def test_views_are_refused_for_training_transforms_and_unknown_indices():
+    jpeg = _stored_jpeg()
+    with pytest.raises(ValueError, match=r"views of an evaluation transform"):
+        transforms.ImageTransform(64, "paper", 0.0, train=True).view(jpeg, 1)
+    with pytest.raises(ValueError, match=r"view index must be in \[0, 9\), got 9"):
+        transforms.ImageTransform(64, "paper", 0.0, train=False).view(jpeg, 9)

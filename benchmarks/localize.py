@@ -1,0 +1,211 @@
+"""Inference throughput: ``experiments.inference.Run.predict`` against the authors' Keras model's ``predict``.
+
+Both sides run the paper's network (Inception v3 from scratch, weights=None; the head on the 1000 logits:
+Dense(2048) -> Dense(8)) on the same prepared batch of ``--batch`` float32 images, 224x224. Ours is
+:meth:`experiments.inference.Run.predict`, what ``run.localize`` and ``experiments.localize`` call once
+the images are prepared: the jitted ``posenet.train.inference_step`` (network, motor read-out, pose
+decoding), the fetch to the host and the position normalisation undone. The ``Run`` wraps a state from
+``posenet.train.create_train_state`` with ``configs.default`` and the scene configs' model settings (width
+1.0, the "paper" head, random weights, ``--dtype``). Keras' side is ``model.predict(images,
+batch_size=batch)`` (a ``tf.function`` graph with oneDNN kernels) in a spawned process of its own (default
+malloc settings), driven round by round over a pipe. After compilation and ``--warmup`` untimed batches per
+side, the two are timed in ``--rounds`` interleaved rounds of ``--steps`` batches each (the order alternates
+every round); each figure is the median over rounds of images per second.
+
+Flags: ``--dtype float32|bfloat16`` (ours; Keras stays float32 unless ``--keras-policy mixed_bfloat16``),
+``--xla-preset`` (XLA:CPU flag sets of :mod:`benchmarks.train_step`, set before JAX starts),
+``--keep-freed-memory`` (:func:`posenet.host_memory.keep_freed_memory` for our process; default on),
+``--skip-keras`` (ours only).
+
+Run: ``python -m benchmarks.localize [--dtype bfloat16]``. Last line of output: one JSON object
+``{"flax_images_per_s", "keras_images_per_s", "ratio", "batch", "dtype", "device", ...}``.
+Results: docs/2026-12-cpu-performance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+from benchmarks.train_step import XLA_PRESETS
+
+RESOLUTION = 224
+
+
+def _parse() -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--steps", type=int, default=1, help="timed batches per side per round")
+    p.add_argument("--rounds", type=int, default=8, help="interleaved timing rounds")
+    p.add_argument("--warmup", type=int, default=1, help="untimed batches per side after compilation")
+    p.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"], help="our compute dtype")
+    p.add_argument("--xla-preset", default="default", choices=sorted(XLA_PRESETS))
+    p.add_argument("--keras-policy", default="float32", choices=["float32", "mixed_bfloat16"])
+    p.add_argument("--skip-keras", action="store_true", help="time our side only (ratio is null)")
+    p.add_argument("--keep-freed-memory", action=argparse.BooleanOptionalAction, default=True,
+                   help="posenet.host_memory.keep_freed_memory() for our process (Keras runs in its own, "
+                        "with the default malloc settings); default on")
+    return p.parse_args()
+
+
+ARGS = _parse() if __name__ == "__main__" else None
+if ARGS is not None and XLA_PRESETS[ARGS.xla_preset]:
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + XLA_PRESETS[ARGS.xla_preset]).strip()
+if ARGS is not None and ARGS.keep_freed_memory:  # before JAX starts its threads
+    from posenet.host_memory import keep_freed_memory
+
+    ARGS.keep_freed_memory = keep_freed_memory()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _config(args):
+    """The default config with the scene configs' model (width 1.0, "paper" head), random weights."""
+    from configs import default
+
+    c = default.get_config()
+    c.seed = 0
+    c.image_size = RESOLUTION
+    c.model.update(width=1.0, head="paper", dropout=0.0, dtype=args.dtype, num_classes=1000,
+                   pretrained_weights="")
+    return c
+
+
+def _images(args) -> np.ndarray:
+    """A prepared batch: Inception preprocessing's range [-1, 1], float32 (B, 224, 224, 3)."""
+    rng = np.random.default_rng(0)
+    return rng.uniform(-1, 1, (args.batch, RESOLUTION, RESOLUTION, 3)).astype(np.float32)
+
+
+class FlaxSide:
+    """:meth:`experiments.inference.Run.predict` on a random-weight run, compiled and warmed up on
+    construction."""
+
+    def __init__(self, args, images):
+        from datasets.targets import PositionNormalization
+        from experiments.inference import Run
+        from posenet.train import create_train_state
+
+        t0 = time.perf_counter()
+        config = _config(args)
+        state = create_train_state(jax.random.key(0), config, images.shape)
+        self.run_ = Run(workdir="(random weights)", config=config, state=state,
+                        normalization=PositionNormalization.identity(),
+                        input_format={"short_side": 256, "jpeg_quality": 95}, checkpoint="none", step=0,
+                        batch_size=args.batch)
+        self.images = images
+        self.run_.predict(self.images)
+        self.compile_s = time.perf_counter() - t0
+
+    def run(self, n) -> float:
+        """Runs ``n`` batches (each fetched to the host, as ``Run.predict`` returns NumPy); wall seconds."""
+        t0 = time.perf_counter()
+        for _ in range(n):
+            self.run_.predict(self.images)
+        return time.perf_counter() - t0
+
+
+class KerasSide:
+    """The authors' notebook model (random weights) and ``model.predict``."""
+
+    def __init__(self, args, images):
+        import keras
+
+        t0 = time.perf_counter()
+        keras.utils.set_random_seed(0)
+        keras.mixed_precision.set_global_policy(args.keras_policy)
+        base = keras.applications.InceptionV3(
+            weights=None, classifier_activation=None, input_shape=(RESOLUTION, RESOLUTION, 3)
+        )
+        x = keras.layers.Dense(2048)(base.layers[-1].output)
+        out = keras.layers.Dense(8, dtype="float32")(x)
+        self.model = keras.Model(inputs=base.input, outputs=out)
+        self.images, self.batch = images, args.batch
+        self.model.predict(self.images, batch_size=self.batch, verbose=0)
+        self.compile_s = time.perf_counter() - t0
+
+    def run(self, n) -> float:
+        """Runs ``n`` batches; returns their wall time in seconds."""
+        t0 = time.perf_counter()
+        for _ in range(n):
+            out = self.model.predict(self.images, batch_size=self.batch, verbose=0)
+        float(np.asarray(out).sum())
+        return time.perf_counter() - t0
+
+
+def _keras_worker(conn, args_dict, images) -> None:
+    """Body of the Keras process: build :class:`KerasSide`, then run batches on request until told to stop."""
+    side = KerasSide(argparse.Namespace(**args_dict), images)
+    conn.send(side.compile_s)
+    while (steps := conn.recv()) is not None:
+        conn.send(side.run(steps))
+
+
+class KerasProcess:
+    """:class:`KerasSide` in a spawned process (a fresh interpreter: TensorFlow's threads, none of JAX's,
+    and malloc's default settings), driven batch by batch so that the rounds interleave with ours."""
+
+    def __init__(self, args, images):
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_keras_worker, args=(child, vars(args), images), daemon=True)
+        self._proc.start()
+        self.compile_s = self._conn.recv()
+
+    def run(self, n) -> float:
+        self._conn.send(n)
+        return self._conn.recv()
+
+    def close(self) -> None:
+        self._conn.send(None)
+        self._proc.join(timeout=60)
+
+
+def main(args) -> dict:
+    images = _images(args)
+    sides = {"flax": FlaxSide(args, images)}
+    if not args.skip_keras:
+        sides["keras"] = KerasProcess(args, images)
+    for side in sides.values():
+        side.run(args.warmup)
+    rates = {name: [] for name in sides}
+    for r in range(args.rounds):
+        order = list(sides) if r % 2 == 0 else list(sides)[::-1]
+        for name in order:
+            dt = sides[name].run(args.steps)
+            rates[name].append(args.batch * args.steps / dt)
+            print(f"round {r} {name}: {1000 * dt / args.steps:.0f} ms/batch, {rates[name][-1]:.2f} images/s", flush=True)
+    if "keras" in sides:
+        sides["keras"].close()
+    median = {name: statistics.median(r) for name, r in rates.items()}
+    flax_rate, keras_rate = median["flax"], median.get("keras")
+    device = jax.devices()[0]
+    return {
+        "flax_images_per_s": round(flax_rate, 3),
+        "keras_images_per_s": None if keras_rate is None else round(keras_rate, 3),
+        "ratio": None if keras_rate is None else round(flax_rate / keras_rate, 3),
+        "batch": args.batch,
+        "dtype": args.dtype,
+        "device": f"{device.platform}:{getattr(device, 'device_kind', '')} ({os.cpu_count()} cpus)",
+        "resolution": RESOLUTION,
+        "keras_dtype": args.keras_policy,
+        "rounds": args.rounds,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "keep_freed_memory": bool(getattr(args, "keep_freed_memory", False)),
+        "flax_compile_s": round(sides["flax"].compile_s, 1),
+        "keras_build_s": None if "keras" not in sides else round(sides["keras"].compile_s, 1),
+    }
+
+
+if __name__ == "__main__":
+    result = main(ARGS)
+    print(f"ours (Run.predict, {ARGS.dtype}) {result['flax_images_per_s']} images/s, Keras predict "
+          f"({ARGS.keras_policy}) {result['keras_images_per_s']} images/s: ratio {result['ratio']}", flush=True)
+    print(json.dumps(result))
