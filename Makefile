@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(PY) -m benchmarks.motor_ops
 	$(PY) -m benchmarks.input_pipeline
 	$(PY) -m benchmarks.train_step
+	$(PY) -m benchmarks.localize
 
 clean-venv:
 	rm -rf $(VENV)

@@ -3,8 +3,8 @@
 Both sides run the paper's network (Inception v3 from scratch, weights=None; the head on the 1000 logits:
 Dense(2048) -> Dense(8)) on the same prepared batch of ``--batch`` float32 images, 224x224. Ours is
 :meth:`experiments.inference.Run.predict`, what ``run.localize`` and ``experiments.localize`` call once
-the images are prepared: the jitted ``posenet.train.inference_step`` (network, motor read-out, pose
-decoding), the fetch to the host and the position normalisation undone. The ``Run`` wraps a state from
+the images are prepared: :func:`posenet.inference.make_inference_fn` (network with BatchNorm folded
+and Winograd convolutions, motor read-out, pose decoding; the values of ``posenet.train.inference_step``), the fetch to the host and the position normalisation undone. The ``Run`` wraps a state from
 ``posenet.train.create_train_state`` with ``configs.default`` and the scene configs' model settings (width
 1.0, the "paper" head, random weights, ``--dtype``). Keras' side is ``model.predict(images,
 batch_size=batch)`` (a ``tf.function`` graph with oneDNN kernels) in a spawned process of its own (default
@@ -12,7 +12,10 @@ malloc settings), driven round by round over a pipe. After compilation and ``--w
 side, the two are timed in ``--rounds`` interleaved rounds of ``--steps`` batches each (the order alternates
 every round); each figure is the median over rounds of images per second.
 
-Flags: ``--dtype float32|bfloat16`` (ours; Keras stays float32 unless ``--keras-policy mixed_bfloat16``),
+Flags: ``--path fast|plain|both`` (``fast``: ``Run.predict`` as it is, on
+:func:`posenet.inference.make_inference_fn`; ``plain``: ``Run.predict`` with the jitted reference
+``posenet.train.inference_step`` instead; ``both``: the two as separate sides in the same rounds, the JSON
+then adding ``plain_images_per_s`` and ``fast_over_plain``), ``--dtype float32|bfloat16`` (ours; Keras stays float32 unless ``--keras-policy mixed_bfloat16``),
 ``--xla-preset`` (XLA:CPU flag sets of :mod:`benchmarks.train_step`, set before JAX starts),
 ``--keep-freed-memory`` (:func:`posenet.host_memory.keep_freed_memory` for our process; default on),
 ``--skip-keras`` (ours only).
@@ -42,6 +45,8 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=1, help="timed batches per side per round")
     p.add_argument("--rounds", type=int, default=8, help="interleaved timing rounds")
     p.add_argument("--warmup", type=int, default=1, help="untimed batches per side after compilation")
+    p.add_argument("--path", default="fast", choices=["fast", "plain", "both"],
+                   help="our inference function: make_inference_fn (fast), jitted inference_step (plain), or both")
     p.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"], help="our compute dtype")
     p.add_argument("--xla-preset", default="default", choices=sorted(XLA_PRESETS))
     p.add_argument("--keras-policy", default="float32", choices=["float32", "mixed_bfloat16"])
@@ -86,7 +91,7 @@ class FlaxSide:
     """:meth:`experiments.inference.Run.predict` on a random-weight run, compiled and warmed up on
     construction."""
 
-    def __init__(self, args, images):
+    def __init__(self, args, images, plain=False):
         from datasets.targets import PositionNormalization
         from experiments.inference import Run
         from posenet.train import create_train_state
@@ -98,6 +103,11 @@ class FlaxSide:
                         normalization=PositionNormalization.identity(),
                         input_format={"short_side": 256, "jpeg_quality": 95}, checkpoint="none", step=0,
                         batch_size=args.batch)
+        if plain:
+            from posenet.train import inference_step
+
+            step = jax.jit(inference_step)
+            self.run_._step_fn = lambda padded: step(state, padded)
         self.images = images
         self.run_.predict(self.images)
         self.compile_s = time.perf_counter() - t0
@@ -170,7 +180,9 @@ class KerasProcess:
 
 def main(args) -> dict:
     images = _images(args)
-    sides = {"flax": FlaxSide(args, images)}
+    sides = {"flax": FlaxSide(args, images, plain=args.path == "plain")}
+    if args.path == "both":
+        sides["plain"] = FlaxSide(args, images, plain=True)
     if not args.skip_keras:
         sides["keras"] = KerasProcess(args, images)
     for side in sides.values():
@@ -187,6 +199,8 @@ def main(args) -> dict:
     median = {name: statistics.median(r) for name, r in rates.items()}
     flax_rate, keras_rate = median["flax"], median.get("keras")
     device = jax.devices()[0]
+    extra = {} if "plain" not in median else {
+        "plain_images_per_s": round(median["plain"], 3), "fast_over_plain": round(flax_rate / median["plain"], 3)}
     return {
         "flax_images_per_s": round(flax_rate, 3),
         "keras_images_per_s": None if keras_rate is None else round(keras_rate, 3),
@@ -201,11 +215,13 @@ def main(args) -> dict:
         "keep_freed_memory": bool(getattr(args, "keep_freed_memory", False)),
         "flax_compile_s": round(sides["flax"].compile_s, 1),
         "keras_build_s": None if "keras" not in sides else round(sides["keras"].compile_s, 1),
+        "path": args.path,
+        **extra,
     }
 
 
 if __name__ == "__main__":
     result = main(ARGS)
-    print(f"ours (Run.predict, {ARGS.dtype}) {result['flax_images_per_s']} images/s, Keras predict "
+    print(f"ours (Run.predict, {ARGS.path}, {ARGS.dtype}) {result['flax_images_per_s']} images/s, Keras predict "
           f"({ARGS.keras_policy}) {result['keras_images_per_s']} images/s: ratio {result['ratio']}", flush=True)
     print(json.dumps(result))

@@ -34,11 +34,14 @@ def get_config() -> ml_collections.ConfigDict:
     config.preprocessing = "inception"  # "inception": [-1, 1], random (train) / centre (eval) crop, what the
     #                                    ImageNet weights expect; "paper": the notebook's squash-resize to SxS
     #                                    and per-image min-max to [0, 1], no crop.
+    config.channel_order = "rgb"  # Network input channels: "rgb", or "bgr" (the notebook's cv2.imread).
     config.color_jitter = 0.0  # Strength of training-time brightness/contrast/saturation jitter; 0.0 = off.
     config.position_normalization = "none"  # "none" | "center" | "center_scale": positions are encoded as
     #                                         (t - mean)/scale with training-set statistics before motors
     #                                         are built; the paper regresses raw positions ("none").
-    config.max_train_frames = 0  # Subsample the training split to at most this many frames; 0 = all.
+    config.max_train_frames = 0  # Subsample the training split to at most this many frames (evenly
+    #                              spaced, after the cleaning policy); 0 = all.
+    config.max_test_frames = 0  # The same for the test split (paper Table 2's test counts); 0 = all.
     config.validation_mode = "last_fraction"  # "last_fraction": the last `validation_fraction` of the
     #                                           training split (Keras validation_split, as the notebook);
     #                                           "sequences": the sequences in `validation_sequences`.
@@ -48,6 +51,15 @@ def get_config() -> ml_collections.ConfigDict:
     config.eval_batch_size = 64  # Global evaluation batch; the last partial batch is padded and masked.
     config.num_epochs = 100  # Training epochs over the (post-validation-split) training set.
     config.num_train_steps = -1  # Stop after this many steps; -1 = num_epochs * steps_per_epoch.
+    config.keep_partial_batch = False  # Keep each epoch's last partial training batch (Keras' fit does:
+    #                                    ceil(N/B) steps an epoch, one more compiled shape); False drops it
+    #                                    (floor(N/B) steps, every batch full).
+    config.training_sessions = 1  # Train this many sessions one after another (the paper: 3), each
+    #                               num_epochs long, early stopping only in the last; results are the
+    #                               weights after the last session (see experiments/train_lib.py).
+    config.init_from_workdir = ""  # Start from the final weights of another run's directory (e.g. the
+    #                                reprojection loss fine-tuned from a motor run, as Kendall and Cipolla
+    #                                2017); "" = from config.model.pretrained_weights / random init.
     config.num_workers = 2  # grain worker processes for decoding/augmentation; 0 = in the main process.
     config.cache_train_images = False  # Keep each preprocessed training frame in memory after its first
     #                                    epoch (S*S*3*4 bytes per frame, per worker); needs a deterministic
@@ -71,10 +83,18 @@ def get_config() -> ml_collections.ConfigDict:
 
     # ---- loss ----
     config.loss = "motor_mse"  # "motor_mse" (paper) | "motor_mse_sign_invariant" (min over +M, -M) |
-    #                            "posenet_beta" (Kendall 2015) | "homoscedastic" (Kendall 2017).
+    #                            "posenet_beta" (Kendall 2015) | "homoscedastic" (Kendall 2017) |
+    #                            "reprojection" (Kendall 2017: mean clipped L1 pixel distance of the frame's
+    #                            points projected with the predicted and the true pose; needs per-frame points).
     config.beta = 500.0  # Weight of the quaternion term of "posenet_beta".
     config.homoscedastic_init_s_t = 0.0  # Initial log-variance s_t of the position term ("homoscedastic").
     config.homoscedastic_init_s_q = -3.0  # Initial log-variance s_q of the rotation term ("homoscedastic").
+    config.reprojection_clip_px = 100.0  # "reprojection": each point's L1 pixel error is clipped here
+    #                                      (points far off the image do not dominate; clipped ones carry
+    #                                      no gradient).
+    config.reprojection_min_depth = 0.05  # "reprojection": points closer than this to the ground-truth
+    #                                       camera are left out, predicted depths are clamped to it (units
+    #                                       of the target space: metres when position_normalization="none").
 
     # ---- optimiser: Adam with optax.exponential_decay ----
     config.optimizer = ml_collections.ConfigDict()
@@ -107,6 +127,8 @@ def get_config() -> ml_collections.ConfigDict:
     config.paper_decode_with_gt_norm = True  # Paper-compatible metrics decode the predicted point with the
     #                                          ground-truth |x|^2, as the authors' notebook does (this is
     #                                          what the paper's numbers used); False: exact decoding.
+    config.figure_rotor_convention = "cga"  # Rotors drawn in Figure 4 (rotor scatter): "cga" (ours) or
+    #                                         "notebook" (the notebook's map w + x e13 + y e23 + z e12).
 
     # ---- lambda analysis (experiments.lambda_analysis) ----
     config.lambda_analysis = ml_collections.ConfigDict()

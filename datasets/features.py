@@ -11,6 +11,16 @@ the input pipeline and the experiments never special-case a dataset:
 - ``image_path``: the frame's path relative to the scene root, as written in the official files.
 - ``sequence``: the sequence name (``seq1``, ``seq-03``, ``img_east``, ``train_00``...).
 - ``frame``: the frame number inside its sequence.
+- ``points``: float32 ``(K, 3)``, ``K = POINTS_PER_FRAME``: world coordinates (metres) of 3D points of the
+  scene this frame observes, a deterministic sample (``datasets.points.sample_rows``); rows past the
+  frame's own points are zero padding, never duplicates.
+- ``points_valid``: bool ``(K,)``, False for the padding rows.
+- ``intrinsics``: float32 ``(4,)`` ``fx, fy, cx, cy`` in pixels of the STORED image, for the camera whose
+  pose is the label: pinhole, x right, y down, z forward, the centre of the top-left pixel at ``(0, 0)``;
+  a camera point ``p_cam = R^T (p_world - position)`` projects to ``(fx X/Z + cx, fy Y/Z + cy)``.
+
+The scene's whole cleaned point cloud is a file next to the prepared data (``SCENE_POINTS_FILE``, read by
+``datasets.frames.load_scene_points``).
 
 Raw poses only: motors depend on ``lam``, a training choice, and are computed by the input pipeline.
 
@@ -39,11 +49,20 @@ def pose_features() -> tfds.features.FeaturesDict:
             "image_path": tfds.features.Text(),
             "sequence": tfds.features.Text(),
             "frame": tfds.features.Scalar(dtype=np.int64),
+            "points": tfds.features.Tensor(shape=(POINTS_PER_FRAME, 3), dtype=np.float32),
+            "points_valid": tfds.features.Tensor(shape=(POINTS_PER_FRAME,), dtype=np.bool_),
+            "intrinsics": tfds.features.Tensor(shape=(4,), dtype=np.float32),
         }
     )
 
 
 ARRAY_RECORD = file_adapters.FileFormat.ARRAY_RECORD
+
+#: Rows of every frame's ``points`` / ``points_valid`` (the most 3D points a frame stores).
+POINTS_PER_FRAME = 128
+#: The scene's cleaned point cloud, next to ``dataset_info.json``: ``np.savez`` with ``points`` float64
+#: ``(N, 3)`` world metres (and ``colors`` uint8 ``(N, 3)`` where the source has them).
+SCENE_POINTS_FILE = "scene_points.npz"
 
 #: Shorter side (pixels) and JPEG quality of the frames the builders store (PoseNet's resize to 256
 #: before 224 crops); TFDS's own JPEG encoder, which stores the synthetic scenes' renders, uses 95 too.

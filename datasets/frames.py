@@ -9,8 +9,10 @@ path; TFDS stores records shuffled). From the ``train`` split a validation part 
 (``config.validation_mode``: ``"last_fraction"``, the last ``config.validation_fraction`` of that order as
 Keras' ``validation_split`` takes it; ``"sequences"``, the sequences named in
 ``config.validation_sequences``), and what remains is subsampled to ``config.max_train_frames`` evenly
-spaced frames. The ``test`` split is used whole. :func:`select_frames` returns any subset as a
-:class:`PoseTable` of raw poses.
+spaced frames; the ``test`` split is subsampled the same way to ``config.max_test_frames`` (0 = all).
+Both subsamplings apply to what the builders' cleaning kept (dropped poses are never in a split).
+:func:`select_frames` returns any subset as a :class:`PoseTable` of raw poses, with each frame's 3D
+points and intrinsics; :func:`load_scene_points` gives the scene's whole cleaned point cloud.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import tensorflow_datasets as tfds
 
 from datasets import features as features_lib
 from datasets import labels as labels_lib
+from datasets import points as points_lib
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +46,9 @@ class PoseTable:
       position: float64 ``(N, 3)``: camera centre, world frame, metres.
       orientation: float64 ``(N, 4)``: unit quaternion ``(w, x, y, z)``, camera-to-world.
       image_path: object ``(N,)`` of str; sequence: object ``(N,)`` of str; frame: int64 ``(N,)``.
+      points: float32 ``(N, K, 3)``: world metres, the stored ``points`` (``features.POINTS_PER_FRAME``).
+      points_valid: bool ``(N, K)``: False for padding rows.
+      intrinsics: float32 ``(N, 4)``: ``fx, fy, cx, cy`` in pixels of the stored image.
     """
 
     split: str
@@ -52,6 +58,9 @@ class PoseTable:
     image_path: np.ndarray
     sequence: np.ndarray
     frame: np.ndarray
+    points: np.ndarray
+    points_valid: np.ndarray
+    intrinsics: np.ndarray
 
     def __len__(self) -> int:
         return len(self.record)
@@ -115,7 +124,9 @@ def _load_poses(dataset: str, data_dir: str | None, manual_dir: str | None, spli
         for index, example in zip(indices, source.__getitems__(indices)):
             rows.append((index, np.asarray(example["position"], np.float64),
                          np.asarray(example["orientation"], np.float64), text(example["image_path"]),
-                         text(example["sequence"]), int(example["frame"])))
+                         text(example["sequence"]), int(example["frame"]),
+                         np.asarray(example["points"], np.float32), np.asarray(example["points_valid"], bool),
+                         np.asarray(example["intrinsics"], np.float32)))
     rows.sort(key=lambda r: (labels_lib.natural_key(r[4]), r[5], r[3]))
     return PoseTable(
         split=split,
@@ -125,6 +136,9 @@ def _load_poses(dataset: str, data_dir: str | None, manual_dir: str | None, spli
         image_path=np.array([r[3] for r in rows], object),
         sequence=np.array([r[4] for r in rows], object),
         frame=np.array([r[5] for r in rows], np.int64),
+        points=np.array([r[6] for r in rows], np.float32).reshape(-1, features_lib.POINTS_PER_FRAME, 3),
+        points_valid=np.array([r[7] for r in rows], bool).reshape(-1, features_lib.POINTS_PER_FRAME),
+        intrinsics=np.array([r[8] for r in rows], np.float32).reshape(-1, 4),
     )
 
 
@@ -202,14 +216,33 @@ def subsample_rows(count: int, maximum: int) -> np.ndarray:
 
 def select_frames(config, subset: str) -> PoseTable:
     """Raw poses of ``subset``: ``"train"`` (after carving validation and ``max_train_frames``),
-    ``"validation"`` (carved from the TFDS train split) or ``"test"`` (the TFDS test split)."""
+    ``"validation"`` (carved from the TFDS train split) or ``"test"`` (the TFDS test split, subsampled to
+    ``max_test_frames`` evenly spaced frames of its canonical order; 0 = all)."""
     if subset not in SUBSETS:
         raise ValueError(f"subset: expected one of {SUBSETS}, got {subset!r}")
     if subset == "test":
-        return load_poses(config, "test")
+        test = load_poses(config, "test")
+        if int(config.max_test_frames) > len(test):
+            logging.info("%s: config.max_test_frames = %d, but the test split has %d frames: all are used",
+                         config.dataset, config.max_test_frames, len(test))
+        return test.take(subsample_rows(len(test), int(config.max_test_frames)))
     train = load_poses(config, "train")
     held_out = validation_rows(config, train)
     if subset == "validation":
         return train.take(np.flatnonzero(held_out))
     kept = train.take(np.flatnonzero(~held_out))
     return kept.take(subsample_rows(len(kept), int(config.max_train_frames)))
+
+
+def load_scene_points(config) -> np.ndarray:
+    """The whole cleaned point cloud of ``config.dataset``'s scene: float64 ``(N, 3)``, world metres.
+
+    Read from ``features.SCENE_POINTS_FILE`` next to the prepared data (prepared first if needed):
+    Cambridge, the cleaned ``reconstruction.nvm`` points (their colours: ``datasets.points.read_scene_points``);
+    7-Scenes and the synthetic scenes, the union of the frames' stored samples.
+
+    Raises:
+      FileNotFoundError: the dataset was prepared by a builder version that stored no cloud.
+    """
+    builder = prepare(config)
+    return np.asarray(points_lib.read_scene_points(builder.data_path)["points"], np.float64)

@@ -20,6 +20,7 @@ import numpy as np
 import tensorflow_datasets as tfds
 
 from datasets import features as features_lib
+from datasets import points as points_lib
 from datasets import sources
 
 
@@ -171,12 +172,20 @@ class SceneBuilder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBui
         image_path: str,
         sequence: str,
         frame: int,
+        points: tuple[np.ndarray, np.ndarray],
+        camera: tuple[float, float, float, float],
+        camera_size: tuple[int, int] | None = None,
     ) -> dict:
         """One example of the shared features; ``image`` (an encoded file) is resized and stored as JPEG.
 
-        ``where`` names the image in the error raised when it cannot be decoded.
+        ``where`` names the image in the error raised when it cannot be decoded. ``points`` is
+        ``points.pad_points``'s ``(float32 (K, 3), bool (K,))``; ``camera`` the label camera's
+        ``(fx, fy, cx, cy)`` in pixels of an image of ``camera_size`` ``(W, H)`` (default: the source
+        image's own size), scaled here to the stored image (``points.scale_intrinsics``).
         """
         config = self.builder_config
+        source_size = points_lib.image_size(image, where=where)
+        stored_size = sources.resized_size(*source_size, config.short_side)
         return {
             "image": sources.encode_frame(
                 image, where=where, short_side=config.short_side, jpeg_quality=config.jpeg_quality
@@ -186,4 +195,7 @@ class SceneBuilder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBui
             "image_path": image_path,
             "sequence": sequence,
             "frame": frame,
+            "points": points[0],
+            "points_valid": points[1],
+            "intrinsics": points_lib.scale_intrinsics(camera, camera_size or source_size, stored_size),
         }

@@ -12,12 +12,17 @@ Batches (dicts of NumPy arrays; ``B`` is the per-process batch, ``S = config.ima
 - ``target_position`` float32 ``(B, 3)``: ``normalization.encode(position)``, what the network regresses;
 - ``position`` float32 ``(B, 3)``: raw camera centre, world frame, metres;
 - ``orientation`` float32 ``(B, 4)``: raw unit quaternion ``(w, x, y, z)``, camera-to-world, ``w >= 0``;
+- ``points`` float32 ``(B, K, 3)``: the frame's observed 3D points in the target space,
+  ``normalization.encode(p)`` (``K = datasets.features.POINTS_PER_FRAME``), ``points_valid`` float32
+  ``(B, K)`` (1 = a real point, 0 = padding) and ``intrinsics`` float32 ``(B, 4)`` ``fx, fy, cx, cy`` in
+  pixels of the stored frame (``datasets.features``);
 - evaluation batches also ``image_path`` object ``(B,)`` (``""`` for padding) and ``mask`` float32
   ``(B,)`` (1 = real frame, 0 = padding, so that the last batch keeps its static shape; no frame is dropped).
 
 Training order, built from grain's own operations: the training rows are shuffled by grain's
 ``MapDataset.shuffle`` (a new permutation every epoch), each epoch keeps its first
-``steps_per_epoch * batch_size`` rows (the remainder of every epoch is dropped), and crops and colour
+``steps_per_epoch * batch_size`` rows (the remainder of every epoch is dropped, or with
+``config.keep_partial_batch`` is the epoch's last, partial batch), and crops and colour
 jitter come from ``MapDataset.random_map``, whose generator depends only on the seed and the frame's
 position in the global stream. Process ``p`` of ``P`` receives rows ``[p*B, (p+1)*B)`` of every global
 batch of ``P*B`` frames, so the global batches do not depend on the number of processes or workers, and
@@ -78,16 +83,30 @@ class _FrameReader:
     Args:
       source: the TFDS data source of the table's split (undecoded images).
       table: the frames (``datasets.frames.PoseTable``); rows index it.
-      labels: ``datasets.targets.motor_labels`` of the table's rows.
+      labels: ``datasets.targets.motor_labels`` of the table's rows (a ``targets.FrameLabels``: its
+        ``normalization`` also maps the frames' 3D points).
       transform: the ``ImageTransform``.
+
+    Besides the image and the labels, each frame gets ``points`` float32 ``(K, 3)`` (the table's points in
+    the target space, ``targets.encode_points``), ``points_valid`` float32 ``(K,)`` (1 / 0) and
+    ``intrinsics`` float32 ``(4,)`` (``fx, fy, cx, cy``, pixels of the stored image).
     """
 
     def __init__(self, source, table: frames_lib.PoseTable, labels: dict[str, np.ndarray],
                  transform: transforms.ImageTransform):
+        normalization = getattr(labels, "normalization", None)
+        if normalization is None:
+            raise ValueError("frame reader: expected the labels of datasets.targets.motor_labels (FrameLabels with "
+                             f"its normalization), got a {type(labels).__name__}")
         self.source = source
         self.records = table.record
         self.image_paths = table.image_path
-        self.labels = labels
+        self.labels = {
+            **labels,
+            "points": targets.encode_points(table.points, normalization),
+            "points_valid": table.points_valid.astype(np.float32),
+            "intrinsics": np.asarray(table.intrinsics, np.float32),
+        }
         self.transform = transform
 
     def image(self, row: int, rng: np.random.Generator | None) -> np.ndarray:
@@ -166,10 +185,38 @@ def _to_iter(dataset: grain.MapDataset, num_workers: int, read_threads: int, pre
     return dataset
 
 
+def steps_in_epoch(num_frames: int, global_batch: int, keep_partial_batch: bool) -> int:
+    """Global batches per epoch: ``ceil(N / B)`` with the partial batch kept, else ``N // B``."""
+    return -(-num_frames // global_batch) if keep_partial_batch else num_frames // global_batch
+
+
+@dataclasses.dataclass(frozen=True)
+class _EpochBatches:
+    """grain map ``g -> this process's part of global batch g`` for epochs of ``num_frames`` elements of
+    ``stream`` (epoch ``e`` is ``stream[e * N : (e + 1) * N]``) cut into batches of ``global_batch``, the
+    last one of each epoch partial. Process ``p`` of ``P`` takes the ``p``-th ``1/P`` of each batch."""
+
+    stream: Any
+    num_frames: int
+    global_batch: int
+    process_index: int
+    process_count: int
+
+    def __call__(self, g: int) -> dict[str, np.ndarray]:
+        per_epoch = steps_in_epoch(self.num_frames, self.global_batch, True)
+        epoch, k = divmod(int(g), per_epoch)
+        start = k * self.global_batch
+        size = min(self.global_batch, self.num_frames - start)
+        local = size // self.process_count
+        first = epoch * self.num_frames + start + self.process_index * local
+        return _stack([self.stream[i] for i in range(first, first + local)])
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainInfo:
     """What a training stream holds: ``num_frames`` training frames, ``steps_per_epoch`` global batches
-    per epoch, ``num_epochs``, ``local_batch_size`` (per process) and the ``normalization`` used."""
+    per epoch, ``num_epochs``, ``local_batch_size`` (per process, of a full batch) and the
+    ``normalization`` used."""
 
     num_frames: int
     steps_per_epoch: int
@@ -202,7 +249,11 @@ def make_train_dataset(
       prefetch_batches: batches buffered ahead per worker (each is ``B * S * S * 3 * 4`` bytes).
 
     Each grain element is a whole batch (batched before ``to_iter_dataset``), so workers split the stream
-    batch by batch and the batches do not depend on ``num_workers``.
+    batch by batch and the batches do not depend on ``num_workers``. Every epoch is a new permutation of
+    the frames. ``config.keep_partial_batch`` False: ``N // B`` full batches an epoch, the permutation's last
+    ``N % B`` frames left out of that epoch; True (Keras' ``fit``): ``ceil(N / B)`` batches, the last of
+    each epoch holding the ``N % B`` left (each process its ``1/P`` share, so ``N % B`` must divide by
+    the process count).
     """
     process_index, process_count = _process(process_index, process_count)
     train = frames_lib.select_frames(config, "train")
@@ -214,7 +265,11 @@ def make_train_dataset(
         raise ValueError(
             f"{config.dataset}: {len(train)} training frames, fewer than one batch of config.batch_size={global_batch}"
         )
-    steps_per_epoch = len(train) // global_batch
+    steps_per_epoch = steps_in_epoch(len(train), global_batch, config.keep_partial_batch)
+    remainder = len(train) % global_batch
+    if config.keep_partial_batch and remainder % process_count:
+        raise ValueError(f"{config.dataset}: the last partial batch of {remainder} frames (config.keep_partial_batch) "
+                         f"cannot be split over {process_count} processes; change config.batch_size")
     epochs = int(config.num_epochs if num_epochs is None else num_epochs)
     reader = _TrainFrames(
         frames_lib.data_source(config, "train"),
@@ -224,9 +279,14 @@ def make_train_dataset(
         cache_images=config.cache_train_images,
     )
     rows = grain.MapDataset.range(len(train)).shuffle(seed=stream_seed(config.seed, _SHUFFLE))
-    stream = rows[: steps_per_epoch * global_batch].repeat(epochs)
-    stream = stream.random_map(reader, seed=stream_seed(config.seed, _AUGMENT))
-    local = stream.batch(local_batch, drop_remainder=True, batch_fn=_stack)[process_index::process_count]
+    if config.keep_partial_batch:
+        stream = rows.repeat(epochs).random_map(reader, seed=stream_seed(config.seed, _AUGMENT))
+        batches = _EpochBatches(stream, len(train), global_batch, process_index, process_count)
+        local = grain.MapDataset.range(epochs * steps_per_epoch).map(batches)
+    else:
+        stream = rows[: steps_per_epoch * global_batch].repeat(epochs)
+        stream = stream.random_map(reader, seed=stream_seed(config.seed, _AUGMENT))
+        local = stream.batch(local_batch, drop_remainder=True, batch_fn=_stack)[process_index::process_count]
     dataset = _to_iter(local, int(config.num_workers), read_threads, prefetch_batches)
     return dataset, TrainInfo(len(train), steps_per_epoch, epochs, local_batch, normalization)
 

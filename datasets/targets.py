@@ -85,10 +85,25 @@ class PositionNormalization:
         return bool(np.allclose(self.mean, other.mean) and np.isclose(self.scale, other.scale))
 
 
+class FrameLabels(dict):
+    """``{name: per-row array}`` (what :func:`motor_labels` returns), plus the ``normalization`` they were
+    made with, so that a frame reader can put the frames' 3D points in the same space (:func:`encode_points`)."""
+
+    def __init__(self, arrays: Mapping[str, np.ndarray], normalization: PositionNormalization):
+        super().__init__(arrays)
+        self.normalization = normalization
+
+
+def encode_points(points: np.ndarray, normalization: PositionNormalization) -> np.ndarray:
+    """World points ``(..., 3)`` metres -> float32 in the target space, ``(p - mean) / scale``: the map of the
+    camera centres, under which pinhole projections are unchanged (a uniform scale and shift of both)."""
+    return normalization.encode(np.asarray(points, np.float64)).astype(np.float32)
+
+
 def motor_labels(position: np.ndarray, orientation: np.ndarray, lam: float,
-                 normalization: PositionNormalization) -> dict[str, np.ndarray]:
+                 normalization: PositionNormalization) -> FrameLabels:
     """Per-frame labels, all float32: ``motor`` (N, 8), ``target_position`` (N, 3), ``position`` (N, 3),
-    ``orientation`` (N, 4).
+    ``orientation`` (N, 4); a :class:`FrameLabels` carrying ``normalization``.
 
     ``position`` (N, 3) metres and ``orientation`` (N, 4) ``(w, x, y, z)`` are raw camera-to-world poses;
     ``target_position = normalization.encode(position)`` and
@@ -104,9 +119,9 @@ def motor_labels(position: np.ndarray, orientation: np.ndarray, lam: float,
         motor = np.zeros((0, 8), np.float32)
     if not np.all(np.isfinite(motor)):
         raise ValueError(f"non-finite motor labels for lam={lam} (lam must be > 0)")
-    return {
+    return FrameLabels({
         "motor": motor,
         "target_position": target,
         "position": np.asarray(position).astype(np.float32),
         "orientation": orientation,
-    }
+    }, normalization)

@@ -14,6 +14,8 @@ import numpy as np
 from PIL import Image, ImageEnhance
 
 PREPROCESSING_MODES = ("inception", "paper")
+#: Channel order of the network input: "rgb", or "bgr" as the notebook's cv2.imread gives.
+CHANNEL_ORDERS = ("rgb", "bgr")
 
 # Test-time views (``ImageTransform.view``): fractional positions of the view inside the image, the plain
 # evaluation view first. "inception" crops the S x S window there (training crops cover the whole range);
@@ -37,12 +39,14 @@ class ImageTransform:
       color_jitter: strength ``s`` of random brightness, contrast and saturation factors in ``[1-s, 1+s]``
         (training only; 0 = off).
       train: random crop + jitter if True, deterministic centre crop otherwise.
+      channel_order: ``"rgb"`` or ``"bgr"`` (the channels reversed last, as the notebook's ``cv2.imread``).
     """
 
     image_size: int
     preprocessing: str
     color_jitter: float
     train: bool
+    channel_order: str = "rgb"
 
     @property
     def deterministic(self) -> bool:
@@ -55,6 +59,8 @@ class ImageTransform:
             raise ValueError(f"config.preprocessing: expected one of {PREPROCESSING_MODES}, got {self.preprocessing!r}")
         if not 0.0 <= self.color_jitter < 1.0:
             raise ValueError(f"config.color_jitter: expected 0 <= s < 1, got {self.color_jitter}")
+        if self.channel_order not in CHANNEL_ORDERS:
+            raise ValueError(f"config.channel_order: expected one of {CHANNEL_ORDERS}, got {self.channel_order!r}")
 
     def __call__(self, jpeg: bytes, rng: np.random.Generator | None, where: str = "") -> np.ndarray:
         """Encoded image bytes -> float32 ``(S, S, 3)``; ``rng`` is needed when ``train``; ``where`` names
@@ -107,6 +113,8 @@ class ImageTransform:
 
     def _scale(self, image: Image.Image) -> np.ndarray:
         pixels = np.asarray(image, np.float32)
+        if self.channel_order == "bgr":
+            pixels = np.ascontiguousarray(pixels[..., ::-1])
         if self.preprocessing == "paper":
             low, high = float(pixels.min()), float(pixels.max())
             return (pixels - low) / (high - low) if high > low else np.zeros_like(pixels)
@@ -138,10 +146,13 @@ def prepare_photo(data: bytes, transform: ImageTransform, *, short_side: int, jp
 
 
 def train_transform(config) -> ImageTransform:
-    """The training transform of ``config`` (``image_size``, ``preprocessing``, ``color_jitter``)."""
-    return ImageTransform(int(config.image_size), config.preprocessing, float(config.color_jitter), train=True)
+    """The training transform of ``config`` (``image_size``, ``preprocessing``, ``color_jitter``,
+    ``channel_order``)."""
+    return ImageTransform(int(config.image_size), config.preprocessing, float(config.color_jitter), train=True,
+                          channel_order=config.channel_order)
 
 
 def eval_transform(config) -> ImageTransform:
     """The evaluation transform of ``config``: centre crop or squash, no jitter."""
-    return ImageTransform(int(config.image_size), config.preprocessing, 0.0, train=False)
+    return ImageTransform(int(config.image_size), config.preprocessing, 0.0, train=False,
+                          channel_order=config.channel_order)

@@ -4,8 +4,9 @@ Runs the trained network of a workdir on the test split and writes, into the wor
 ``--output_dir``): ``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/fig*.png``.
 ``--split=train`` or ``validation`` writes the same files into ``DIR/eval_<split>/`` instead (unless
 ``--output_dir`` is given), leaving the test reports alone. ``--tta=K`` and ``--sequence_smoothing=W``
-evaluate with test-time views or the sequence smoother (``experiments.inference``). Prints the Markdown
-table and where the files are.
+evaluate with test-time views or the sequence smoother (``experiments.inference``); ``--retrieval=1,5``
+adds image retrieval in the run's feature space and the nearest-training-pose oracle
+(``experiments.retrieval``). Prints the Markdown table and where the files are.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import os
 from absl import app, flags
 
 from configs import scenes
-from experiments import evaluation, rundir
+from experiments import evaluation, retrieval, rundir
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory of an experiments.train run.")
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "best | latest | STEP (default: config.eval_checkpoint).")
@@ -26,6 +27,8 @@ _TTA = flags.DEFINE_integer("tta", 1, "Test-time views averaged on the motor man
                             "experiments.inference).")
 _SMOOTHING = flags.DEFINE_integer("sequence_smoothing", 0, "Window (frames) of the smoother over each test "
                                   "sequence's motors (0 = off).")
+_RETRIEVAL = flags.DEFINE_list("retrieval", [], "Neighbour counts k of the retrieval reference (e.g. 1,5; "
+                               "empty = off).")
 _OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (default: the workdir for the test "
                               "split, DIR/eval_<split> for the others).")
 
@@ -35,7 +38,8 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
     title = scenes.title(rundir.read_config(_WORKDIR.value).dataset)
     results = evaluation.evaluate(_WORKDIR.value, _CHECKPOINT.value, _SPLIT.value, _OUTPUT.value, title=title,
-                                  tta=_TTA.value, sequence_smoothing=_SMOOTHING.value)
+                                  tta=_TTA.value, sequence_smoothing=_SMOOTHING.value,
+                                  retrieval=retrieval.parse_ks(_RETRIEVAL.value))
     print(results["table_markdown"])
     out = _OUTPUT.value or evaluation.default_output_dir(os.path.abspath(_WORKDIR.value), _SPLIT.value)
     print(f"results: {os.path.join(out, 'results.json')}; per-frame: {os.path.join(out, 'predictions.csv')}")

@@ -2,14 +2,16 @@
 
 ``evaluate(workdir, checkpoint, split)`` restores a checkpoint, predicts every frame of the split (padded
 batches, padding masked out, nothing dropped), decodes positions to world metres, and writes
-``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/``. Single process (multi-host
-training runs are evaluated afterwards by one process).
+``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/``; for datasets with observed points
+also the paper's point-cloud error (``experiments.point_cloud``) and its Figure 8. Single process
+(multi-host training runs are evaluated afterwards by one process).
 """
 
 from __future__ import annotations
 
 import os
 import time
+from typing import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +20,9 @@ from absl import logging
 
 import cga
 from datasets import frames, streams, targets
-from experiments import config_check, inference, plots, poses as poses_lib, reporting, rundir, runtime, sharding
+from experiments import config_check, inference, plots, point_cloud, poses as poses_lib, reporting, rundir, runtime
+from experiments import retrieval as retrieval_lib
+from experiments import sharding
 from posenet import metrics, train as posenet_train
 
 FIGURES_DIR = "figures"
@@ -48,15 +52,20 @@ def mean_pose_errors(train_position, train_orientation, gt_position, gt_orientat
 
 
 def predict_split(p_eval, state, batches, mesh) -> dict[str, np.ndarray]:
-    """Runs ``p_eval`` over padded batches; returns the real frames' arrays (host), in batch order."""
+    """Runs ``p_eval`` over padded batches; returns the real frames' arrays (host), in batch order.
+
+    Besides the predictions and labels: ``point_sq_error`` when ``p_eval`` gives it, and the batches'
+    ``points`` (N, K, 3) and ``points_valid`` (N, K) when the dataset has them (for Figure 8 and for the
+    point-cloud error of averaged motors)."""
     keep = {"pred_motor", "pred_position", "pred_orientation", "loss"}
     collected: dict[str, list] = {}
     for batch in batches:
         out = sharding.to_host(p_eval(state, sharding.global_batch(batch, mesh)))
         real = np.asarray(batch["mask"]) > 0
-        for key in keep:
+        for key in keep | ({"point_sq_error"} & set(out)):
             collected.setdefault(key, []).append(np.asarray(out[key])[real])
-        for key in ("position", "orientation", "target_position", "motor"):
+        labels = ("position", "orientation", "target_position", "motor", "points", "points_valid")
+        for key in (k for k in labels if k in batch):
             collected.setdefault(key, []).append(np.asarray(batch[key])[real])
         collected.setdefault("image_path", []).append(np.asarray(batch["image_path"], dtype=object)[real])
     return {k: np.concatenate(v) for k, v in collected.items()}
@@ -77,6 +86,58 @@ def _averaged_predictions(config, split, norm, tta, window, table, motors, predi
     return {"pred_motor": smoothed, "pred_position": np.asarray(position), "pred_orientation": np.asarray(orientation)}
 
 
+def point_cloud_report(pred: dict, norm, lam: float, averaged: bool, title: str) -> tuple[dict | None, dict | None]:
+    """The ``results.json`` ``"point_cloud"`` block and Figure 8's arguments, from :func:`predict_split`'s
+    arrays (``pred_motor`` possibly replaced by averaged motors: ``averaged``); ``(None, None)`` when the
+    outputs have neither ``point_sq_error`` nor points.
+
+    Per-frame errors come from ``eval_step``, except that they are recomputed on the host
+    (:func:`experiments.point_cloud.point_sq_errors`) from the averaged motors (``averaged``) or when
+    ``eval_step`` gave none; with averaged motors but no points to recompute them, the block is omitted
+    and a warning logged. Figure 8 shows the frame at the median (:func:`point_cloud.median_frame`): its
+    valid points moved by ``M`` and ``M^``, decoded to world metres, with both camera centres. The block's
+    ``figure8`` entry names that frame, its reported error and the error of the drawn points (m^2).
+    """
+    has_points = "points" in pred and "points_valid" in pred
+    if "point_sq_error" not in pred and not has_points:
+        return None, None
+    args = (pred["target_position"], pred["orientation"], pred["pred_motor"])
+    if has_points and (averaged or "point_sq_error" not in pred):
+        err = point_cloud.point_sq_errors(pred["points"], pred["points_valid"], *args, lam)
+        source = ("recomputed on the host from the averaged motors (tta / sequence_smoothing)" if averaged
+                  else "computed on the host (eval_step gave no point_sq_error)")
+    elif averaged:
+        logging.warning("point-cloud error omitted: the motors were averaged (tta / sequence_smoothing) and the "
+                        "batches have no points to recompute it from")
+        return None, None
+    else:
+        err, source = pred["point_sq_error"], "eval_step"
+    num_valid = (np.asarray(pred["points_valid"]) > 0).sum(axis=-1) if has_points else None
+    block = point_cloud.summary(err, norm.scale, num_valid, source)
+    i = point_cloud.median_frame(err)
+    if i is None or not has_points:
+        logging.warning("no Figure 8: %s", "no frame has a point-cloud error" if i is None else "no points")
+        return block, None
+    valid = np.asarray(pred["points_valid"][i]) > 0
+    by_gt, by_pred = point_cloud.moved_points(pred["points"][i][valid], *(a[i] for a in args), lam)
+    by_gt, by_pred = norm.decode(by_gt), norm.decode(by_pred)
+    error = block["per_frame_m2"][i]
+    block["figure8"] = {
+        "file": os.path.join(FIGURES_DIR, plots.POINT_CLOUD_FIGURE),
+        "frame_index": i,
+        "image_path": str(pred["image_path"][i]),
+        "error_m2": error,
+        "drawn_error_m2": float(np.mean(np.sum((by_gt - by_pred) ** 2, axis=-1))),
+        "num_points": int(valid.sum()),
+    }
+    cameras = (norm.decode(np.asarray(pred["target_position"][i], np.float64)),
+               norm.decode(np.asarray(pred["pred_position"][i], np.float64)))
+    figure = {"by_gt": by_gt, "by_pred": by_pred, "cameras": cameras,
+              "title": f"{title}: {pred['image_path'][i]}\npoint-cloud error {error:.3g} m² "
+                       f"(RMS {np.sqrt(error):.3g} m), the median frame"}
+    return block, figure
+
+
 def default_output_dir(workdir: str, split: str) -> str:
     """Where :func:`evaluate` writes without ``output_dir``: the workdir itself for the test split, and
     ``<workdir>/eval_<split>`` for ``train``/``validation``, so that they never overwrite the test reports."""
@@ -85,7 +146,7 @@ def default_output_dir(workdir: str, split: str) -> str:
 
 def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "test",
              output_dir: str | None = None, title: str | None = None, tta: int = 1,
-             sequence_smoothing: int = 0) -> dict:
+             sequence_smoothing: int = 0, retrieval: Sequence[int] = ()) -> dict:
     """Evaluates ``workdir``'s ``checkpoint`` ("best", "latest" or a step; default config.eval_checkpoint).
 
     Args:
@@ -97,6 +158,9 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
       tta: test-time views averaged on the motor manifold (``experiments.inference``; 1 = off).
       sequence_smoothing: window (frames) of the smoother over each sequence's motors, frames in
         sequence order (0 or 1 = off).
+      retrieval: neighbour counts k (e.g. ``(1, 5)``): also report retrieval in the run's feature space
+        and the nearest-training-pose oracle (``experiments.retrieval``), as ``results["retrieval"]``
+        and ``results["nearest_training_pose_oracle"]`` (standard and paper-compatible); () = off.
 
     Returns the results dict (also written as ``results.json``) with an extra ``table_markdown`` entry.
 
@@ -137,15 +201,25 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
     pred_t = norm.decode(pred["pred_position"].astype(np.float64))
     pred_q = pred["pred_orientation"].astype(np.float64)
 
-    pos_err = np.asarray(metrics.position_error(pred_t, gt_t), np.float64)
-    rot_err = np.asarray(metrics.rotation_error(pred_q, gt_q), np.float64)
     decode = "ground_truth_norm" if config.paper_decode_with_gt_norm else "exact"
-    paper = metrics.paper_compatible_errors(
-        pred["pred_motor"], pred["target_position"], pred["orientation"], float(config.lam), decode=decode
-    )
-    paper_pos = np.asarray(paper["position"], np.float64) * norm.scale  # target units -> metres
-    paper_rot = np.asarray(paper["rotation"], np.float64)
 
+    def errors(motors, t, q):
+        """Standard and paper-compatible per-frame errors of predictions (motors in the target space,
+        positions in world metres, quaternions) of the evaluated frames."""
+        paper = metrics.paper_compatible_errors(motors, pred["target_position"], pred["orientation"],
+                                                float(config.lam), decode=decode)
+        return (np.asarray(metrics.position_error(t, gt_t), np.float64),
+                np.asarray(metrics.rotation_error(q, gt_q), np.float64),
+                np.asarray(paper["position"], np.float64) * norm.scale,  # target units -> metres
+                np.asarray(paper["rotation"], np.float64))
+
+    def summaries(motors, t, q):
+        pos, rot, ppos, prot = errors(motors, t, q)
+        return {"standard": standard_summary(pos, rot), "paper": standard_summary(ppos, prot)}
+
+    pos_err, rot_err, paper_pos, paper_rot = errors(pred["pred_motor"], pred_t, pred_q)
+
+    cloud, cloud_figure = point_cloud_report(pred, norm, float(config.lam), tta > 1 or sequence_smoothing > 1, title)
     base_pos, base_rot, base_t, base_q = mean_pose_errors(train.position, train.orientation, gt_t, gt_q)
     results = {
         "dataset": config.dataset,
@@ -177,6 +251,15 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
         if config.dataset in reporting.PAPER_TABLE1 else None,
         "eval_seconds": elapsed,
     }
+    if cloud is not None:
+        results["point_cloud"] = cloud
+    if retrieval:
+        features_fn = retrieval_lib.make_feature_fn(state)
+        features = [np.asarray(sharding.to_host(features_fn(sharding.global_batch({"image": b["image"]}, mesh)["image"])))
+                    [np.asarray(b["mask"]) > 0] for b in batches]
+        results.update(retrieval_lib.evaluate_retrieval(
+            config, state, norm, mesh, {"position": gt_t, "features": np.concatenate(features)},
+            retrieval_lib.parse_ks(retrieval), summaries))
     table = reporting.table1_row(title, config.dataset, results)
     reporting.write_results(out_dir, results)
     reporting.write_predictions(
@@ -186,12 +269,19 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
             "rotation_error_deg": rot_err,
             "paper_position_error_m": paper_pos,
             "paper_rotation_error_deg": paper_rot,
+            **({"point_sq_error_m2": np.array([np.nan if v is None else v for v in cloud["per_frame_m2"]])}
+               if cloud is not None else {}),
         },
     )
     reporting.write_table_row(out_dir, table)
-    gt_rotor = np.asarray(cga.rotor_from_quaternion(gt_q.astype(np.float32)).coeffs)
-    pred_rotor = np.asarray(cga.rotor_from_quaternion(pred_q.astype(np.float32)).coeffs)
-    plots.write_all(os.path.join(out_dir, FIGURES_DIR), title, gt_t, pred_t, gt_rotor, pred_rotor, pos_err, rot_err)
+    if config.figure_rotor_convention == "notebook":  # the notebook's quaternion -> rotor map (its Fig. 4)
+        gt_rotor, pred_rotor = (np.asarray(metrics.notebook_rotor_from_quaternion(q.astype(np.float32)))
+                                for q in (gt_q, pred_q))
+    else:
+        gt_rotor, pred_rotor = (np.asarray(cga.rotor_from_quaternion(q.astype(np.float32)).coeffs)
+                                for q in (gt_q, pred_q))
+    plots.write_all(os.path.join(out_dir, FIGURES_DIR), title, gt_t, pred_t, gt_rotor, pred_rotor, pos_err, rot_err,
+                    cloud_figure)
     logging.info("evaluated %s step %d on %d %s frames in %.1f s", workdir, step, n, split, elapsed)
     results["table_markdown"] = table
     return results

@@ -139,7 +139,8 @@ def preparation_steps(run: inference.Run) -> list[str]:
     else:
         steps += [f"crop the central {size}x{size} window (left = (W - {size}) // 2, top = (H - {size}) // 2)",
                   "values x * 2 / 255 - 1, in [-1, 1]"]
-    return steps + [f"stack B images as float32 (B, {size}, {size}, 3), RGB, rows top to bottom"]
+    order = run.config.get("channel_order", "rgb").upper()
+    return steps + [f"stack B images as float32 (B, {size}, {size}, 3), {order} channel order, rows top to bottom"]
 
 
 def describe(run: inference.Run, exported: jax.export.Exported, file_name: str,

@@ -36,7 +36,7 @@ import cga
 from datasets import labels as labels_lib
 from datasets import sources, targets, transforms
 from experiments import config_check, rundir, runtime
-from posenet import train as posenet_train
+from posenet import inference as posenet_inference
 
 Image = Union[str, os.PathLike, bytes, np.ndarray]
 
@@ -105,7 +105,8 @@ class Run:
     batch_size: int = 32
 
     def __post_init__(self):
-        self._step_fn = jax.jit(posenet_train.inference_step)
+        # Folded BatchNorm and Winograd convolutions, same values as posenet.train.inference_step.
+        self._step_fn = posenet_inference.make_inference_fn(self.state)
         self._transform = transforms.eval_transform(self.config)
 
     @property
@@ -137,7 +138,7 @@ class Run:
             chunk = prepared[start : start + self.batch_size]
             padded = np.zeros((self.batch_size,) + chunk.shape[1:], np.float32)
             padded[: len(chunk)] = chunk
-            out = jax.device_get(self._step_fn(self.state, padded))
+            out = jax.device_get(self._step_fn(padded))
             parts.append({k: np.asarray(v)[: len(chunk)] for k, v in out.items()})
         joined = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else {
             "pred_motor": np.zeros((0, 8)), "pred_position": np.zeros((0, 3)), "pred_orientation": np.zeros((0, 4))}

@@ -15,6 +15,15 @@ For every lam of ``config.lambda_analysis.lams`` and every training pose (positi
 Recommended lam (rule, stated in the output): the smallest lam of the grid whose median distortion at the
 largest analysed depth is at most ``tolerance * depth``. Writes ``lambda_analysis.json`` and
 ``lambda_analysis.png`` into ``--output_dir`` and prints a table.
+
+The paper's Figure 2 (``lambda_figure2.png``, :func:`figure2`): the training camera centres, normalised as
+the motors see them, beside their 1D-Up images ``cga.up(t, lam)`` on the unit sphere of ``e1..e4`` for the
+grid lams nearest to the recommended lam (the config's lam when none is recommended), 10x smaller and 10x
+larger, and the config's lam when it is in the grid (:func:`figure2_lams`). A point of ``S^3`` is drawn
+by its coordinates ``(X.u1, X.u2, X.e4)``, with ``u1, u2`` the trace's two principal directions: the
+e1..e3 part of ``up(t)`` is parallel to ``t``, so a planar trace lands exactly on this 2-sphere through
+``e4`` (the origin's image, the top pole), a non-planar one inside it by its dropped ``u3`` part. Small lam
+wraps the trace far round the sphere, large lam keeps it near ``e4``.
 """
 
 from __future__ import annotations
@@ -128,6 +137,77 @@ def plot(result: dict, path: str, title: str, current_lam: float | None = None) 
     plt.close(fig)
 
 
+FIGURE2_FILE = "lambda_figure2.png"
+
+
+def figure2_lams(grid: Sequence[float], centre: float, extra: float | None = None) -> list[float]:
+    """The lams of Figure 2: the values of ``grid`` nearest (in log) to ``centre / 10``, ``centre`` and
+    ``10 * centre``, plus ``extra`` when it is a grid value; sorted, without repeats."""
+    grid = np.asarray(grid, np.float64)
+    chosen = {float(grid[np.argmin(np.abs(np.log(grid / (centre * f))))]) for f in (0.1, 1.0, 10.0)}
+    if extra is not None and np.any(np.isclose(grid, extra)):
+        chosen.add(float(extra))
+    return sorted(chosen)
+
+
+def up_images(position: np.ndarray, lams: Sequence[float]) -> np.ndarray:
+    """``cga.up(t, lam)`` of positions ``(N, 3)`` for each lam: ``(L, N, 4)`` on ``e1..e4``, float64, unit."""
+    import jax
+
+    with jax.enable_x64(True):
+        t = np.asarray(position, np.float64)
+        return np.stack([np.asarray(cga.up(t, float(lam)))[..., 1:5] for lam in lams])
+
+
+def figure2(position: np.ndarray, lams: Sequence[float], path: str, title: str) -> dict:
+    """Draws Figure 2 (module docstring) for camera centres ``position`` (N, 3) in target units, in their
+    order (colour = frame index); returns its data for the JSON: ``file``, ``lams``, ``projection``,
+    ``view_axes`` (u1, u2), per lam ``median_angle_from_e4_deg`` and ``max_angle_from_e4_deg`` (the angle
+    on ``S^3`` between ``up(t)`` and ``e4``) and ``max_off_sphere`` (1 - drawn radius, 0 for a planar trace)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    position = np.asarray(position, np.float64)
+    images = up_images(position, lams)
+    axes = np.linalg.svd(position, full_matrices=False)[2][:2]  # about the origin, which up() maps to e4
+    drawn = np.concatenate([images[..., :3] @ axes.T, images[..., 3:]], axis=-1)  # (L, N, 3)
+    angle = np.degrees(np.arccos(np.clip(images[..., 3], -1.0, 1.0)))
+    colour = np.arange(len(position))
+    fig = plt.figure(figsize=(4.2 * (len(lams) + 1), 4.4))
+    ax = fig.add_subplot(1, len(lams) + 1, 1, projection="3d")
+    ax.scatter(*position.T, c=colour, cmap="viridis", s=4, depthshade=False)
+    ax.scatter(0, 0, 0, c="k", marker="*", s=80)
+    ax.set_box_aspect(np.maximum(np.ptp(position, axis=0), 0.15 * np.ptp(position, axis=0).max() + 1e-12))
+    ax.set_title("camera centres (target units, as the motors see them)\n* = origin", fontsize=9)
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 25), np.linspace(0, np.pi, 13))
+    sphere = (np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v))
+    for k, lam in enumerate(lams):
+        ax = fig.add_subplot(1, len(lams) + 1, k + 2, projection="3d")
+        ax.plot_wireframe(*sphere, color="0.8", lw=0.4)
+        ax.scatter(*drawn[k].T, c=colour, cmap="viridis", s=4, depthshade=False)
+        ax.scatter(0, 0, 1, c="k", marker="*", s=80)
+        ax.set_box_aspect((1, 1, 1))
+        ax.set_xlabel("u1")
+        ax.set_ylabel("u2")
+        ax.set_zlabel("e4")
+        ax.set_title(f"up(t, lam = {lam:g}); * = e4\nmedian angle from e4 {np.median(angle[k]):.0f}°", fontsize=9)
+    fig.suptitle(f"{title}: training camera trace and its 1D-Up images")
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {
+        "file": os.path.basename(path),
+        "lams": [float(x) for x in lams],
+        "projection": "S^3 point X drawn as (X.u1, X.u2, X.e4), u1, u2 = principal directions of the trace",
+        "view_axes": axes.tolist(),
+        "median_angle_from_e4_deg": np.median(angle, axis=1).tolist(),
+        "max_angle_from_e4_deg": angle.max(axis=1).tolist(),
+        "max_off_sphere": float(np.max(1.0 - np.linalg.norm(drawn, axis=-1))),
+    }
+
+
 def format_table(result: dict) -> str:
     """Plain-text table: lam, median |coeff| of translation bivectors, distortions per depth."""
     names = result["coefficient_names"]
@@ -144,7 +224,8 @@ def format_table(result: dict) -> str:
 
 def run(config, output_dir: str, poses_file: str | None = None) -> dict:
     """Loads the training poses (the TFDS ``train`` split, prepared if needed, or a Cambridge label file),
-    analyses them and writes the JSON and the plot into ``output_dir``; returns the result dict."""
+    analyses them and writes the JSON, the plot and Figure 2 (``result["figure2"]``: its lams and data)
+    into ``output_dir``; returns the result dict."""
     from datasets import frames, targets
     from experiments import config_check, poses as poses_lib
 
@@ -173,6 +254,9 @@ def run(config, output_dir: str, poses_file: str | None = None) -> dict:
     result["config_lam"] = float(config.lam)
     result["recommendation"] = recommend(result, cfg.tolerance)
     os.makedirs(output_dir, exist_ok=True)
+    centre = result["recommendation"]["lam"] or float(config.lam)
+    result["figure2"] = figure2(norm.encode(poses["position"]), figure2_lams(cfg.lams, centre, float(config.lam)),
+                                os.path.join(output_dir, FIGURE2_FILE), source)
     with open(os.path.join(output_dir, "lambda_analysis.json"), "w") as f:
         json.dump(result, f, indent=2)
     plot(result, os.path.join(output_dir, "lambda_analysis.png"), source, float(config.lam))
@@ -191,7 +275,8 @@ def main(argv):
     print(format_table(result))
     rec = result["recommendation"]
     print(f"recommended lam: {rec['lam']}  (rule: {rec['rule']}); config lam = {result['config_lam']:g}")
-    print(f"wrote {os.path.join(out, 'lambda_analysis.json')} and {os.path.join(out, 'lambda_analysis.png')}")
+    print(f"Figure 2 lams: {result['figure2']['lams']}")
+    print(f"wrote {', '.join(os.path.join(out, f) for f in ('lambda_analysis.json', 'lambda_analysis.png', FIGURE2_FILE))}")
 
 
 if __name__ == "__main__":

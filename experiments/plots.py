@@ -1,7 +1,7 @@
-"""Evaluation figures in the style of the paper's Figs. 3-7 (matplotlib, Agg backend, PNG files).
+"""Evaluation figures in the style of the paper's Figs. 3-8 (matplotlib, Agg backend, PNG files).
 
 All inputs are numpy arrays over the N test frames: positions (N, 3) in world metres, rotors (N, 8) in
-motor order, errors (N,) in metres / degrees (the standard metrics).
+motor order, errors (N,) in metres / degrees (the standard metrics); Fig. 8 takes one frame's points.
 """
 
 from __future__ import annotations
@@ -112,6 +112,33 @@ def error_scatter(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: st
     _save(fig, path)
 
 
+POINT_CLOUD_FIGURE = "point_cloud.png"
+MAX_DRAWN_POINTS = 4000
+
+
+def point_cloud(by_gt: np.ndarray, by_pred: np.ndarray, path: str, title: str, cameras=None) -> None:
+    """Fig. 8: one frame's observed points moved by the ground-truth motor (green) and the predicted one
+    (red), ``(K, 3)`` each in world metres, as a 3D scatter; ``cameras`` optionally ``(gt, pred)`` camera
+    centres ``(3,)`` drawn as triangles. At most :data:`MAX_DRAWN_POINTS` points (every k-th) are drawn."""
+    stride = max(1, -(-len(by_gt) // MAX_DRAWN_POINTS))
+    fig = plt.figure(figsize=(7, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    for points, colour, label in ((by_gt, "tab:green", "moved by M (ground truth)"),
+                                  (by_pred, "tab:red", "moved by M^ (predicted)")):
+        ax.scatter(*np.asarray(points)[::stride].T, s=3, c=colour, label=label, alpha=0.7, depthshade=False)
+    if cameras is not None:
+        for centre, colour, label in zip(cameras, ("darkgreen", "darkred"), ("true camera", "predicted camera")):
+            ax.scatter(*np.asarray(centre).reshape(3, 1), s=60, c=colour, marker="^", label=label)
+    everything = np.concatenate([np.asarray(by_gt), np.asarray(by_pred)])
+    ax.set_box_aspect(np.maximum(np.ptp(everything, axis=0), 1e-9 + 0.05 * np.ptp(everything, axis=0).max()))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(fontsize=8)
+    ax.set_title(title + (f"\n(every {stride}th point)" if stride > 1 else ""), fontsize=9)
+    _save(fig, path)
+
+
 def write_all(
     out_dir: str,
     title: str,
@@ -121,8 +148,11 @@ def write_all(
     pred_rotor: np.ndarray,
     pos_err: np.ndarray,
     rot_err: np.ndarray,
+    point_cloud_frame: dict | None = None,
 ) -> list[str]:
-    """Writes the five figures into ``out_dir`` and returns their paths."""
+    """Writes the five figures (Figs. 3-7) into ``out_dir``, and Fig. 8 (:data:`POINT_CLOUD_FIGURE`) when
+    ``point_cloud_frame`` is given (``by_gt``, ``by_pred`` (K, 3) m, ``title``, optional ``cameras``: the
+    arguments of :func:`point_cloud`); returns their paths."""
     os.makedirs(out_dir, exist_ok=True)
     paths = {
         "fig3_aerial_positions.png": lambda p: aerial_view(gt_position, pred_position, p, f"{title}: positions"),
@@ -131,6 +161,8 @@ def write_all(
         "fig6_error_cdfs.png": lambda p: cdfs(pos_err, rot_err, p, f"{title}: error CDFs"),
         "fig7_position_vs_rotation_error.png": lambda p: error_scatter(pos_err, rot_err, p, title),
     }
+    if point_cloud_frame is not None:
+        paths[POINT_CLOUD_FIGURE] = lambda p: point_cloud(path=p, **point_cloud_frame)
     written = []
     for name, fn in paths.items():
         path = os.path.join(out_dir, name)

@@ -5,7 +5,9 @@ Two kinds of error are always reported side by side (see README, "Metrics"):
 * ``standard``: the field's usual per-frame errors, ``||t^ - t||_2`` in metres and the geodesic angle
   ``2 arccos |<q^, q>|`` in degrees, summarised over the test frames;
 * ``paper``: the authors' notebook's computation (mean over axes of ``|t^ - t|``, ``arccos <R R^~>_0``,
-  i.e. half the geodesic angle), only for comparison with the paper's Table 1.
+  i.e. half the geodesic angle), only for comparison with the paper's Table 1;
+* ``point_cloud`` (datasets with observed points): the paper's point-cloud error per frame (m^2,
+  ``experiments.point_cloud``), its median and mean, in ``results.json``, the CSV and the table row.
 """
 
 from __future__ import annotations
@@ -105,7 +107,9 @@ def table1_row(title: str, dataset: str, results: Mapping) -> str:
     """A Markdown header + row in the format of the paper's Table 1 (median position m, rotation deg).
 
     Columns: our standard metric, our paper-compatible metric, the paper's published number (when the
-    dataset is one of its 13 scenes) and the mean-pose baseline (standard metric).
+    dataset is one of its 13 scenes), the mean-pose baseline (standard metric) and the median of the
+    paper's point-cloud error (``results["point_cloud"]``: m^2, with the median per-frame RMS in m; "n/a"
+    without it, e.g. for a dataset without observed points).
     """
 
     def cell(d):
@@ -113,14 +117,18 @@ def table1_row(title: str, dataset: str, results: Mapping) -> str:
 
     paper = PAPER_TABLE1.get(dataset)
     published = f"{paper[0]:.2f} m, {paper[1]:.2f}°" if paper else "n/a"
+    cloud = results.get("point_cloud") or {}
+    points = (f"{cloud['median_m2']:.3g} m², {cloud['median_rms_m']:.3g} m" if cloud.get("median_m2") is not None
+              else "n/a")
     header = (
         "| Scene | CGA-PoseNet, standard (L2 m, geodesic °) | CGA-PoseNet, paper-compatible "
-        "(mean-axis m, half-angle °) | Paper Table 1 (paper's metric) | Mean-pose baseline, standard |\n"
-        "|---|---|---|---|---|\n"
+        "(mean-axis m, half-angle °) | Paper Table 1 (paper's metric) | Mean-pose baseline, standard "
+        "| Point-cloud error, median (m², RMS m) |\n"
+        "|---|---|---|---|---|---|\n"
     )
     row = (
         f"| {title} | {cell(results['standard'])} | {cell(results['paper'])} | {published} "
-        f"| {cell(results['mean_pose_baseline'])} |\n"
+        f"| {cell(results['mean_pose_baseline'])} | {points} |\n"
     )
     return header + row
 

@@ -73,11 +73,32 @@ def read_input_format(workdir: str) -> dict[str, int]:
 
 
 def read_config(workdir: str) -> ml_collections.ConfigDict:
-    """The ``config.json`` a training run wrote into ``workdir``."""
+    """The ``config.json`` a training run wrote into ``workdir``.
+
+    A field added to ``configs/default.py`` after the run was trained is filled with its default (every
+    such field defaults to the behaviour from before it existed) and logged; unknown fields are left for
+    ``experiments.config_check`` to refuse.
+    """
+    from configs import default
+
     path = _run_file(workdir, CONFIG_FILE)
     with open(path) as f:
-        config = ml_collections.ConfigDict(json.load(f))
+        saved = json.load(f)
+    filled = []
+
+    def fill(into: dict, defaults: dict, prefix: str) -> None:
+        for key, value in defaults.items():
+            if isinstance(value, dict) and isinstance(into.get(key), dict):
+                fill(into[key], value, f"{prefix}{key}.")
+            elif key not in into:
+                into[key] = value
+                filled.append(f"{prefix}{key}={value!r}")
+
+    fill(saved, default.get_config().to_dict(), "")
+    config = ml_collections.ConfigDict(saved)
     logging.info("run config: %s", path)
+    if filled:
+        logging.info("%s predates config fields %s: their defaults are used", path, ", ".join(filled))
     return config
 
 

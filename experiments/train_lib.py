@@ -5,7 +5,20 @@ state replicated and donated. Metrics stay on the devices until they are logged 
 ``config.log_every_steps``, at the end of every epoch and before every checkpoint), then the losses are
 checked for finiteness. Validation every ``config.eval_every_epochs`` epochs drives early stopping
 (``flax.training.early_stopping``) and the best checkpoint. The periodic work is done by clu's periodic
-actions. Everything needed to continue exactly is checkpointed: params, batch stats, optimiser state,
+actions.
+
+Training sessions (``config.training_sessions = S``, the paper's three): the run is S sessions of
+``total_train_steps`` steps each, one after another, as S calls of Keras' ``fit`` on one compiled model:
+the weights, BatchNorm statistics, Adam's moments, the step count (so the learning-rate schedule goes on
+where it was) and the data stream (new permutations) all carry over; only the early-stopping callback is
+new, and it is attached to the last session only: validation is computed and logged in every session,
+but only the last one's losses count for early stopping and the best checkpoint. The results are those
+of the weights after the last session (or its best-validation ones with ``config.restore_best``). Keras
+was the reference where the paper is silent: it keeps the optimiser's state between ``fit`` calls.
+
+``config.init_from_workdir``: a fresh run (no checkpoint of its own yet) starts from another run's
+weights (its ``config.eval_checkpoint``: parameters, BatchNorm statistics, the EMA), with a new
+optimiser state and step 0, as Kendall and Cipolla fine-tune the reprojection loss from a trained model. Everything needed to continue exactly is checkpointed: params, batch stats, optimiser state,
 step, RNG, the training iterator's position and the early-stopping bookkeeping; rerunning the same
 command resumes.
 """
@@ -43,7 +56,8 @@ def resolve_config(config: ml_collections.ConfigDict, steps_per_epoch: int) -> m
 
 
 def total_train_steps(config: ml_collections.ConfigDict, steps_per_epoch: int) -> int:
-    """``config.num_train_steps`` if positive, else ``num_epochs * steps_per_epoch``."""
+    """Steps of one training session: ``config.num_train_steps`` if positive, else
+    ``num_epochs * steps_per_epoch``."""
     if config.num_train_steps > 0:
         return int(config.num_train_steps)
     return int(config.num_epochs) * steps_per_epoch
@@ -55,7 +69,8 @@ class Inputs:
 
     Attributes:
       normalization: position normalisation of the training frames (target space <-> metres).
-      steps_per_epoch: global batches per epoch (the remainder of each epoch is dropped).
+      steps_per_epoch: global batches per epoch (``datasets.streams.steps_in_epoch``: the remainder of each
+        epoch dropped, or kept as a partial batch with ``config.keep_partial_batch``).
       train: the training stream (``datasets.streams.make_train_dataset``), long enough for every step.
       validation: the padded validation stream, built on first use (read in this process).
     """
@@ -78,12 +93,13 @@ def prepare_inputs(config: ml_collections.ConfigDict) -> Inputs:
     """Prepares ``config.dataset`` (process 0 first) and builds this process's streams."""
     sharding.in_process_order(lambda: frames.prepare(config))
     train = frames.select_frames(config, "train")
-    steps_per_epoch = len(train) // int(config.batch_size)
-    if steps_per_epoch == 0:
+    steps_per_epoch = streams.steps_in_epoch(len(train), int(config.batch_size), config.keep_partial_batch)
+    if len(train) < int(config.batch_size):
         raise ValueError(f"{config.dataset}: {len(train)} training frames, fewer than one batch of "
                          f"config.batch_size={config.batch_size}")
     normalization = targets.PositionNormalization.from_positions(train.position, config.position_normalization)
-    epochs = max(int(config.num_epochs), math.ceil(total_train_steps(config, steps_per_epoch) / steps_per_epoch))
+    steps = int(config.training_sessions) * total_train_steps(config, steps_per_epoch)
+    epochs = max(int(config.num_epochs), math.ceil(steps / steps_per_epoch))
     dataset, _ = streams.make_train_dataset(config, normalization, num_epochs=epochs)
     return Inputs(config, normalization, steps_per_epoch, dataset)
 
@@ -202,7 +218,8 @@ class _Run:
 
     def __init__(self, config, workdir: str, mesh, inputs: Inputs):
         self.config, self.workdir, self.mesh, self.inputs = config, workdir, mesh, inputs
-        self.num_steps = total_train_steps(config, inputs.steps_per_epoch)
+        self.session_steps = total_train_steps(config, inputs.steps_per_epoch)
+        self.num_steps = int(config.training_sessions) * self.session_steps
         repl, batch_sh = sharding.replicated(mesh), sharding.batch_sharded(mesh)
         state = posenet_train.create_train_state(
             jax.random.PRNGKey(config.seed), config, (1, config.image_size, config.image_size, 3))
@@ -219,6 +236,8 @@ class _Run:
             self.iterator.set_state(meta["data_iterator"])
             self.progress = Progress.start(config.early_stopping_patience, meta)
             logging.info("resumed from step %d (epoch %d) in %s", step, self.progress.epoch, workdir)
+        elif config.init_from_workdir:
+            self.state = jax.device_put(initial_weights(self.state, config.init_from_workdir), repl)
         self.step = int(jax.device_get(self.state.step))
         self.writer = metric_writers.create_default_writer(workdir, just_logging=jax.process_index() > 0)
         if self.step == 0:
@@ -242,6 +261,10 @@ class _Run:
                                               callback_fn=lambda step, t: self.save(step)),
         ]
 
+    def session(self, step: int) -> int:
+        """The training session (0-based) that step ``step`` (1-based, the step just taken) belongs to."""
+        return min((step - 1) // self.session_steps, int(self.config.training_sessions) - 1)
+
     def train_one_step(self) -> None:
         batch = sharding.global_batch(next(self.iterator), self.mesh)
         self.state, metrics = self.train_step(self.state, batch)
@@ -250,6 +273,9 @@ class _Run:
         self.bar.update()
         self.progress.epoch = self.step // self.inputs.steps_per_epoch
         self.progress.finished = self.step == self.num_steps
+        if self.step % self.session_steps == 0 and not self.progress.finished:
+            logging.info("training session %d of %d finished at step %d", self.step // self.session_steps,
+                         self.config.training_sessions, self.step)
 
     def log(self, step: int) -> None:
         """Fetches the buffered metrics, checks the losses and writes their means."""
@@ -266,6 +292,10 @@ class _Run:
         loss = validation_loss(self.eval_step, self.state, self.inputs.validation, self.mesh)
         self.writer.write_scalars(step, {"validation/loss": loss})
         progress = self.progress
+        if self.session(step) < int(self.config.training_sessions) - 1:
+            logging.info("step %d epoch %d (session %d of %d, no early stopping): validation loss %.6g", step,
+                         progress.epoch, self.session(step) + 1, self.config.training_sessions, loss)
+            return
         progress.stopper = progress.stopper.update(loss)
         if progress.stopper.has_improved:
             progress.best_step = step
@@ -296,6 +326,38 @@ class _Run:
         self.checkpointer.close()
         self.writer.close()
         return self.state
+
+
+def initial_weights(state, source: str):
+    """``state`` starting from the weights the run in ``source`` evaluates (its ``config.eval_checkpoint``;
+    the EMA parameters when it kept them) and its BatchNorm statistics; this run's EMA (if on) starts there
+    too. Optimiser state, step, RNG and loss parameters stay ``state``'s.
+
+    Raises:
+      ValueError: ``source`` is not a run directory, has no such checkpoint, or its network differs
+        (names the run, its model config and the first parameter that differs).
+    """
+    source = os.path.abspath(os.fspath(source))
+    if not os.path.isdir(source):
+        raise ValueError(f"config.init_from_workdir = {source!r}: no such run directory")
+    other = rundir.read_config(source)
+    restored, _, step, kind = rundir.restore(source, rundir.template_state(other), other.eval_checkpoint,
+                                             other.checkpoint_keep)
+    weights = restored.eval_variables
+    ours = {"params": state.params, "batch_stats": state.batch_stats}
+    mine = jax.tree_util.tree_flatten_with_path(ours)[0]
+    found = jax.tree_util.tree_flatten_with_path(dict(weights))[0]
+    if len(mine) != len(found) or any(pa != pb or a.shape != b.shape for (pa, a), (pb, b) in zip(mine, found)):
+        where = next((f"{jax.tree_util.keystr(pa)} {tuple(a.shape)} here, {jax.tree_util.keystr(pb)} "
+                      f"{tuple(b.shape)} there" for (pa, a), (pb, b) in zip(mine, found)
+                      if pa != pb or a.shape != b.shape), f"{len(mine)} arrays here, {len(found)} there")
+        raise ValueError(f"config.init_from_workdir = {source!r}: its network (model {other.model.to_dict()}) does "
+                         f"not fit this run's: {where}")
+    params = jax.tree.map(lambda a, b: np.asarray(b, a.dtype), state.params, weights["params"])
+    batch_stats = jax.tree.map(lambda a, b: np.asarray(b, a.dtype), state.batch_stats, weights["batch_stats"])
+    logging.info("initialised the weights from the %s checkpoint (step %d) of %s", kind, step, source)
+    return state.replace(params=params, batch_stats=batch_stats,
+                         ema_params=params if state.ema_decay > 0 else state.ema_params)
 
 
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str):

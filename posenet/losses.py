@@ -8,22 +8,27 @@ is the mean over the 8 coefficients, then over the batch, which :func:`motor_mse
 - :func:`posenet_beta`: ``||t^ - t||_2 + beta ||q^ - q/|q| ||_2`` (Kendall et al. 2015).
 - :func:`homoscedastic`: ``L_t exp(-s_t) + s_t + L_q exp(-s_q) + s_q`` with the two norms above and
   learned ``s_t``, ``s_q`` (Kendall & Cipolla 2017; initialised from the config).
+- ``"reprojection"``: the mean clipped L1 pixel distance between the frame's points projected with the
+  predicted and the ground-truth pose (Kendall & Cipolla 2017; formula, clipping and minimum depth in
+  :mod:`posenet.reprojection`), in pixels.
 
 :func:`make_loss` picks one by ``config.loss`` and adapts the network output: a motor head trained with a
-position/quaternion loss is read out with :func:`cga.pose_from_motor`; a (t, q) head trained with a motor
-loss is encoded with :func:`cga.motor_from_pose` (with ``config.lam``).
+position/quaternion loss (or the reprojection loss) is read out with :func:`cga.pose_from_motor`; a (t, q)
+head trained with a motor loss is encoded with :func:`cga.motor_from_pose` (with ``config.lam``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Mapping
 
 import jax.numpy as jnp
 
-from posenet.model import Output, outputs_to_motor, outputs_to_pose_raw
+from posenet.model import Output, outputs_to_motor, outputs_to_pose, outputs_to_pose_raw
+from posenet.reprojection import batch_points, reprojection_error
 
-LOSSES = ("motor_mse", "motor_mse_sign_invariant", "posenet_beta", "homoscedastic")
+LOSSES = ("motor_mse", "motor_mse_sign_invariant", "posenet_beta", "homoscedastic", "reprojection")
 
 
 def motor_mse(pred: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
@@ -78,11 +83,16 @@ class PoseLoss:
       lam: 1D-Up radius (config.lam) for converting between motors and poses.
       beta: weight of the orientation term of ``posenet_beta``.
       init_s_t, init_s_q: initial log variances of ``homoscedastic``.
+      reprojection_clip_px: per-point clip of ``reprojection``'s L1 pixel error (pixels, > 0).
+      reprojection_min_depth: ``reprojection``'s minimum depth (target-space units, > 0).
 
     ``loss(loss_params, outputs, batch)`` -> ``(per_example (B,), parts)``: ``parts`` maps names to
     per-example ``(B,)`` terms (``"position"``, ``"orientation"`` for pose losses, ``"motor_mse"`` for motor
-    losses). Batch keys read: ``"motor"`` ``(B, 8)`` for motor losses; ``"target_position"`` ``(B, 3)``
-    (normalised position) and ``"orientation"`` ``(B, 4)`` (wxyz) for pose losses.
+    losses; ``"reprojection"`` (pixels), ``"reprojection_points"`` (points used) and ``"position"``,
+    ``"orientation"`` for ``reprojection``). Batch keys read: ``"motor"`` ``(B, 8)`` for motor losses;
+    ``"target_position"`` ``(B, 3)`` (normalised position) and ``"orientation"`` ``(B, 4)`` (wxyz) for pose
+    losses and ``reprojection``, which also reads ``"points"`` ``(B, K, 3)`` (target space),
+    ``"points_valid"`` ``(B, K)`` and ``"intrinsics"`` ``(B, 4)`` (``ValueError`` when they are missing).
     """
 
     name: str
@@ -90,10 +100,16 @@ class PoseLoss:
     beta: float
     init_s_t: float
     init_s_q: float
+    reprojection_clip_px: float
+    reprojection_min_depth: float
 
     def __post_init__(self):
         if self.name not in LOSSES:
             raise ValueError(f"config.loss must be one of {LOSSES}, got {self.name!r}")
+        for field in ("reprojection_clip_px", "reprojection_min_depth"):
+            value = getattr(self, field)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"config.{field} = {value!r}: expected a finite number > 0")
 
     @property
     def uses_motor(self) -> bool:
@@ -118,6 +134,14 @@ class PoseLoss:
         t = jnp.asarray(batch["target_position"], t_pred.dtype)
         q = jnp.asarray(batch["orientation"], q_pred.dtype)
         parts = {"position": position_distance(t_pred, t), "orientation": quaternion_distance(q_pred, q)}
+        if self.name == "reprojection":
+            points, valid, intrinsics = batch_points(batch, f"config.loss = {self.name!r}")
+            t_unit, q_unit = outputs_to_pose(outputs, self.lam)  # unit quaternion for either head
+            per_example, count = reprojection_error(
+                t_unit, q_unit, t, q, points, valid, intrinsics, self.reprojection_clip_px,
+                self.reprojection_min_depth,
+            )
+            return per_example, {"reprojection": per_example, "reprojection_points": count, **parts}
         if self.name == "posenet_beta":
             return posenet_beta(t_pred, q_pred, t, q, self.beta), parts
         return homoscedastic(t_pred, q_pred, t, q, loss_params["s_t"], loss_params["s_q"]), parts
@@ -125,11 +149,14 @@ class PoseLoss:
 
 def make_loss(config: Any) -> PoseLoss:
     """The loss named by ``config.loss``, with ``config.lam``, ``config.beta``,
-    ``config.homoscedastic_init_s_t`` and ``config.homoscedastic_init_s_q``."""
+    ``config.homoscedastic_init_s_t``, ``config.homoscedastic_init_s_q``, ``config.reprojection_clip_px``
+    and ``config.reprojection_min_depth``."""
     return PoseLoss(
         name=config.loss,
         lam=float(config.lam),
         beta=float(config.beta),
         init_s_t=float(config.homoscedastic_init_s_t),
         init_s_q=float(config.homoscedastic_init_s_q),
+        reprojection_clip_px=float(config.reprojection_clip_px),
+        reprojection_min_depth=float(config.reprojection_min_depth),
     )

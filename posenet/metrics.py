@@ -24,6 +24,8 @@ re-implementation of the evaluation in the authors' notebook, step for step, in 
 
 So a 10 degree rotation error is 10 degrees standard and 5 degrees paper-compatible.
 
+Point-cloud error (the paper's check at the end of its section 5, Figure 8): :func:`point_cloud_error`.
+
 Summaries: median, mean, 25/75/95th percentiles and the share of frames within (0.25 m, 2 deg),
 (0.5 m, 5 deg), (5 m, 10 deg) and (10 m, 10 deg) (the last is the paper's).
 """
@@ -36,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import cga
+from posenet.reprojection import camera_points
 
 THRESHOLDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0), (10.0, 10.0))  # (metres, degrees)
 PERCENTILES = (25, 75, 95)
@@ -153,6 +156,53 @@ def paper_compatible_errors(
     c = _scalar(cga.geometric_product(r_real, cga.reverse(r_pred)))
     rot_err = jnp.degrees(jnp.arccos(jnp.clip(c, -1.0, 1.0)))
     return {"position": pos_err, "rotation": rot_err}
+
+
+# ---------------------------------------------------------------------------------------------------
+# Point-cloud error
+
+
+def point_cloud_error(pred_motor, position, orientation, points, points_valid, lam) -> jnp.ndarray:
+    """The paper's point-cloud check (end of section 5, Figure 8): where the predicted pose puts what the
+    camera sees, as a mean squared distance per frame.
+
+    The frame's points are expressed in the ground-truth camera frame, ``c = R^T (p - t)``, lifted with
+    :func:`cga.up`, moved by the ground-truth motor ``M = T_t R`` (:func:`cga.motor_from_pose`) and by the
+    predicted ``M^``, each normalised with :meth:`cga.Motor.normalize` (sandwich ``M X M~``), brought back
+    with :func:`cga.down` (the three steps are :meth:`cga.Motor.apply`); the error is
+    ``mean_k |down(M^ up(c_k) M^~) - down(M up(c_k) M~)|^2`` over the valid points. ``down(M up(c) M~)``
+    is the world point ``p`` exactly when ``t = 0``; otherwise the translator moves points through the
+    1D-Up sphere and it differs from ``p`` by the method's distortion, of order ``|t| |c|^2 / lam^2`` (as
+    in the paper's own check). For a pure translation error ``d`` the
+    error is ``|d|^2`` up to the same order.
+
+    Args:
+      pred_motor: ``(*B, 8)`` predicted motors (raw network output or :class:`cga.Motor`), target space.
+      position: ``(*B, 3)`` ground-truth camera centres, target space.
+      orientation: ``(*B, 4)`` ground-truth camera-to-world quaternions ``(w, x, y, z)``.
+      points: ``(*B, K, 3)`` world points the frames observe, target space.
+      points_valid: ``(*B, K)``, 1 real point, 0 padding.
+      lam: the 1D-Up radius of the motors (``config.lam``).
+
+    Returns:
+      ``(*B,)`` mean squared distance, target-space units squared (m^2 without position normalisation);
+      NaN where a frame has no valid point.
+    """
+    pred = pred_motor.coeffs if isinstance(pred_motor, cga.Motor) else jnp.asarray(pred_motor)
+    position = jnp.asarray(position, pred.dtype)
+    orientation = jnp.asarray(orientation, pred.dtype)
+    valid = jnp.asarray(points_valid) > 0
+    points = jnp.where(valid[..., None], jnp.asarray(points, pred.dtype), 0.0)  # padding may hold anything
+    camera = camera_points(points, position, orientation)  # (*B, K, 3)
+
+    def moved(coeffs) -> jnp.ndarray:  # down(M up(c) M~), M normalised, one motor per frame
+        return cga.Motor(coeffs[..., None, :]).normalize().apply(camera, lam)
+
+    truth = moved(cga.motor_from_pose(position, orientation, lam).coeffs)
+    sq = jnp.sum(jnp.square(moved(pred) - truth), axis=-1)
+    count = jnp.sum(valid, axis=-1)
+    total = jnp.sum(jnp.where(valid, sq, 0.0), axis=-1)
+    return jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan)
 
 
 # ---------------------------------------------------------------------------------------------------

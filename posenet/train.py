@@ -6,7 +6,10 @@ Batches are dicts of arrays (built by ``datasets.streams``):
 - ``"motor"`` float32 ``(B, 8)``: the label motor of the (normalised) position and orientation;
 - ``"target_position"`` float32 ``(B, 3)``: the normalised position (what the network regresses);
 - ``"orientation"`` float32 ``(B, 4)``: unit quaternion ``(w, x, y, z)``, camera-to-world;
-- optionally ``"mask"`` float32 ``(B,)`` (1 real frame, 0 padding): padded frames do not count.
+- optionally ``"mask"`` float32 ``(B,)`` (1 real frame, 0 padding): padded frames do not count;
+- optionally ``"points"`` float32 ``(B, K, 3)`` (world points the frame observes, target space),
+  ``"points_valid"`` ``(B, K)`` and ``"intrinsics"`` ``(B, 4)``: read by ``config.loss = "reprojection"``,
+  and by :func:`eval_step` for the point-cloud error.
   Other keys (``"position"``, ``"image_path"``) are ignored here; pass only arrays into jit.
 
 Usage::
@@ -27,7 +30,9 @@ import jax.numpy as jnp
 import optax
 
 from posenet.losses import PoseLoss, make_loss
+from posenet.metrics import point_cloud_error
 from posenet.model import build_posenet, fast_init, outputs_to_motor, outputs_to_pose
+from posenet.reprojection import batch_points
 from posenet.weights import check_same_structure, load_keras_inception_v3
 
 
@@ -296,7 +301,15 @@ def inference_step(state: TrainState, images: jnp.ndarray) -> dict[str, jnp.ndar
 
 def eval_step(state: TrainState, batch: Mapping[str, Any]) -> dict[str, jnp.ndarray]:
     """:func:`inference_step` on ``batch["image"]`` plus ``loss`` ``(B,)``, the per-example training loss
-    (jit-able; no state change)."""
+    (jit-able; no state change), and, when the batch has ``"points"``, ``point_sq_error`` ``(B,)``: the
+    paper's point-cloud error (:func:`posenet.metrics.point_cloud_error`, target-space units squared, NaN
+    for a frame without valid points, padded frames included)."""
     outputs = predict(state, batch["image"])
     per_example, _ = state.loss_fn(state.loss_params, outputs, batch)
-    return {**_read_out(state, outputs), "loss": per_example}
+    out = {**_read_out(state, outputs), "loss": per_example}
+    if "points" in batch:
+        points, valid = batch_points(batch, "eval_step's point_sq_error", intrinsics=False)
+        out["point_sq_error"] = point_cloud_error(
+            out["pred_motor"], batch["target_position"], batch["orientation"], points, valid, state.loss_fn.lam
+        )
+    return out

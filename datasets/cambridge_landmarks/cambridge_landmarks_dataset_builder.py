@@ -13,6 +13,17 @@ world-to-camera rotation, stored here as its conjugate (camera-to-world), normal
 Poses that are non-finite or farther than ``max_abs_position`` metres (Great Court has one at ~3e9 m)
 are dropped with a warning naming file and line, and listed in ``info.metadata["cleaning"]``.
 Images (1920x1080 PNG) are resized so the shorter side is 256 px and stored as JPEG.
+
+3D points (1.1.0): ``reconstruction.nvm`` (VisualSFM, read from the same zip or folder; ``datasets.nvm``)
+is cleaned like the poses (non-finite or farther than ``max_abs_position`` points dropped, logged and
+counted in ``info.metadata["points"]``). Each frame stores ``points``: an evenly spaced sample of at most
+``features.POINTS_PER_FRAME`` of the cleaned points its nvm camera observes (matched by image name, the
+nvm's ``.jpg`` against the release's ``.png``), and ``intrinsics``: the nvm focal length, assumed to be in
+pixels of the full-size frame (the reconstruction was made on the 1920x1080 images; its measurements are
+relative to their centre), scaled by stored / original width and height, principal point at the stored
+image's centre. A frame without an nvm camera stores no points (``points_valid`` all False) and the
+median focal of the model; such frames are listed in the metadata. The scene's whole cleaned cloud (with
+colours) is ``features.SCENE_POINTS_FILE`` next to the prepared data (``datasets.frames.load_scene_points``).
 """
 
 from __future__ import annotations
@@ -20,9 +31,13 @@ from __future__ import annotations
 import dataclasses
 import logging
 
+import numpy as np
 import tensorflow_datasets as tfds
 
+from datasets import features as features_lib
 from datasets import labels as labels_lib
+from datasets import nvm as nvm_lib
+from datasets import points as points_lib
 from datasets import scene_builder
 from datasets import sources
 
@@ -30,6 +45,7 @@ log = logging.getLogger(__name__)
 
 _REPOSITORY = "https://www.repository.cam.ac.uk/bitstream/handle/1810"
 LABEL_FILES = {"train": "dataset_train.txt", "test": "dataset_test.txt"}
+RECONSTRUCTION = "reconstruction.nvm"
 
 
 @dataclasses.dataclass(eq=False)
@@ -79,11 +95,14 @@ SCENE_CONFIGS = (
 class Builder(scene_builder.SceneBuilder):
     """Cambridge Landmarks, one config per scene (see the module docstring)."""
 
-    VERSION = tfds.core.Version("1.0.1")
+    VERSION = tfds.core.Version("1.1.0")
     RELEASE_NOTES = {
         "1.0.0": "First release: 6 scenes, camera-to-world quaternions, cleaned poses.",
         "1.0.1": "Quaternions computed with scipy, differences of at most ~4e-16 from 1.0.0; float32 labels "
                  "identical; a quaternion with w == 0 exactly takes scipy's sign (first non-zero of x, y, z > 0).",
+        "1.1.0": "New features points, points_valid (a sample of the cleaned reconstruction.nvm points each frame "
+                 "observes) and intrinsics (nvm focal scaled to the stored image); the scene's cleaned cloud in "
+                 "scene_points.npz; metadata 'points'. Images and poses unchanged.",
     }
     BUILDER_CONFIGS = list(SCENE_CONFIGS)
     DEFAULT_BUILDER_CONFIG_NAME = "kings_college"
@@ -125,21 +144,62 @@ class Builder(scene_builder.SceneBuilder):
                     )
             cleaning[split] = drops.to_dict()
             log.info("%s %s: %d frames kept, %d dropped", config.scene, split, len(records[split]), len(drops.dropped))
-        self._record_metadata(tree, cleaning)
-        return {split: self._generate_examples(tree, records[split]) for split in LABEL_FILES}
+        model = self._read_model(tree)
+        cameras = model.by_image()
+        focals = [camera.focal for camera in model.cameras.values()]
+        fallback_focal = float(np.median(focals)) if focals else float("nan")
+        without = {split: [r.image_path for r in rows if nvm_lib.image_key(r.image_path) not in cameras]
+                   for split, rows in records.items()}
+        if any(without.values()):
+            if not focals:
+                raise ValueError(f"{tree.describe(RECONSTRUCTION)}: expected cameras for the labelled images, found none")
+            log.warning("%s: %s frames have no camera in %s (stored without points)", config.scene,
+                        {k: len(v) for k, v in without.items()}, RECONSTRUCTION)
+        points_lib.write_scene_points(self.data_path, model.points, model.colors)
+        self._record_metadata(tree, cleaning, points={
+            "source": tree.describe(RECONSTRUCTION),
+            "num_scene_points": int(len(model.points)),
+            "points_per_frame": features_lib.POINTS_PER_FRAME,
+            "frames_without_camera": without,
+            "fallback_focal_px": fallback_focal,
+            "intrinsics": "nvm focal (px of the full-size frame) scaled by stored / original size; principal "
+                          "point at the stored image centre; pixel centres at integers",
+            **model.cleaning,
+        })
+        return {split: self._generate_examples(tree, records[split], model, cameras, fallback_focal)
+                for split in LABEL_FILES}
 
-    def _generate_examples(self, tree: sources.Tree, records: list[labels_lib.PoseRecord]):
+    def _read_model(self, tree: sources.Tree) -> nvm_lib.NvmModel:
+        """The cleaned ``reconstruction.nvm`` of the scene (an error naming the expected file if missing)."""
+        config = self.builder_config
+        if not tree.exists(RECONSTRUCTION):
+            raise ValueError(f"{tree.describe(RECONSTRUCTION)}: expected the scene's VisualSFM reconstruction "
+                             f"(NVM_V3, part of every official scene zip); it is missing")
+        return nvm_lib.parse_nvm(
+            tree.read_bytes(RECONSTRUCTION).decode("utf-8-sig"), file=tree.describe(RECONSTRUCTION),
+            max_abs_position=config.max_abs_position, unit_tolerance=config.unit_tolerance,
+        )
+
+    def _generate_examples(self, tree: sources.Tree, records: list[labels_lib.PoseRecord], model: nvm_lib.NvmModel,
+                           cameras: dict, fallback_focal: float):
         by_path = {record.image_path: record for record in records}
         for path, data in tree.read_many(list(by_path)):
             record = by_path[path]
+            where = f"{tree.describe(path)} ({_where(record.source)})"
+            size = points_lib.image_size(data, where=where)
+            camera, observed = cameras.get(nvm_lib.image_key(path), (None, np.zeros(0, np.int64)))
+            focal = camera.focal if camera is not None else fallback_focal
             yield path, self._pose_example(
                 data,
-                where=f"{tree.describe(path)} ({_where(record.source)})",
+                where=where,
                 position=record.position,
                 orientation=record.orientation,
                 image_path=record.image_path,
                 sequence=record.sequence,
                 frame=record.frame,
+                points=points_lib.pad_points(model.points[observed]),
+                camera=points_lib.centred_intrinsics(focal, size),
+                camera_size=size,
             )
 
 

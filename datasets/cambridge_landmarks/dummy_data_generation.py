@@ -13,6 +13,11 @@ What each scene exercises (the builder tests assert the resulting counts):
 - ``GreatCourt/``: extracted, one training pose at ~3e9 m and one with ``nan`` (both dropped, counted).
 - ``Street.zip``: training images in ``img_east/ img_north/ img_south/ img_west/``, test in ``img/``; one
   test quaternion of norm ~2.01 with ``w < 0``; CRLF line endings.
+
+Every scene has a ``reconstruction.nvm`` (:func:`nvm_text`): one camera per labelled image, named ``.jpg``
+as in the release, the first with a quaternion of norm 2; ``POINTS_PER_CAMERA`` points per camera, each
+seen by its camera and the next; plus a point 2e4 m away and one with ``nan`` (both dropped, counted).
+Shop Facade's nvm has no camera for ``seq4/frame00100.png`` (a frame stored without points).
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ DUMMY_DIR = epath.Path(__file__).parent / "dummy_data"
 HEADER = "Visual Landmark Dataset V1\nImageFile, Camera Position [X Y Z W P Q R]\n\n"
 IMAGE_SIZE = (9, 16)  # (height, width), 16:9 like the real 1920x1080 frames
 _DATE = (2015, 6, 1, 0, 0, 0)
+NVM_FOCAL = 14.0  # px of the 16x9 dummy frames (~1670 px for the real 1920x1080 ones)
+POINTS_PER_CAMERA = 3
+NVM_MISSING = {"ShopFacade": ("seq4/frame00100.png",)}
 
 # scene -> (layout, {split: [label lines]})
 SCENES: dict[str, tuple[str, dict[str, list[str]]]] = {
@@ -130,6 +138,33 @@ EXPECTED_SPLITS = {
 }
 
 
+def nvm_text(image_paths: list[str], *, seed: int, focal: float = NVM_FOCAL) -> str:
+    """A VisualSFM ``NVM_V3`` file for ``image_paths`` (see the module docstring), deterministic in ``seed``.
+
+    Camera ``i`` sits at ``(i, 0, 1.5)`` with the identity world-to-camera quaternion (camera 0 writes it
+    as ``2 0 0 0``); point ``j`` (``POINTS_PER_CAMERA`` per camera, coordinates from ``seed``) is observed
+    by cameras ``j // POINTS_PER_CAMERA`` and the next one (modulo the count). Then the two outliers, both
+    observed by camera 0.
+    """
+    rng = np.random.default_rng(1000 + seed)
+    count = len(image_paths)
+    lines = ["NVM_V3", "", str(count)]
+    for i, path in enumerate(image_paths):
+        q = "2 0 0 0" if i == 0 else "1 0 0 0"
+        lines.append(f"{path[:-4]}.jpg {focal:g} {q} {i:g} 0 1.5 0.01 0")
+    points = []
+    for j in range(POINTS_PER_CAMERA * count):
+        xyz = np.round(rng.uniform(-5, 5, 3), 6)
+        owner = j // POINTS_PER_CAMERA
+        seen = sorted({owner, (owner + 1) % count})
+        observations = " ".join(f"{c} {j} {1.5 * c:g} {-0.5 * c:g}" for c in seen)
+        points.append(f"{xyz[0]:.6f} {xyz[1]:.6f} {xyz[2]:.6f} {10 + j % 200} 20 30 {len(seen)} {observations}")
+    points.append("20000.0 0.0 1.0 255 0 0 1 0 0 1.0 1.0")
+    points.append("nan 1.0 1.0 0 255 0 1 0 1 2.0 2.0")
+    lines += ["", str(len(points)), *points, "", "0", ""]
+    return "\n".join(lines)
+
+
 def scene_files(scene: str, lines: dict[str, list[str]], *, seed: int, newline: str = "\n") -> dict[str, bytes]:
     """``{relative path: content}`` of one scene folder: label files, README, images, a Thumbs.db."""
     rng = np.random.default_rng(seed)
@@ -140,7 +175,9 @@ def scene_files(scene: str, lines: dict[str, list[str]], *, seed: int, newline: 
         for row in rows:
             image = rng.integers(0, 256, size=(*IMAGE_SIZE, 3), dtype=np.uint8)
             files[row.split()[0]] = sources.png_bytes(image)
-    files["reconstruction.nvm"] = b"NVM_V3\n\n0\n\n0\n"
+    labelled = [row.split()[0] for rows in lines.values() for row in rows]
+    in_model = [path for path in labelled if path not in NVM_MISSING.get(scene, ())]
+    files["reconstruction.nvm"] = nvm_text(in_model, seed=seed).encode()
     first_folder = sorted({path.split("/")[0] for path in files if "/" in path})[0]
     files[f"{first_folder}/Thumbs.db"] = b"\xd0\xcf\x11\xe0 not an image"
     return files

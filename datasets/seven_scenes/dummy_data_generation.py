@@ -2,7 +2,8 @@
 
 Run ``python -m datasets.seven_scenes.dummy_data_generation`` from the repository root; deterministic bytes.
 Every scene has its official split files (``sequence12`` style lines, so Red Kitchen exercises two-digit
-sequence numbers) and ``FRAMES_PER_SEQUENCE`` frames per sequence: tiny 8x6 colour PNGs, a depth PNG, and
+sequence numbers) and ``FRAMES_PER_SEQUENCE`` frames per sequence: tiny 8x6 colour PNGs, an 8x6 16-bit depth
+PNG in millimetres (:func:`depth_map`: one pixel 0 and one 65535, both invalid), and
 a pose file written like the originals (tab separated, 3-digit exponents such as ``9.9935108e-001``).
 
 Layouts:
@@ -20,6 +21,7 @@ import zipfile
 
 from etils import epath
 import numpy as np
+from PIL import Image
 
 from datasets import sources
 from datasets.cambridge_landmarks.dummy_data_generation import write_zip
@@ -68,6 +70,22 @@ def pose_matrix(sequence: int, frame: int) -> np.ndarray:
     return matrix
 
 
+def depth_map(sequence: int, frame: int) -> np.ndarray:
+    """uint16 ``IMAGE_SIZE`` depth in mm: ``1000 + 100 * row + 10 * column + sequence + frame``, pixel (0, 0)
+    set to 0 and pixel (1, 1) to 65535 (the two invalid values)."""
+    rows, cols = np.mgrid[0 : IMAGE_SIZE[0], 0 : IMAGE_SIZE[1]]
+    depth = (1000 + 100 * rows + 10 * cols + sequence + frame).astype(np.uint16)
+    depth[0, 0], depth[1, 1] = 0, 65535
+    return depth
+
+
+def depth_png_bytes(depth: np.ndarray) -> bytes:
+    """16-bit grey PNG encoding of a uint16 ``(H, W)`` array (the 7-Scenes depth format)."""
+    out = io.BytesIO()
+    Image.fromarray(np.asarray(depth, np.uint16)).save(out, format="PNG")
+    return out.getvalue()
+
+
 def sequence_files(sequence: int, rng: np.random.Generator) -> dict[str, bytes]:
     """``{path inside seq-XX.zip: content}`` of one sequence, including a Thumbs.db."""
     name = f"seq-{sequence:02d}"
@@ -75,7 +93,7 @@ def sequence_files(sequence: int, rng: np.random.Generator) -> dict[str, bytes]:
     for frame in range(FRAMES_PER_SEQUENCE):
         stem = f"{name}/frame-{frame:06d}"
         files[f"{stem}.color.png"] = sources.png_bytes(rng.integers(0, 256, (*IMAGE_SIZE, 3), dtype=np.uint8))
-        files[f"{stem}.depth.png"] = sources.png_bytes(np.zeros((*IMAGE_SIZE, 3), np.uint8))
+        files[f"{stem}.depth.png"] = depth_png_bytes(depth_map(sequence, frame))
         files[f"{stem}.pose.txt"] = pose_text(pose_matrix(sequence, frame)).encode()
     return files
 

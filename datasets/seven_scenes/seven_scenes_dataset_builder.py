@@ -12,12 +12,21 @@ Source, first found wins:
 3. otherwise the official zip is downloaded from download.microsoft.com.
 Nested zips are read in place, nothing is extracted.
 
-Each sequence holds ``seq-XX/frame-XXXXXX.color.png`` (640x480), ``.depth.png`` (not stored) and
+Each sequence holds ``seq-XX/frame-XXXXXX.color.png`` (640x480), ``.depth.png`` and
 ``.pose.txt``: a 4x4 camera-to-world matrix (row-major, exponent notation such as ``9.9935108e-001``).
 The rotation block is projected on the nearest rotation and stored as a unit quaternion ``wxyz``,
 ``w >= 0``; the translation column is the camera centre in world coordinates (metres). ``Thumbs.db``
 and other files are ignored. Dropped poses (non-finite, not a rotation, farther than
 ``max_abs_position``) are logged and listed in ``info.metadata["cleaning"]``.
+
+3D points (1.1.0): each frame stores ``points``, an evenly spaced (raster order) sample of at most
+``features.POINTS_PER_FRAME`` pixels of its depth map (16-bit PNG, millimetres; 0 and 65535 skipped)
+back-projected with the depth camera's intrinsics (focal 585 px, principal point (320, 240) for 640x480,
+scaled to the depth map's size) and mapped to the world by the frame's cleaned camera-to-world pose (the
+``.pose.txt`` matrices are the depth sensor's). ``intrinsics`` are those of the depth camera scaled to the
+stored image size: the stored image is the colour camera's, which is not registered to the depth sensor
+(focal ~525 px, a few cm away), so projections through them are approximate, but they go with the label
+pose. The union of the frames' samples is the scene cloud (``features.SCENE_POINTS_FILE``).
 """
 
 from __future__ import annotations
@@ -27,7 +36,11 @@ import re
 
 import tensorflow_datasets as tfds
 
+import numpy as np
+
+from datasets import features as features_lib
 from datasets import labels as labels_lib
+from datasets import points as points_lib
 from datasets import scene_builder
 from datasets import sources
 
@@ -100,11 +113,14 @@ def open_sequence(scene_tree: sources.Tree, number: int, *, split_file: str, lin
 class Builder(scene_builder.SceneBuilder):
     """7-Scenes, one config per scene (see the module docstring)."""
 
-    VERSION = tfds.core.Version("1.0.1")
+    VERSION = tfds.core.Version("1.1.0")
     RELEASE_NOTES = {
         "1.0.0": "First release: 7 scenes, official splits, camera-to-world quaternions.",
         "1.0.1": "Quaternions computed with scipy, differences of at most ~4e-16 from 1.0.0; float32 labels "
                  "identical; a quaternion with w == 0 exactly takes scipy's sign (first non-zero of x, y, z > 0).",
+        "1.1.0": "New features points, points_valid (a sample of each frame's depth map back-projected to the "
+                 "world) and intrinsics (depth camera, scaled to the stored image); the scene cloud (union of "
+                 "the samples) in scene_points.npz; metadata 'points'. Images and poses unchanged.",
     }
     BUILDER_CONFIGS = list(SCENE_CONFIGS)
     DEFAULT_BUILDER_CONFIG_NAME = "chess"
@@ -132,8 +148,15 @@ class Builder(scene_builder.SceneBuilder):
             splits[split] = [sequence_name(n) for n in numbers]
             cleaning[split] = labels_lib.DropLog()
             generators[split] = self._generate_examples(list(zip(splits[split], sequences)), cleaning[split])
-        self._record_metadata(tree, {}, sequences=splits)
+        self._record_metadata(tree, {}, sequences=splits, points={
+            "source": "depth maps (.depth.png, mm; 0 and 65535 invalid), depth camera fx = fy = 585, "
+                      "(cx, cy) = (320, 240) at 640x480",
+            "points_per_frame": features_lib.POINTS_PER_FRAME,
+            "intrinsics": "depth camera scaled to the stored image size (the stored image is the unregistered "
+                          "colour camera's); pixel centres at integers",
+        })
         self._cleaning = cleaning
+        self._scene_points: list[np.ndarray] = []
         return generators
 
     def _generate_examples(self, sequences: list[tuple[str, sources.Tree]], drops: labels_lib.DropLog):
@@ -151,12 +174,17 @@ class Builder(scene_builder.SceneBuilder):
             if not colors:
                 raise ValueError(f"{tree.describe()}: expected frame-XXXXXX.color.png files, found none")
             poses = {pose: path for path, (pose, _) in colors.items()}
+            depths = {path.replace(".color.png", ".depth.png"): path for path in colors}
+            for depth, path in depths.items():
+                if not tree.exists(depth):
+                    raise ValueError(f"{tree.describe(path)}: expected its depth map {tree.describe(depth)}, missing")
+            kinds = {**{m: "pose" for m in poses}, **{m: "depth" for m in depths}}
             pending: dict[str, dict] = {}
-            for member, data in tree.read_many(list(colors) + list(poses)):
-                path = poses.get(member, member)
+            for member, data in tree.read_many(list(colors) + list(poses) + list(depths)):
+                path = poses.get(member) or depths.get(member) or member
                 entry = pending.setdefault(path, {})
-                entry["pose" if member in poses else "image"] = data
-                if len(entry) < 2:
+                entry[kinds.get(member, "image")] = data
+                if len(entry) < 3:
                     continue
                 del pending[path]
                 image_path = f"{name}/{path}"
@@ -170,6 +198,13 @@ class Builder(scene_builder.SceneBuilder):
                 )
                 if cleaned is None:
                     continue
+                where = tree.describe(path.replace(".color.png", ".depth.png"))
+                depth = points_lib.read_depth_png(entry["depth"], where=where)
+                size = (depth.shape[1], depth.shape[0])
+                camera = points_lib.scale_intrinsics(
+                    points_lib.SEVEN_SCENES_DEPTH_INTRINSICS, points_lib.SEVEN_SCENES_DEPTH_SIZE, size)
+                sample = points_lib.backproject_depth(depth, camera, cleaned[0], cleaned[1])
+                self._scene_points.append(sample[0][sample[1]].astype(np.float64))
                 yield image_path, self._pose_example(
                     entry["image"],
                     where=tree.describe(path),
@@ -178,8 +213,12 @@ class Builder(scene_builder.SceneBuilder):
                     image_path=image_path,
                     sequence=name,
                     frame=colors[path][1],
+                    points=sample,
+                    camera=points_lib.SEVEN_SCENES_DEPTH_INTRINSICS,
+                    camera_size=points_lib.SEVEN_SCENES_DEPTH_SIZE,
                 )
             self._record_cleaning()
+        points_lib.write_scene_points(self.data_path, np.concatenate(self._scene_points or [np.zeros((0, 3))]))
 
     def _record_cleaning(self) -> None:
         """Copies the running drop counts into the metadata (written after generation)."""

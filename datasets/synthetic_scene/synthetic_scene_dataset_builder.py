@@ -13,6 +13,14 @@ the world frame (metres, z up), ``orientation`` the camera-to-world unit quatern
 conventions, the trajectory parameters, the per-sequence frame counts, the smallest train/test camera
 distance and the scene's emblem landmarks (known 3D points) are in ``info.metadata``.
 
+3D points (1.3.0): each frame stores ``points``, the surface points its own pixels see, from the renderer's
+geometry (ray length and face of every pixel): at most ``features.POINTS_PER_FRAME`` pixels evenly spaced in
+raster order among those that hit a box or the ground / floor / walls (never the courtyard's sky), each at
+``position + t d`` with ``d`` the pixel centre's ray; ``intrinsics`` are the config's pinhole ``fx, fy, cx, cy``
+unchanged (the renderer's camera is already the contract's: OpenCV, x right, y down, looks along +z, pixel
+centres at integers, images stored at the rendered size). The union of the frames' samples is the scene
+cloud (``features.SCENE_POINTS_FILE``).
+
 Storage: TFRecord plus an ArrayRecord copy (``datasets.features.WithArrayRecordCopy``).
 
 Deterministic: the same version gives the same poses (float64 NumPy, quaternions by scipy) and the same
@@ -33,6 +41,7 @@ import tensorflow_datasets as tfds
 from tensorflow_datasets.core import example_serializer
 
 from datasets import features as features_lib
+from datasets import points as points_lib
 from datasets.features import pose_features
 from datasets.synthetic_scene import camera, materials, renderer, scenes, trajectories
 
@@ -136,7 +145,15 @@ def kept_frames(config: SyntheticSceneConfig, seq: trajectories.Sequence) -> np.
 
 
 def render_frames(config: SyntheticSceneConfig, positions: np.ndarray, rotations: np.ndarray):
-    """Renders (B,) poses of ``config``'s scene: yields uint8 (H, W, 3) images in order.
+    """Renders (B,) poses of ``config``'s scene: yields uint8 (H, W, 3) images in order (see
+    :func:`render_with_geometry`)."""
+    for image, _, _ in render_with_geometry(config, positions, rotations):
+        yield image
+
+
+def render_with_geometry(config: SyntheticSceneConfig, positions: np.ndarray, rotations: np.ndarray):
+    """Renders (B,) poses of ``config``'s scene: yields ``(image uint8 (H, W, 3), t float32 (H, W) ray
+    length to the hit in metres, face int32 (H, W) face ids)`` in order.
 
     ``positions`` (B, 3) world metres, ``rotations`` (B, 3, 3) camera-to-world. Batches of
     ``config.render_batch`` frames run on ``config.render_threads`` threads; each frame's pixels depend only on
@@ -148,11 +165,31 @@ def render_frames(config: SyntheticSceneConfig, positions: np.ndarray, rotations
 
     def job(start):
         sl = slice(start, start + config.render_batch)
-        return renderer.render(config.scene, k, positions[sl], rotations[sl], batch_size=config.render_batch)[0]
+        return renderer.render(config.scene, k, positions[sl], rotations[sl], batch_size=config.render_batch)
 
     with concurrent.futures.ThreadPoolExecutor(max(1, config.render_threads)) as pool:
-        for images in pool.map(job, starts):
-            yield from images
+        for images, t, face in pool.map(job, starts):
+            yield from zip(images, t, face)
+
+
+def surface_points(config: SyntheticSceneConfig, position: np.ndarray, rotation: np.ndarray, t: np.ndarray,
+                   face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's sample of the surface points its pixels see (``points.pad_points`` form).
+
+    ``position`` (3,) and ``rotation`` (3, 3) camera-to-world, ``t`` / ``face`` the renderer's (H, W) ray
+    lengths (m) and face ids. Pixels showing the sky are skipped; the others are taken evenly spaced in raster
+    order, each at ``position + t R d_cam``, ``d_cam`` the unit ray through the pixel centre (as the renderer).
+    """
+    k = config.intrinsics
+    sky = scene_arrays(config.scene).materials[:, materials.SKY] > 0.5
+    rows, cols = np.nonzero(~sky[face])
+    chosen = points_lib.sample_rows(len(rows), features_lib.POINTS_PER_FRAME)
+    v, u = rows[chosen].astype(np.float64), cols[chosen].astype(np.float64)
+    d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    world = np.asarray(position, np.float64) + t[rows[chosen], cols[chosen], None].astype(np.float64) * (
+        d @ np.asarray(rotation, np.float64).T)
+    return points_lib.pad_points(world.reshape(-1, 3))
 
 
 @contextlib.contextmanager
@@ -183,7 +220,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
     other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work.
     """
 
-    VERSION = tfds.core.Version("1.2.1")
+    VERSION = tfds.core.Version("1.3.0")
     RELEASE_NOTES = {
         "1.0.0": "Initial release: courtyard and room, renderer 1.0.0.",
         "1.1.0": "Every training lane is also walked in the opposite direction (train_04...train_07, the same "
@@ -192,6 +229,9 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                  "train_19), 1500 training frames, radial wobble 0.04 m; the test lanes are where they were, "
                  "with new phases (350 frames). room: unchanged.",
         "1.2.1": "Quaternions computed with scipy, differences of at most ~4e-16 from 1.2.0; float32 labels identical.",
+        "1.3.0": "New features points, points_valid (surface points each frame's pixels see, from the renderer's "
+                 "geometry) and intrinsics (the config's pinhole); the scene cloud (union of the samples) in "
+                 "scene_points.npz. Images and poses unchanged.",
     }
     BUILDER_CONFIGS = [COURTYARD, ROOM]
 
@@ -230,16 +270,22 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                              for seqs in sequences.values() for s in seqs}
         meta["landmarks"] = [{"name": l.name, "point": list(l.point), "face": l.face, "color": list(l.color)}
                              for l in scenes.emblem_landmarks(scene_arrays(config.scene))]
+        meta["points"] = {"points_per_frame": features_lib.POINTS_PER_FRAME,
+                          "source": "renderer geometry: evenly spaced non-sky pixels, position + t * ray"}
+        self._scene_points: list[np.ndarray] = []
         return {split: self._generate_examples(seqs) for split, seqs in sequences.items()}
 
     def _generate_examples(self, sequences):
         config: SyntheticSceneConfig = self.builder_config
+        k = config.intrinsics
         for seq in sequences:
             frames = kept_frames(config, seq)
             logging.info("synthetic_scene/%s: rendering %s (%d frames)", config.name, seq.name, len(frames))
-            images = render_frames(config, seq.positions[frames], seq.rotations[frames])
-            for frame, image in zip(frames, images):
+            rendered = render_with_geometry(config, seq.positions[frames], seq.rotations[frames])
+            for frame, (image, t, face) in zip(frames, rendered):
                 path = f"{seq.name}/frame{int(frame):05d}.jpg"
+                points, valid = surface_points(config, seq.positions[frame], seq.rotations[frame], t, face)
+                self._scene_points.append(points[valid].astype(np.float64))
                 yield path, {
                     "image": image,
                     "position": seq.positions[frame].astype(np.float64),
@@ -247,4 +293,8 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                     "image_path": path,
                     "sequence": seq.name,
                     "frame": int(frame),
+                    "points": points,
+                    "points_valid": valid,
+                    "intrinsics": np.array([k.fx, k.fy, k.cx, k.cy], np.float32),
                 }
+        points_lib.write_scene_points(self.data_path, np.concatenate(self._scene_points or [np.zeros((0, 3))]))

@@ -14,6 +14,7 @@ import tensorflow_datasets as tfds
 import datasets  # noqa: F401  (registers the builders)
 from configs import default
 from datasets import sources
+from datasets.cambridge_landmarks import dummy_data_generation
 
 # Helper modules of these tests (motor_oracle, ...) are imported by name.
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -30,9 +31,9 @@ def image_paths(label_file: pathlib.Path) -> list[str]:
 
 
 def write_shop_facade(root: pathlib.Path, *, seed: int = 0) -> pathlib.Path:
-    """Writes ``root/ShopFacade/``: the real label files and one tiny random PNG per labelled frame.
-
-    Each image encodes its frame index in its mean colour so tests can tell frames apart.
+    """Writes ``root/ShopFacade/``: the real label files, one tiny random PNG per labelled frame and a
+    generated ``reconstruction.nvm`` with a camera for every labelled frame (the dummy data's
+    ``nvm_text``: a non-unit quaternion, a far and a ``nan`` point).
     """
     scene = root / "ShopFacade"
     rng = np.random.default_rng(seed)
@@ -43,6 +44,8 @@ def write_shop_facade(root: pathlib.Path, *, seed: int = 0) -> pathlib.Path:
             image = rng.integers(0, 256, size=(*IMAGE_HEIGHT_WIDTH, 3), dtype=np.uint8)
             (scene / path).parent.mkdir(parents=True, exist_ok=True)
             (scene / path).write_bytes(sources.png_bytes(image))
+    paths = [p for name in ("dataset_train.txt", "dataset_test.txt") for p in image_paths(FIXTURES / name)]
+    (scene / "reconstruction.nvm").write_text(dummy_data_generation.nvm_text(paths, seed=seed))
     return scene
 
 

@@ -49,7 +49,7 @@ def test_real_shop_facade_labels_give_the_official_split_sizes(shop_facade_data_
 
 def test_metadata_names_scene_source_conventions_and_cleaning(shop_facade_data_dir, shop_facade_manual_dir):
     meta = tfds.builder("cambridge_landmarks/shop_facade", data_dir=shop_facade_data_dir).info.metadata
-    assert set(meta) == {"scene", "source", "orientation", "cleaning", "short_side", "max_abs_position"}
+    assert set(meta) == {"scene", "source", "orientation", "cleaning", "short_side", "max_abs_position", "points"}
     assert meta["scene"] == "ShopFacade" and meta["source"] == str(shop_facade_manual_dir / "ShopFacade")
     assert "camera-to-world" in meta["orientation"] and "WPQR" in meta["orientation"]
     assert set(meta["cleaning"]) == {"train", "test"}

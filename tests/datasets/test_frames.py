@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import pathlib
+import shutil
 
 import numpy as np
 import pytest
 
-from datasets import frames
+from datasets import frames, sources
+from datasets.cambridge_landmarks import dummy_data_generation
 from datasets.seven_scenes import dummy_data_generation as seven_scenes_dummy
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "cambridge_landmarks" / "ShopFacade"
@@ -115,3 +117,21 @@ def test_dataset_is_prepared_from_the_manual_dir_on_first_use(tmp_path, pipeline
     assert builder.info.splits["test"].num_examples == 103
     assert pathlib.Path(builder.data_dir, "cambridge_landmarks-test.array_record-00000-of-00001").exists()
     assert len(frames.data_source(pipeline_config, "test")) == 103
+
+
+def test_max_test_frames_keeps_evenly_spaced_frames_of_what_cleaning_kept(tmp_path, pipeline_config):
+    """Great Court's dummy scene with 8 test lines, one of them nan: 7 kept, 3 taken evenly spaced."""
+    scene = tmp_path / "manual" / "GreatCourt"
+    shutil.copytree(dummy_data_generation.DUMMY_DIR / "GreatCourt", scene)
+    lines = [f"seq3/frame{i:05d}.png {i}.0 30.0 1.7 0.5 0.5 -0.5 0.5" for i in range(1, 9)]
+    lines[3] = "seq3/frame00004.png nan 30.0 1.7 0.5 0.5 -0.5 0.5"
+    (scene / "dataset_test.txt").write_text(dummy_data_generation.HEADER + "".join(l + "\n" for l in lines))
+    for i in range(1, 9):
+        (scene / f"seq3/frame{i:05d}.png").write_bytes(sources.png_bytes(np.full((9, 16, 3), i, np.uint8)))
+    pipeline_config.update(dataset="cambridge_landmarks/great_court", data_dir=str(tmp_path / "tfds"),
+                           manual_dir=str(tmp_path / "manual"), max_test_frames=3)
+    test = frames.select_frames(pipeline_config, "test")
+    kept = [f"seq3/frame{i:05d}.png" for i in (1, 2, 3, 5, 6, 7, 8)]  # the nan pose is dropped by the builder
+    assert list(test.image_path) == [kept[0], kept[2], kept[4]]  # subsample_rows(7, 3) = [0, 2, 4]
+    pipeline_config.max_test_frames = 0
+    assert list(frames.select_frames(pipeline_config, "test").image_path) == kept

@@ -66,7 +66,8 @@ def test_redkitchen_reads_two_digit_sequence_numbers(redkitchen):
 
 def test_metadata_names_scene_source_sequences_conventions_and_cleaning(redkitchen):
     meta = redkitchen.info.metadata
-    assert set(meta) == {"scene", "source", "sequences", "orientation", "cleaning", "short_side", "max_abs_position"}
+    assert set(meta) == {"scene", "source", "sequences", "orientation", "cleaning", "short_side", "max_abs_position",
+                         "points"}
     assert meta["scene"] == "redkitchen" and meta["source"].endswith("redkitchen.zip:redkitchen/")
     assert "camera-to-world" in meta["orientation"]
     assert meta["cleaning"]["train"]["num_dropped"] == meta["cleaning"]["test"]["num_dropped"] == 0

@@ -10,7 +10,8 @@ import pytest
 import motor_oracle
 from datasets import frames, streams, targets, transforms
 
-TRAIN_KEYS = {"image", "motor", "target_position", "position", "orientation"}
+TRAIN_KEYS = {"image", "motor", "target_position", "position", "orientation", "points", "points_valid", "intrinsics"}
+K = 128  # datasets.features.POINTS_PER_FRAME
 
 
 def train_iterator(config, process_index=0, process_count=1):
@@ -40,6 +41,9 @@ def test_training_batches_have_the_documented_format(pipeline_config):
         "target_position": ((8, 3), np.float32),
         "position": ((8, 3), np.float32),
         "orientation": ((8, 4), np.float32),
+        "points": ((8, K, 3), np.float32),
+        "points_valid": ((8, K), np.float32),
+        "intrinsics": ((8, 4), np.float32),
     }
     assert -1.0 <= batch["image"].min() < batch["image"].max() <= 1.0
     assert info.num_frames == 231 - 46 and info.steps_per_epoch == 185 // 8 and info.local_batch_size == 8
@@ -265,3 +269,35 @@ def test_test_time_views_start_with_the_evaluation_input(pipeline_config):
         np.testing.assert_array_equal(
             next(iter(streams.make_eval_dataset(pipeline_config, "test", view=2, process_index=0,
                                                 process_count=1)[0]))[key], reference[key])
+
+
+def _stored_points(config, split: str) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """image path -> (points (K, 3) metres, valid (K,), intrinsics (4,)) as the dataset stores them."""
+    source = frames.data_source(config, split)
+    out = {}
+    for example in source:
+        out[frames.text(example["image_path"])] = (example["points"], example["points_valid"], example["intrinsics"])
+    return out
+
+
+def test_batch_points_are_the_stored_points_in_the_target_space(pipeline_config):
+    train = frames.select_frames(pipeline_config, "train")
+    mean = train.position.mean(axis=0)
+    scale = np.sqrt(np.mean(np.sum((train.position - mean) ** 2, axis=-1)))  # center_scale, by hand
+    stored = _stored_points(pipeline_config, "train")
+    by_position = {tuple(np.round(p, 4)): path for path, p in zip(train.image_path, train.position)}
+    batch = next(train_iterator(pipeline_config))
+    for k in range(len(batch["position"])):
+        points, valid, intrinsics = stored[by_position[tuple(np.round(batch["position"][k].astype(np.float64), 4))]]
+        assert valid.sum() == 6  # each generated nvm camera sees 6 points
+        np.testing.assert_allclose(batch["points"][k], (points - mean) / scale, atol=1e-5)
+        np.testing.assert_array_equal(batch["points_valid"][k], valid.astype(np.float32))
+        np.testing.assert_array_equal(batch["intrinsics"][k], intrinsics)
+    dataset, _ = streams.make_eval_dataset(pipeline_config, "test")
+    test = _stored_points(pipeline_config, "test")
+    batch = next(iter(dataset))
+    for k in np.flatnonzero(batch["mask"]):
+        points, valid, intrinsics = test[batch["image_path"][k]]
+        np.testing.assert_allclose(batch["points"][k], (points - mean) / scale, atol=1e-5)
+        np.testing.assert_array_equal(batch["points_valid"][k], valid.astype(np.float32))
+        np.testing.assert_array_equal(batch["intrinsics"][k], intrinsics)

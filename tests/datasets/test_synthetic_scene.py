@@ -73,7 +73,7 @@ def test_builder_is_registered_with_both_configs_and_a_version():
         builder = tfds.builder(f"synthetic_scene/{name}", data_dir="/nonexistent_synthetic_scene_dir")
         assert isinstance(builder, ssb.Builder)
         assert builder.builder_config.name == name
-        assert str(builder.version) == "1.2.1"
+        assert str(builder.version) == "1.3.0"
     assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room"]
 
 
@@ -219,6 +219,34 @@ def test_known_landmarks_project_where_the_renderer_sees_them(built, name):
                 assert depth[i, row, col] < ray_dist - tol, (i, j)  # occluded, never overshot
                 hidden += 1
     assert seen >= 5 and seen >= hidden / 2, (seen, hidden)
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_stored_points_are_visible_surface_points_of_a_fresh_render(built, name):
+    """Each stored point, projected with the stored pose and intrinsics (our own pinhole code), lands inside
+    the image on a pixel centre whose freshly rendered ray length is the point's distance, never on the sky."""
+    data_dir, builder, examples = built[name]
+    config = strided(name)
+    k = config.intrinsics
+    sky = ssb.scene_arrays(config.scene).materials[:, materials.SKY] > 0.5
+    ex = examples["train"][:3] + examples["test"][:2]
+    positions = np.stack([e["position"] for e in ex])
+    rotations = matrices(np.stack([e["orientation"] for e in ex]))
+    _, depth, face_ids = renderer.render(config.scene, k, positions, rotations)
+    for i, e in enumerate(ex):
+        np.testing.assert_allclose(e["intrinsics"], [k.fx, k.fy, k.cx, k.cy], rtol=1e-6)
+        valid = e["points_valid"]
+        assert valid.sum() == len(valid) == 128  # every frame sees far more than 128 surface pixels
+        pc = (e["points"].astype(np.float64) - positions[i]) @ rotations[i]  # R^T (X - C)
+        uv = np.stack([k.fx * pc[:, 0] / pc[:, 2] + k.cx, k.fy * pc[:, 1] / pc[:, 2] + k.cy], -1)
+        assert np.all(pc[:, 2] > 0) and np.all((uv > -0.5) & (uv < [k.width - 0.5, k.height - 0.5]))
+        col, row = np.round(uv).astype(int).T
+        np.testing.assert_allclose(uv, np.stack([col, row], -1), atol=2e-3)  # on pixel centres
+        distance = np.linalg.norm(e["points"].astype(np.float64) - positions[i], axis=-1)
+        np.testing.assert_allclose(distance, depth[i, row, col], rtol=1e-4, atol=1e-4)
+        assert not sky[face_ids[i, row, col]].any()
+    cloud = np.load(pathlib.Path(builder.data_path) / "scene_points.npz")["points"]
+    assert cloud.shape == (128 * sum(len(v) for v in examples.values()), 3)
 
 
 # --- smoothness and trajectories -------------------------------------------------------------------------

@@ -8,7 +8,8 @@ import re
 
 import pytest
 
-from configs import default, homoscedastic, posenet_beta, scenes, synthetic
+from configs import default, homoscedastic, notebook, posenet_beta, reprojection, scenes, synthetic
+from experiments import config_check
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -17,6 +18,16 @@ PAPER_LAM = {
     "street": 1000.0, "great_court": 200.0, "kings": 200.0, "st_marys": 200.0, "old_hospital": 200.0,
     "shop": 10.0, "redkitchen": 10.0, "office": 10.0, "chess": 10.0, "fire": 10.0, "heads": 10.0,
     "pumpkin": 10.0, "stairs": 10.0,
+}
+
+
+# Paper Table 2 (train, test frames); the four Cambridge scenes under the 1500-frame cap use their
+# official splits whole (configs/scenes.py).
+PAPER_FRAMES = {
+    "street": (1500, 1500), "great_court": (1000, 1000), "kings": (1220, 343), "st_marys": (1487, 530),
+    "old_hospital": (895, 182), "shop": (231, 103), "redkitchen": (3000, 1000), "office": (2000, 2000),
+    "chess": (1000, 1000), "fire": (1000, 1000), "heads": (1000, 1000), "pumpkin": (1000, 1000),
+    "stairs": (1000, 1000),
 }
 
 
@@ -30,8 +41,11 @@ def test_scene_config_has_paper_lam_and_settings(name):
     assert config.optimizer.ema_decay == 0.0  # the paper evaluates the trained weights, no averaging
     assert config.loss == "motor_mse" and config.model.head == "paper"
     assert config.model.pretrained_weights == default.KERAS_TOP_WEIGHTS
-    indoor = config.dataset.startswith("seven_scenes/")
-    assert config.max_train_frames == (3000 if indoor else 0)
+    assert (config.max_train_frames, config.max_test_frames) == PAPER_FRAMES[name]
+    # Section 4.2: three sessions, early stopping in the last, the weights after it; "decay rate 0.99".
+    assert (config.training_sessions, config.restore_best, config.eval_checkpoint) == (3, False, "latest")
+    assert (config.optimizer.decay_rate, config.optimizer.decay_steps, config.optimizer.staircase) == (0.99, 0, True)
+    config_check.validate(config)
 
 
 def test_all_thirteen_scenes_have_a_config_file():
@@ -48,6 +62,31 @@ def test_baseline_configs_switch_loss_and_head():
     assert (homo.homoscedastic_init_s_t, homo.homoscedastic_init_s_q) == (0.0, -3.0)
     with pytest.raises(ValueError, match="unknown scene 'nope'"):
         posenet_beta.get_config("nope")
+
+
+@pytest.mark.parametrize("name", sorted(PAPER_LAM))
+def test_notebook_recipe_differs_from_the_paper_config_in_exactly_the_notebooks_settings(name):
+    paper, book = importlib.import_module(f"configs.{name}").get_config(), notebook.get_config(name)
+    config_check.validate(book)
+    differ = {k for k, v in config_check.flatten(book).items() if config_check.flatten(paper)[k] != v}
+    indoor = paper.dataset.startswith("seven_scenes/")
+    expected = {"channel_order", "preprocessing", "optimizer.decay_rate", "optimizer.decay_steps",
+                "keep_partial_batch", "figure_rotor_convention"} | ({"early_stopping_patience"} if indoor else set())
+    assert differ == expected
+    assert (book.channel_order, book.preprocessing, book.keep_partial_batch) == ("bgr", "paper", True)
+    assert (book.optimizer.decay_rate, book.optimizer.decay_steps, book.optimizer.staircase) == (0.9, 10000, True)
+    assert book.early_stopping_patience == (10 if indoor else 20)
+    assert (book.restore_best, book.eval_checkpoint, book.training_sessions) == (False, "latest", 3)
+
+
+def test_reprojection_configs_keep_the_scene_head_and_switch_the_loss():
+    kings, courtyard = reprojection.get_config("kings"), reprojection.get_config("courtyard")
+    assert (kings.loss, kings.model.head, kings.lam) == ("reprojection", "paper", 200.0)
+    assert (courtyard.loss, courtyard.dataset, courtyard.model.head) == ("reprojection", "synthetic_scene/courtyard",
+                                                                        synthetic.get_config().model.head)
+    assert reprojection.get_config("room").dataset == "synthetic_scene/room"
+    for config in (kings, courtyard):
+        config_check.validate(config)
 
 
 def test_every_default_field_is_commented():

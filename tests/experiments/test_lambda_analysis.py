@@ -52,3 +52,47 @@ def test_shop_labels_distortion_matches_the_issue_scale_and_falls_with_lam(tmp_p
     with open(tmp_path / "lambda_analysis.json") as f:
         assert json.load(f)["num_poses"] == len(poses.read_cambridge_labels(SHOP_TRAIN)["position"]) == 231
     assert (tmp_path / "lambda_analysis.png").stat().st_size > 10_000
+
+
+def test_up_images_lie_on_the_unit_sphere_and_stay_near_e4_for_large_lam():
+    t = np.random.default_rng(0).normal(size=(50, 3)) * [20.0, 10.0, 1.0]
+    images = lambda_analysis.up_images(t, [1.0, 10.0, 1000.0])
+    assert images.shape == (3, 50, 4)
+    np.testing.assert_allclose(np.linalg.norm(images, axis=-1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(images[0, :, :3] / np.linalg.norm(images[0, :, :3], axis=-1, keepdims=True),
+                               t / np.linalg.norm(t, axis=-1, keepdims=True), atol=1e-12)  # e1..e3 part along t
+    assert np.all(images[2, :, 3] > 0.99) and np.median(images[0, :, 3]) < 0.0
+
+
+def test_figure2_lams_are_the_grid_values_around_the_centre_and_the_config_lam():
+    grid = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
+    assert lambda_analysis.figure2_lams(grid, 50.0) == [5.0, 50.0, 500.0]
+    assert lambda_analysis.figure2_lams(grid, 200.0, extra=10.0) == [10.0, 20.0, 200.0, 1000.0]
+    assert lambda_analysis.figure2_lams(grid, 1.0, extra=3.0) == [1.0, 10.0]  # 3 is not a grid value
+
+
+def test_figure2_draws_a_planar_trace_on_the_sphere_and_wraps_it_more_for_small_lam(tmp_path):
+    s = np.linspace(0.0, 6.0, 80)
+    trace = np.stack([10.0 * np.cos(s), 4.0 * np.sin(s), np.zeros_like(s)], axis=-1) + [3.0, 0.0, 0.0]
+    data = lambda_analysis.figure2(trace, [1.0, 10.0, 100.0], str(tmp_path / "f2.png"), "ellipse")
+    assert data["lams"] == [1.0, 10.0, 100.0] and data["file"] == "f2.png"
+    assert abs(data["max_off_sphere"]) < 1e-12
+    # up(t) makes the angle 2 arctan(|t| / lam) with e4 on S^3: small lam wraps the trace round the sphere.
+    radius = np.linalg.norm(trace, axis=-1).max()
+    want = np.degrees(2 * np.arctan(radius / np.array([1.0, 10.0, 100.0])))
+    np.testing.assert_allclose(data["max_angle_from_e4_deg"], want)
+    assert np.all(np.diff(data["median_angle_from_e4_deg"]) < 0)
+    assert (tmp_path / "f2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_run_writes_figure2_and_its_lams_in_the_json(tmp_path):
+    config = shop.get_config()
+    config.lambda_analysis.lams = (1.0, 10.0, 100.0, 1000.0)
+    config.lambda_analysis.depths = (30.0,)
+    result = lambda_analysis.run(config, str(tmp_path), SHOP_TRAIN)
+    centre = result["recommendation"]["lam"]
+    assert result["figure2"]["lams"] == sorted({centre / 10, centre, centre * 10} & {1.0, 10.0, 100.0, 1000.0}
+                                               | {config.lam})
+    with open(tmp_path / "lambda_analysis.json") as f:
+        assert json.load(f)["figure2"]["lams"] == result["figure2"]["lams"]
+    assert (tmp_path / lambda_analysis.FIGURE2_FILE).stat().st_size > 10_000

@@ -88,7 +88,7 @@ def test_the_cli_writes_poses_and_the_cambridge_layout(run, uninterrupted, photo
     finally:
         os.chdir(REPO)
     cli = np.array([[float(r[k]) for k in ("x", "y", "z", "qw", "qx", "qy", "qz")] for r in rows])
-    np.testing.assert_allclose(cli, np.concatenate([positions, quaternions], axis=1), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(cli, np.concatenate([positions, quaternions], axis=1), rtol=5e-6, atol=1e-6)  # the CSV keeps 7 digits
     # The Cambridge layout, read back by the dataset's own parser (which conjugates W P Q R again).
     cambridge = tmp_path / "dataset_test.txt"
     inference.write_cambridge(str(cambridge), names, positions, quaternions)

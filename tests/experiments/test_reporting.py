@@ -49,8 +49,18 @@ def test_table_row_names_both_metrics_and_the_papers_number(tmp_path):
     header, _, row = text.strip().splitlines()
     assert "standard" in header and "paper-compatible" in header
     assert row.startswith("| King's College | 1.23 m, 2.50°") and "1.36 m, 1.85°" in row
+    assert row.endswith("| n/a |"), "no point-cloud error without points"
     path = reporting.write_results(str(tmp_path), {"x": np.float32(1.5), "n": np.int64(3)})
     assert json.load(open(path)) == {"x": 1.5, "n": 3}
+
+
+def test_table_row_gives_the_point_cloud_median_in_square_metres_and_its_rms():
+    summary = {"median_position_m": 1.0, "median_rotation_deg": 2.0}
+    results = {"standard": summary, "paper": summary, "mean_pose_baseline": summary,
+               "point_cloud": {"median_m2": 0.1234, "median_rms_m": 0.3512}}
+    header, _, row = reporting.table1_row("Shop", "cambridge_landmarks/shop_facade", results).strip().splitlines()
+    assert "Point-cloud error, median (m², RMS m)" in header and header.count("|") == row.count("|")
+    assert row.endswith("| 0.123 m², 0.351 m |")
 
 
 def test_figures_are_written(tmp_path):

@@ -109,7 +109,8 @@ def test_end_to_end_train_then_evaluate_writes_reports(uninterrupted):
     table = open(os.path.join(uninterrupted, "table1_row.md")).read()
     assert table == results["table_markdown"] and "| tiny_pose_scene |" in table
     figures = sorted(os.listdir(os.path.join(uninterrupted, "figures")))
-    assert len(figures) == 5 and all(f.endswith(".png") for f in figures)
+    assert len(figures) == 6 and all(f.endswith(".png") for f in figures) and "point_cloud.png" in figures
+    assert saved["point_cloud"]["frames"] == 12 and saved["point_cloud"]["median_m2"] >= 0  # the tiny scene has points
     events = [f for f in os.listdir(uninterrupted) if f.startswith("events.out.tfevents")]
     assert events, "no TensorBoard event file"
 

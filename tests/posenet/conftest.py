@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 import cga
 from configs import default
@@ -40,18 +41,36 @@ class TinyBackbone(nn.Module):
         return jnp.mean(nn.relu(x), axis=(1, 2))
 
 
+FOCAL = 60.0  # pixels, random_batch's pinhole focal length
+NUM_POINTS, NUM_PADDING = 16, 2  # random_batch's points per frame; the last NUM_PADDING are padding
+
+
 def random_batch(batch=4, size=75, seed=0, lam=LAM):
-    """A batch in the pipeline's format with random poses (positions ~ N(0, 1)) and images."""
+    """A batch in the pipeline's format with random poses (positions ~ N(0, 1)) and images, and per frame
+    ``NUM_POINTS`` points: the first ones seen by the camera at depth 2-6 inside its ``size`` x ``size``
+    image (``intrinsics`` ``FOCAL, FOCAL, size/2, size/2``), the last ``NUM_PADDING`` padding holding NaN."""
     rng = np.random.default_rng(seed)
     position = rng.normal(size=(batch, 3)).astype(np.float32)
     q = rng.normal(size=(batch, 4)).astype(np.float32)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
+    image = rng.uniform(-1, 1, (batch, size, size, 3)).astype(np.float32)
+    depth = rng.uniform(2.0, 6.0, (batch, NUM_POINTS, 1))
+    pixels = rng.uniform(0.0, size, (batch, NUM_POINTS, 2)) - size / 2
+    camera = np.concatenate([pixels * depth / FOCAL, depth], axis=-1)
+    rotation = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+    points = np.einsum("bij,bkj->bki", rotation, camera) + position[:, None, :]
+    points[:, NUM_POINTS - NUM_PADDING :] = np.nan
+    valid = np.ones((batch, NUM_POINTS), np.float32)
+    valid[:, NUM_POINTS - NUM_PADDING :] = 0.0
     return {
-        "image": rng.uniform(-1, 1, (batch, size, size, 3)).astype(np.float32),
+        "image": image,
         "motor": np.asarray(cga.motor_from_pose(position, q, lam).coeffs, np.float32),
         "target_position": position,
         "position": position,
         "orientation": q,
+        "points": points.astype(np.float32),
+        "points_valid": valid,
+        "intrinsics": np.tile(np.array([FOCAL, FOCAL, size / 2, size / 2], np.float32), (batch, 1)),
     }
 
 

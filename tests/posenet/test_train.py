@@ -101,7 +101,11 @@ def _losses_after(state, batch, steps):
 @pytest.mark.parametrize("head", ["pooled", "baseline"])
 def test_train_steps_lower_the_loss(loss, head, make_config, random_batch, tiny_backbone):
     batch = random_batch(batch=8, size=16)
-    state = _tiny_state(make_config(loss=loss, lr=1e-2), tiny_backbone, head, batch)
+    config = make_config(loss=loss, lr=1e-2)
+    # From a random initialisation most points land over 100 px off (clipped: no gradient, by design);
+    # a wide clip lets the reprojection loss train from scratch here.
+    config.reprojection_clip_px = 1e4
+    state = _tiny_state(config, tiny_backbone, head, batch)
     state, history = _losses_after(state, batch, 25)
     if loss == "homoscedastic":  # can go negative: compare differences, not ratios
         assert history[-1]["loss"] < history[0]["loss"] - 0.5
@@ -110,6 +114,7 @@ def test_train_steps_lower_the_loss(loss, head, make_config, random_batch, tiny_
     assert int(state.step) == 25
     expected = {"loss", "learning_rate", "grad_norm"}
     expected |= {"loss_motor_mse"} if loss.startswith("motor") else {"loss_position", "loss_orientation"}
+    expected |= {"loss_reprojection", "loss_reprojection_points"} if loss == "reprojection" else set()
     expected |= {"s_t", "s_q"} if loss == "homoscedastic" else set()
     assert set(history[0]) == expected
     if loss == "homoscedastic":  # the learned log variances move

@@ -1,0 +1,147 @@
+"""3D points of the scenes, as the builders store them: per-frame samples, intrinsics, the scene cloud.
+
+Plain NumPy (rotations through scipy), shared by every builder (``features.pose_features`` declares the
+per-frame ``points`` / ``points_valid`` / ``intrinsics``). Conventions:
+
+- points are world coordinates in metres; camera coordinates are ``p_cam = R^T (p_world - t)`` for the
+  camera-to-world label pose ``(t, R)``; the camera is a pinhole, x right, y down, z forward;
+- pixel ``(u, v) = (column, row)``, the centre of the top-left pixel at ``(0, 0)``, so an image resized
+  from width ``W`` to ``W'`` maps ``u`` to ``(u + 0.5) W' / W - 0.5`` (:func:`scale_intrinsics`);
+- a frame's sample is deterministic: at most ``k`` rows evenly spaced over its candidates in their given
+  order (:func:`sample_rows`), zero padding (``valid`` False) when it has fewer, never duplicates.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+
+from etils import epath
+import numpy as np
+from PIL import Image
+
+from datasets import features as features_lib
+from datasets import rotations
+
+#: 7-Scenes depth maps: millimetres; 0 and 65535 mark pixels without a measurement.
+DEPTH_INVALID = (0, 65535)
+#: 7-Scenes depth camera (Kinect v1): focal 585 px, principal point at the centre, for 640x480 maps.
+SEVEN_SCENES_DEPTH_INTRINSICS = (585.0, 585.0, 320.0, 240.0)
+SEVEN_SCENES_DEPTH_SIZE = (640, 480)
+
+
+def sample_rows(count: int, k: int) -> np.ndarray:
+    """``min(count, k)`` distinct indices evenly spaced over ``range(count)`` (all of them if ``count <= k``)."""
+    if count <= k:
+        return np.arange(count)
+    return np.floor(np.arange(k) * (count / k)).astype(np.int64)
+
+
+def pad_points(points: np.ndarray, k: int = features_lib.POINTS_PER_FRAME) -> tuple[np.ndarray, np.ndarray]:
+    """An evenly spaced sample of ``points`` ``(n, 3)`` as ``(float32 (k, 3), bool (k,))``, zero-padded.
+
+    Raises:
+      ValueError: ``points`` is not ``(n, 3)``.
+    """
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"pad_points: expected points of shape (n, 3), got {points.shape}")
+    chosen = points[sample_rows(len(points), k)]
+    out = np.zeros((k, 3), np.float32)
+    out[: len(chosen)] = chosen
+    valid = np.zeros(k, bool)
+    valid[: len(chosen)] = True
+    return out, valid
+
+
+def scale_intrinsics(intrinsics, source_size: tuple[int, int], target_size: tuple[int, int]) -> np.ndarray:
+    """``(fx, fy, cx, cy)`` of an image of ``source_size`` ``(W, H)`` for the same view resized to
+    ``target_size`` ``(W', H')``: float32 ``(4,)`` (pixel centres at integers, see the module docstring)."""
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    sx, sy = target_size[0] / source_size[0], target_size[1] / source_size[1]
+    return np.array([fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5], np.float32)
+
+
+def centred_intrinsics(focal: float, size: tuple[int, int]) -> tuple[float, float, float, float]:
+    """Square pixels of focal ``focal`` px, principal point at the centre of a ``size`` ``(W, H)`` image."""
+    return (float(focal), float(focal), (size[0] - 1) / 2.0, (size[1] - 1) / 2.0)
+
+
+def image_size(data: bytes, *, where: str) -> tuple[int, int]:
+    """``(W, H)`` of an encoded image, read from its header (EXIF rotation ignored: the datasets have none)."""
+    try:
+        return Image.open(io.BytesIO(data)).size
+    except Exception as err:  # PIL raises several types for corrupt files.
+        raise ValueError(f"{where}: not a readable image ({type(err).__name__}: {err})") from None
+
+
+def read_depth_png(data: bytes, *, where: str) -> np.ndarray:
+    """A 16-bit single-channel depth PNG as uint16 ``(H, W)`` (millimetres for 7-Scenes).
+
+    Raises:
+      ValueError: naming ``where``, when the file is not a readable 16-bit (or 32-bit integer) grey image.
+    """
+    try:
+        image = Image.open(io.BytesIO(data))
+        image.load()
+    except Exception as err:
+        raise ValueError(f"{where}: not a readable depth PNG ({type(err).__name__}: {err})") from None
+    if image.mode not in ("I;16", "I;16B", "I;16L", "I"):
+        raise ValueError(f"{where}: expected a 16-bit single-channel depth PNG (millimetres), got mode {image.mode!r}")
+    depth = np.asarray(image)
+    if depth.min(initial=0) < 0 or depth.max(initial=0) > 65535:
+        raise ValueError(f"{where}: depth values outside 0..65535")
+    return depth.astype(np.uint16)
+
+
+def backproject_depth(depth_mm: np.ndarray, intrinsics, position: np.ndarray, orientation: np.ndarray,
+                      k: int = features_lib.POINTS_PER_FRAME) -> tuple[np.ndarray, np.ndarray]:
+    """A sample of the world points a depth map measures, as :func:`pad_points` returns it.
+
+    Args:
+      depth_mm: uint16 ``(H, W)`` depth along the optical axis (camera ``z``) in millimetres; pixels equal
+        to 0 or 65535 (``DEPTH_INVALID``) are skipped.
+      intrinsics: ``(fx, fy, cx, cy)`` of the depth map's own pixels.
+      position: ``(3,)`` camera centre, world metres; orientation: ``(4,)`` camera-to-world ``(w, x, y, z)``.
+      k: rows of the result.
+
+    The sample is ``k`` valid pixels evenly spaced in raster order (row by row), each back-projected to
+    ``p_cam = (z (u - cx) / fx, z (v - cy) / fy, z)`` and mapped to the world by ``R p_cam + t``.
+    """
+    depth_mm = np.asarray(depth_mm)
+    if depth_mm.ndim != 2:
+        raise ValueError(f"backproject_depth: expected a (H, W) depth map, got shape {depth_mm.shape}")
+    rows, cols = np.nonzero(~np.isin(depth_mm, DEPTH_INVALID))
+    chosen = sample_rows(len(rows), k)
+    v, u = rows[chosen].astype(np.float64), cols[chosen].astype(np.float64)
+    z = depth_mm[rows[chosen], cols[chosen]].astype(np.float64) / 1000.0
+    fx, fy, cx, cy = (float(a) for a in intrinsics)
+    camera = np.stack([z * (u - cx) / fx, z * (v - cy) / fy, z], axis=-1)
+    world = rotations.from_wxyz(np.asarray(orientation, np.float64)).apply(camera) + np.asarray(position, np.float64)
+    return pad_points(world.reshape(-1, 3), k)
+
+
+def write_scene_points(data_path: epath.PathLike, points: np.ndarray, colors: np.ndarray | None = None) -> None:
+    """Writes the scene cloud ``points`` float64 ``(N, 3)`` metres (and ``colors`` uint8 ``(N, 3)``) as
+    ``<data_path>/SCENE_POINTS_FILE`` (call it while the builder's data dir is the one being prepared)."""
+    arrays = {"points": np.asarray(points, np.float64).reshape(-1, 3)}
+    if colors is not None:
+        arrays["colors"] = np.asarray(colors, np.uint8).reshape(-1, 3)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    path = epath.Path(data_path)
+    path.mkdir(parents=True, exist_ok=True)
+    (path / features_lib.SCENE_POINTS_FILE).write_bytes(buffer.getvalue())
+
+
+def read_scene_points(data_path: epath.PathLike) -> dict[str, np.ndarray]:
+    """The arrays :func:`write_scene_points` wrote under ``data_path`` (``points``, maybe ``colors``).
+
+    Raises:
+      FileNotFoundError: the prepared dataset holds no scene cloud (prepared by an older builder version).
+    """
+    path = epath.Path(data_path) / features_lib.SCENE_POINTS_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"{os.fspath(path)}: no scene point cloud (prepared by a builder version without one?)")
+    with np.load(io.BytesIO(path.read_bytes())) as data:
+        return {name: data[name] for name in data.files}

@@ -1,0 +1,147 @@
+"""posenet.inference (folded BatchNorm, Winograd) against posenet.train.inference_step; posenet.winograd
+against lax.conv for every kernel shape it serves."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from posenet import inference, winograd
+from posenet.train import create_train_state
+from posenet.train import inference_step as _inference_step
+
+inference_step = jax.jit(_inference_step)  # the reference, compiled once per network
+
+
+def _lax_conv(x, kernel, padding):
+    """The reference: ``lax.conv`` at full precision, on the host's float64 values."""
+    return np.asarray(jax.lax.conv_general_dilated(x, kernel, (1, 1), padding, precision="highest",
+                                                   dimension_numbers=("NHWC", "HWIO", "NHWC")))
+
+
+@pytest.mark.parametrize("hw, padding", [((7, 7), "SAME"), ((6, 9), "SAME"), ((7, 6), "VALID"), ((3, 4), "VALID")])
+def test_winograd_3x3_equals_lax_conv(hw, padding):
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2, *hw, 5)).astype(np.float32)
+    kernel = rng.normal(size=(3, 3, 5, 6)).astype(np.float32)
+    conv = jax.jit(winograd.conv3x3, static_argnums=2)
+    got = conv(jnp.asarray(x), jnp.asarray(winograd.transform_kernel_3x3(kernel)), padding)
+    np.testing.assert_allclose(np.asarray(got), _lax_conv(x, kernel, padding), rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("kernel_hw, hw", [((1, 7), (12, 12)), ((7, 1), (12, 12)), ((1, 7), (5, 9)), ((7, 1), (9, 1))])
+def test_winograd_f27_equals_lax_conv_for_1x7_and_7x1(kernel_hw, hw):
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(2, *hw, 4)).astype(np.float32)
+    kernel = rng.normal(size=(*kernel_hw, 4, 3)).astype(np.float32)
+    u = jnp.asarray(winograd.transform_kernel_1d(kernel))
+    got = jax.jit(winograd.conv1d_same, static_argnums=2)(jnp.asarray(x), u, 1 if kernel_hw[0] > 1 else 2)
+    np.testing.assert_allclose(np.asarray(got), _lax_conv(x, kernel, "SAME"), rtol=1e-4, atol=1e-4)
+
+
+def test_toom_cook_f23_is_the_textbook_transform():
+    a_t, g, b_t = winograd.toom_cook(2, 3, (0.0, 1.0, -1.0))
+    d, k = np.random.default_rng(2).normal(size=4), np.random.default_rng(3).normal(size=3)
+    np.testing.assert_allclose(a_t @ ((g @ k) * (b_t @ d)), [d[:3] @ k, d[1:] @ k], atol=1e-12)
+    with pytest.raises(ValueError, match="distinct"):
+        winograd.toom_cook(2, 3, (0.0, 1.0, 1.0))
+
+
+def test_folded_batchnorm_is_conv_then_inference_batchnorm():
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(2, 6, 6, 3)).astype(np.float32)
+    kernel = rng.normal(size=(3, 3, 3, 4)).astype(np.float32)
+    bias, mean, var = rng.normal(size=4), rng.normal(size=4), rng.uniform(0.2, 3.0, 4)
+    expected = (_lax_conv(x, kernel, "SAME") - mean) / np.sqrt(var + 1e-3) + bias
+    k, b = inference.fold_batchnorm(kernel, bias, mean, var)
+    np.testing.assert_allclose(_lax_conv(x, k, "SAME") + b, expected, rtol=1e-4, atol=1e-4)
+
+
+def test_recorded_layers_are_inception_v3s_94_convolutions():
+    layers = inference.record_layers()
+    assert [layer.index for layer in layers] == list(range(94))
+    assert sum(layer.pooled for layer in layers) == 9  # mixed0-2, mixed4-7, mixed9-10
+    assert sum((layer.kh, layer.kw) in ((1, 7), (7, 1)) for layer in layers) == 4 * 6 + 2  # mixed4-7: six each; mixed8: two
+
+
+def _random_statistics(state, seed=5):
+    """Non-trivial running statistics and BatchNorm offsets, so that folding them is tested."""
+    rng = np.random.default_rng(seed)
+
+    def stats(path, leaf):
+        if path[-1].key == "mean":
+            return jnp.asarray(rng.normal(0.0, 0.3, leaf.shape), jnp.float32)
+        return jnp.asarray(rng.uniform(0.3, 2.0, leaf.shape), jnp.float32)
+
+    def offsets(path, leaf):
+        return jnp.asarray(rng.normal(0.0, 0.1, leaf.shape), jnp.float32) if path[-1].key == "bias" else leaf
+
+    return state.replace(batch_stats=jax.tree_util.tree_map_with_path(stats, state.batch_stats),
+                         params=jax.tree_util.tree_map_with_path(offsets, state.params))
+
+
+@pytest.fixture(name="state_of")
+def _state_of_fixture(make_config):
+    """``state_of(head, dtype=, width=, conv_impl=, **optimizer)``: a train state with random statistics."""
+
+    def state_of(head, dtype="float32", width=0.125, size=75, conv_impl="matmul", **optimizer):
+        config = make_config(head=head, width=width, **optimizer)
+        config.model.update(dtype=dtype, conv_impl=conv_impl)
+        return _random_statistics(create_train_state(jax.random.key(0), config, (1, size, size, 3)))
+
+    return state_of
+
+
+def _images(size=75, batch=2):
+    return np.random.default_rng(6).uniform(-1, 1, (batch, size, size, 3)).astype(np.float32)
+
+
+def _assert_same_predictions(got, expected, tol):
+    assert set(got) == {"pred_motor", "pred_position", "pred_orientation"}
+    for key, value in expected.items():
+        np.testing.assert_allclose(np.asarray(got[key]), np.asarray(value), rtol=tol, atol=tol, err_msg=key)
+
+
+def test_fast_inference_equals_inference_step_in_float32_with_winograd(monkeypatch, fast_compile, state_of):
+    """The paper head; the pooled head is checked with lax.conv and the baseline head with the EMA."""
+    monkeypatch.setattr(inference, "WINOGRAD_MIN_CHANNELS", 1)  # every 3x3 stride-1 layer, even narrow
+    state, images = state_of("paper"), _images()
+    _assert_same_predictions(inference.make_inference_fn(state)(images), inference_step(state, images), 1e-4)
+
+
+def test_fast_inference_with_lax_conv_equals_inference_step(fast_compile, state_of):
+    state, images = state_of("pooled", conv_impl="xla"), _images()
+    _assert_same_predictions(inference.make_inference_fn(state)(images), inference_step(state, images), 1e-4)
+
+
+def test_fast_inference_reads_the_moving_average(fast_compile, state_of):
+    state = state_of("baseline", ema_decay=0.9)
+    rng = np.random.default_rng(7)
+    ema = jax.tree_util.tree_map(lambda p: p * (1.0 + 0.1 * rng.normal(size=p.shape)).astype(np.float32),
+                                 state.params)
+    state, images = state.replace(ema_params=ema), _images()
+    got, expected = inference.make_inference_fn(state)(images), inference_step(state, images)
+    _assert_same_predictions(got, expected, 1e-4)
+    plain = inference_step(state.replace(ema_decay=0.0), images)
+    assert np.abs(np.asarray(got["pred_motor"]) - np.asarray(plain["pred_motor"])).max() > 1e-3
+
+
+def test_bfloat16_fast_inference_is_as_close_to_float32_as_the_bfloat16_reference(fast_compile, state_of):
+    """bfloat16 rounds differently once BatchNorm is folded, so the check is: the fast bfloat16 motor is
+    no farther from the float32 reference than twice the bfloat16 reference's own distance to it."""
+    images = _images()
+    exact = inference_step(state_of("paper"), images)["pred_motor"]
+    state = state_of("paper", dtype="bfloat16")
+    reference = inference_step(state, images)["pred_motor"]
+    got = inference.make_inference_fn(state)(images)["pred_motor"]
+    own_error = np.abs(np.asarray(reference) - np.asarray(exact)).max()
+    assert 0 < own_error < 0.05
+    assert np.abs(np.asarray(got) - np.asarray(exact)).max() <= 2 * own_error
+
+
+@pytest.mark.slow
+def test_fast_inference_equals_inference_step_at_width_one(fast_compile, state_of):
+    state, images = state_of("paper", width=1.0, conv_impl="auto"), _images(batch=1)
+    _assert_same_predictions(inference.make_inference_fn(state)(images), inference_step(state, images), 1e-4)
