@@ -89,9 +89,10 @@ def get_config() -> ml_collections.ConfigDict:
     config.beta = 500.0  # Weight of the quaternion term of "posenet_beta".
     config.homoscedastic_init_s_t = 0.0  # Initial log-variance s_t of the position term ("homoscedastic").
     config.homoscedastic_init_s_q = -3.0  # Initial log-variance s_q of the rotation term ("homoscedastic").
-    config.reprojection_clip_px = 100.0  # "reprojection": each point's L1 pixel error is clipped here
-    #                                      (points far off the image do not dominate; clipped ones carry
-    #                                      no gradient).
+    config.reprojection_clip_px = 1000.0  # "reprojection": each point's L1 pixel error is clipped here
+    #                                       (about twice the stored frames' width: points far off the image
+    #                                       do not dominate; clipped ones carry no gradient, so a clip
+    #                                       below the starting model's errors stops all learning).
     config.reprojection_min_depth = 0.05  # "reprojection": points closer than this to the ground-truth
     #                                       camera are left out, predicted depths are clamped to it (units
     #                                       of the target space: metres when position_normalization="none").

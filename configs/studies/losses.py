@@ -16,7 +16,8 @@ fine-tune before it), each a ConfigDict:
   nearest-training-pose oracle.
 
 Sizing (2-core CPU): a width-0.1 Inception v3 on 99x99 squashed frames, batch 16, ``STEPS`` steps, EMA
-evaluation of the last weights; about 2 minutes a run with its evaluation, 38 runs.
+evaluation of the last weights. Measured: 0.108 s a step, and about 22 s for the evaluation with retrieval,
+so about 2 minutes 10 s a run; 40 runs, about 80 minutes (2026-12-15).
 """
 
 import ml_collections
@@ -27,9 +28,9 @@ from configs import synthetic
 # sees surfaces 1-5 m away, in the courtyard 10-30 m.
 SCENES = {"courtyard": ("synthetic_scene/courtyard", (10.0, 30.0)), "room": ("synthetic_scene/room", (1.5, 4.0))}
 SEEDS = (0, 1, 2)
-STEPS = 600  # training steps of every run (the reprojection fine-tune: REPROJECTION_STEPS more)
-REPROJECTION_STEPS = 200
-LAM_SWEEP = (0.25, 4.0)  # factors of the scene's lam, one seed each
+STEPS = 1000  # training steps of every run (the reprojection fine-tune: REPROJECTION_STEPS more)
+REPROJECTION_STEPS = 300
+LAM_SWEEP = (0.1, 3.0)  # factors of the scene's lam, one seed each
 BETAS = (100.0, 300.0, 1000.0)  # posenet_beta candidates, inside PoseNet's ranges (120-750 indoor, 250-2000 outdoor)
 RETRIEVAL_K = (1, 5)
 
@@ -43,8 +44,9 @@ def base(dataset: str, depths) -> ml_collections.ConfigDict:
     config.model.width = 0.1
     config.num_train_steps = STEPS
     config.num_epochs = 100  # long enough for STEPS steps (the stream is cut at num_train_steps)
-    config.optimizer.decay_steps = STEPS // 4
-    config.optimizer.decay_rate = 0.5
+    config.optimizer.decay_steps = STEPS  # smooth decay to 0.16 of the start at the end, as the demo
+    config.optimizer.decay_rate = 0.16
+    config.optimizer.staircase = False
     config.optimizer.ema_decay = 0.99
     config.eval_every_epochs = 0  # no validation during training: every run evaluates its last weights
     config.validation_fraction = 0.1
@@ -96,8 +98,8 @@ def get_config() -> ml_collections.ConfigDict:
         reproj = base(dataset, depths)
         reproj.loss = "reprojection"
         reproj.num_train_steps = REPROJECTION_STEPS
-        reproj.optimizer.decay_steps = REPROJECTION_STEPS // 2
-        reproj.optimizer.learning_rate = motor.optimizer.learning_rate / 4
+        reproj.optimizer.decay_steps = REPROJECTION_STEPS
+        reproj.optimizer.learning_rate = motor.optimizer.learning_rate / 20  # a fine-tune: 1e-4
         runs[f"{scene}-reprojection"] = _entry(scene, "reprojection (from motor_mse)", reproj,
                                                init_from=f"{scene}-motor_mse")
     study.runs = runs
