@@ -26,6 +26,8 @@ import ml_collections
 import numpy as np
 from absl import logging
 
+from experiments import reporting
+
 DONE_FILE = "study_run.json"
 METRICS = (("standard", "median_position_m"), ("standard", "median_rotation_deg"),
            ("paper", "median_position_m"), ("paper", "median_rotation_deg"))
@@ -253,8 +255,6 @@ def plot(rows: list[dict], study, workdir: str) -> list[str]:
     """Per scene: medians per method (mean, error bar = std over seeds) and the error CDFs of each trained
     method's median seed. Returns the files written."""
     import matplotlib
-
-    from experiments import reporting
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -75,6 +75,9 @@ def _write_results(directory, standard, paper=(1.0, 1.0), validation=None):
     results = {"standard": block(*standard), "paper": block(*paper), "mean_pose_baseline": block(10.0, 90.0)}
     json.dump(results, open(os.path.join(directory, "results.json"), "w"))
     json.dump({"total_seconds": 1.0}, open(os.path.join(directory, study_lib.DONE_FILE), "w"))
+    with open(os.path.join(directory, "predictions.csv"), "w") as f:  # the per-frame errors the CDFs read
+        f.write("image_path,position_error_m,rotation_error_deg\n" + "".join(
+            f"f{k},{standard[0] * (0.5 + k / 4)},{standard[1] * (0.5 + k / 4)}\n" for k in range(5)))
     if validation:
         os.makedirs(os.path.join(directory, "eval_validation"))
         json.dump({"standard": block(*validation), "mean_pose_baseline": block(10.0, 90.0)},
@@ -105,6 +108,7 @@ def test_the_aggregate_table_holds_the_per_seed_numbers_and_calls_only_clear_dif
     table = open(tmp_path / "study.md").read()
     assert "| motor_mse | 3 | 1.10 ± 0.10 | 5.00 ± 0.50 | 0.55 ± 0.05 | 2.50 ± 0.25 |" in table
     assert json.load(open(tmp_path / "study.json"))["rows"][0]["method"] == "motor_mse"
+    assert out["plots"] == [str(tmp_path / "study_tiny.png"), str(tmp_path / "study_cdf_tiny.png")]
 
 
 def test_the_selection_uses_the_validation_split_never_the_test_split(tmp_path):
