@@ -137,7 +137,19 @@ def run_one(study, name: str, seed: int, workdir: str, lams: dict) -> dict:
         record["selection"] = select(study, name, workdir)
     with open(done, "w") as f:
         json.dump(record, f, indent=2)
+    release_memory()
     return record
+
+
+def release_memory() -> None:
+    """Drops the finished run's compiled programs and buffers: one process makes every run, and without
+    this XLA's caches grow until the OS refuses memory (after about 20 runs of the loss study)."""
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
 
 
 def run_study(study, workdir: str) -> dict:
