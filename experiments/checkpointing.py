@@ -104,13 +104,19 @@ class Checkpointer:
     def save(self, step: int, state: Any, meta: dict, best: bool = False) -> None:
         """Saves ``state`` and JSON ``meta`` at ``step`` as a latest checkpoint, and as the best if asked.
 
-        The best copy is written first: a kill between the two writes is then repaired by the resumed run,
-        which replays the same steps and finds the best step already present (skipped, same bytes).
+        The best copy is written first and completely (synchronously, even for an asynchronous
+        checkpointer) before the latest one starts, so a complete latest checkpoint at ``step`` implies a
+        complete best one: a run killed at any moment resumes from a latest step whose best is on disk, or
+        from an earlier step, in which case it replays ``step`` and writes the best again. (The two orbax
+        managers write concurrently otherwise, and a kill could leave the latest step finished and the best
+        one a temporary directory that the resumed run, starting after ``step``, would never rewrite.)
+        Best steps are rare (validation improvements), so the wait costs little.
         """
         tree = state_to_tree(state)
         args = ocp.args.Composite(state=ocp.args.StandardSave(tree), meta=ocp.args.JsonSave(meta))
         if best and step not in self._best.all_steps():
             self._best.save(step, args=args)
+            self._best.wait_until_finished()
         if step not in self._latest.all_steps():
             self._latest.save(step, args=args)
 

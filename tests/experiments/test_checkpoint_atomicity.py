@@ -89,3 +89,26 @@ def test_relative_workdir_saves_and_restores(tmp_path, monkeypatch):
     assert step == 3 and meta == {"step": 3}
     np.testing.assert_array_equal(np.asarray(restored["w"]), state["w"])
     assert os.path.isdir(tmp_path / "runs" / "demo" / checkpointing.LATEST_DIR / "3")
+
+
+def test_the_best_copy_is_complete_on_disk_before_the_latest_write_starts(tmp_path):
+    # A kill can finish the latest write and not the best one only if both were in flight together; the
+    # resumed run then starts after that step and never rewrites its best copy (CI saw best_step None).
+    workdir = str(tmp_path / "run")
+    ckpt = checkpointing.Checkpointer(workdir, keep=2, asynchronous=True)
+    best_dir = os.path.join(workdir, checkpointing.BEST_DIR, "5")
+    seen = []
+    original = ckpt._latest.save
+
+    def latest_save(step, *args, **kwargs):
+        seen.append((step, os.path.isdir(best_dir), _tmp_dirs(os.path.dirname(best_dir))))
+        return original(step, *args, **kwargs)
+
+    ckpt._latest.save = latest_save
+    state = {"w": np.full((4, 1024, 1024), 5, np.float32), "step": np.asarray(5)}  # 16 MiB: a write takes time
+    ckpt.save(5, state, {"step": 5}, best=True)
+    ckpt.close()
+    assert seen == [(5, True, [])], f"latest write started while the best one was {seen}"
+    reopened = checkpointing.Checkpointer(workdir, keep=2, asynchronous=False)
+    assert reopened.best_step() == 5 and reopened.latest_step() == 5
+    reopened.close()
