@@ -3,8 +3,9 @@
 Both sides run the paper's network (Inception v3 from scratch, weights=None; the head on the 1000 logits:
 Dense(2048) -> Dense(8)) on the same prepared batch of ``--batch`` float32 images, 224x224. Ours is
 :meth:`experiments.inference.Run.predict`, what ``run.localize`` and ``experiments.localize`` call once
-the images are prepared: :func:`posenet.inference.make_inference_fn` (network with BatchNorm folded
-and Winograd convolutions, motor read-out, pose decoding; the values of ``posenet.train.inference_step``), the fetch to the host and the position normalisation undone. The ``Run`` wraps a state from
+the images are prepared: :func:`posenet.inference.make_inference_fn` (network with BatchNorm folded,
+float32 convolutions on XLA's Eigen kernels, motor read-out, pose decoding; the values of
+``posenet.train.inference_step``), the fetch to the host and the position normalisation undone. The ``Run`` wraps a state from
 ``posenet.train.create_train_state`` with ``configs.default`` and the scene configs' model settings (width
 1.0, the "paper" head, random weights, ``--dtype``). Keras' side is ``model.predict(images,
 batch_size=batch)`` (a ``tf.function`` graph with oneDNN kernels) in a spawned process of its own (default
@@ -12,8 +13,10 @@ malloc settings), driven round by round over a pipe. After compilation and ``--w
 side, the two are timed in ``--rounds`` interleaved rounds of ``--steps`` batches each (the order alternates
 every round); each figure is the median over rounds of images per second.
 
-Flags: ``--path fast|plain|both`` (``fast``: ``Run.predict`` as it is, on
-:func:`posenet.inference.make_inference_fn`; ``plain``: ``Run.predict`` with the jitted reference
+Flags: ``--convolutions`` (the fast path's kernels, ``posenet.inference.CONVOLUTIONS``; default
+``auto``), ``--compare-convolutions KIND ...`` (more fast-path sides with other kernels, in the same
+rounds; the JSON adds ``<kind>_images_per_s``), ``--path fast|plain|both`` (``fast``: ``Run.predict`` as
+it is, on :func:`posenet.inference.make_inference_fn`; ``plain``: ``Run.predict`` with the jitted reference
 ``posenet.train.inference_step`` instead; ``both``: the two as separate sides in the same rounds, the JSON
 then adding ``plain_images_per_s`` and ``fast_over_plain``), ``--dtype float32|bfloat16`` (ours; Keras stays float32 unless ``--keras-policy mixed_bfloat16``),
 ``--xla-preset`` (XLA:CPU flag sets of :mod:`benchmarks.train_step`, set before JAX starts),
@@ -21,7 +24,10 @@ then adding ``plain_images_per_s`` and ``fast_over_plain``), ``--dtype float32|b
 ``--skip-keras`` (ours only).
 
 Run: ``python -m benchmarks.localize [--dtype bfloat16]``. Last line of output: one JSON object
-``{"flax_images_per_s", "keras_images_per_s", "ratio", "batch", "dtype", "device", ...}``.
+``{"flax_images_per_s", "keras_images_per_s", "ratio", "batch", "dtype", "device", ...}``; it also holds
+each side's best round and their ratio (``ratio_best_rounds``), since Keras' rounds are bimodal (about
+0.8 s or 1.3 s a batch on the 2-core machine, whether or not our side runs) and its median moves with
+the share of slow rounds.
 Results: docs/2026-12-cpu-performance.md.
 """
 
@@ -47,6 +53,11 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--warmup", type=int, default=1, help="untimed batches per side after compilation")
     p.add_argument("--path", default="fast", choices=["fast", "plain", "both"],
                    help="our inference function: make_inference_fn (fast), jitted inference_step (plain), or both")
+    p.add_argument("--convolutions", default="auto", choices=["auto", "eigen", "winograd", "matmul", "xla"],
+                   help="kernels of the fast path (posenet.inference.CONVOLUTIONS)")
+    p.add_argument("--compare-convolutions", nargs="*", default=[],
+                   choices=["eigen", "winograd", "matmul", "xla"],
+                   help="more fast-path sides with these kernels, timed in the same rounds")
     p.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"], help="our compute dtype")
     p.add_argument("--xla-preset", default="default", choices=sorted(XLA_PRESETS))
     p.add_argument("--keras-policy", default="float32", choices=["float32", "mixed_bfloat16"])
@@ -91,7 +102,7 @@ class FlaxSide:
     """:meth:`experiments.inference.Run.predict` on a random-weight run, compiled and warmed up on
     construction."""
 
-    def __init__(self, args, images, plain=False):
+    def __init__(self, args, images, plain=False, convolutions=None):
         from datasets.targets import PositionNormalization
         from experiments.inference import Run
         from posenet.train import create_train_state
@@ -102,7 +113,7 @@ class FlaxSide:
         self.run_ = Run(workdir="(random weights)", config=config, state=state,
                         normalization=PositionNormalization.identity(),
                         input_format={"short_side": 256, "jpeg_quality": 95}, checkpoint="none", step=0,
-                        batch_size=args.batch)
+                        batch_size=args.batch, convolutions=convolutions or args.convolutions)
         if plain:
             from posenet.train import inference_step
 
@@ -183,6 +194,8 @@ def main(args) -> dict:
     sides = {"flax": FlaxSide(args, images, plain=args.path == "plain")}
     if args.path == "both":
         sides["plain"] = FlaxSide(args, images, plain=True)
+    for kind in args.compare_convolutions:
+        sides[kind] = FlaxSide(args, images, convolutions=kind)
     if not args.skip_keras:
         sides["keras"] = KerasProcess(args, images)
     for side in sides.values():
@@ -201,6 +214,13 @@ def main(args) -> dict:
     device = jax.devices()[0]
     extra = {} if "plain" not in median else {
         "plain_images_per_s": round(median["plain"], 3), "fast_over_plain": round(flax_rate / median["plain"], 3)}
+    for kind in args.compare_convolutions:
+        extra[f"{kind}_images_per_s"] = round(median[kind], 3)
+    if "keras" in rates:  # Keras' rounds are bimodal (about 0.8 s or 1.3 s a batch): its best round too
+        best = {name: max(r) for name, r in rates.items()}
+        extra.update(flax_best_round_images_per_s=round(best["flax"], 3),
+                     keras_best_round_images_per_s=round(best["keras"], 3),
+                     ratio_best_rounds=round(best["flax"] / best["keras"], 3))
     return {
         "flax_images_per_s": round(flax_rate, 3),
         "keras_images_per_s": None if keras_rate is None else round(keras_rate, 3),
@@ -216,6 +236,7 @@ def main(args) -> dict:
         "flax_compile_s": round(sides["flax"].compile_s, 1),
         "keras_build_s": None if "keras" not in sides else round(sides["keras"].compile_s, 1),
         "path": args.path,
+        "convolutions": args.convolutions,
         **extra,
     }
 

@@ -93,6 +93,8 @@ class Run:
       input_format: ``{"short_side", "jpeg_quality"}`` of the dataset's stored frames.
       checkpoint: which checkpoint was restored ("best", "latest" or a step), and ``step`` its step.
       batch_size: images per jitted call.
+      convolutions: the kernels of :func:`posenet.inference.make_inference_fn` (one of
+        ``posenet.inference.CONVOLUTIONS``; "auto": the fastest measured for the dtype and platform).
     """
 
     workdir: str
@@ -103,10 +105,11 @@ class Run:
     checkpoint: str
     step: int
     batch_size: int = 32
+    convolutions: str = "auto"
 
     def __post_init__(self):
-        # Folded BatchNorm and Winograd convolutions, same values as posenet.train.inference_step.
-        self._step_fn = posenet_inference.make_inference_fn(self.state)
+        # Folded BatchNorm and the platform's fastest kernels, same values as posenet.train.inference_step.
+        self._step_fn = posenet_inference.make_inference_fn(self.state, self.convolutions)
         self._transform = transforms.eval_transform(self.config)
 
     @property
@@ -136,8 +139,10 @@ class Run:
         parts = []
         for start in range(0, len(prepared), self.batch_size):
             chunk = prepared[start : start + self.batch_size]
-            padded = np.zeros((self.batch_size,) + chunk.shape[1:], np.float32)
-            padded[: len(chunk)] = chunk
+            padded = chunk
+            if len(chunk) < self.batch_size:  # the last partial batch, padded with zeros (never dropped)
+                padded = np.zeros((self.batch_size,) + chunk.shape[1:], np.float32)
+                padded[: len(chunk)] = chunk
             out = jax.device_get(self._step_fn(padded))
             parts.append({k: np.asarray(v)[: len(chunk)] for k, v in out.items()})
         joined = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else {
@@ -220,7 +225,8 @@ def check_tta(tta: int) -> None:
         raise ValueError(f"tta: expected 1 to {len(transforms.VIEW_POSITIONS)} views, got {tta}")
 
 
-def load_run(workdir: str, checkpoint: str | int | None = "best", batch_size: int = 32) -> Run:
+def load_run(workdir: str, checkpoint: str | int | None = "best", batch_size: int = 32,
+             convolutions: str = "auto") -> Run:
     """Loads the run in ``workdir`` for inference.
 
     Args:
@@ -228,6 +234,8 @@ def load_run(workdir: str, checkpoint: str | int | None = "best", batch_size: in
       checkpoint: "best" (falls back to the latest when the run has no best one), "latest", a step, or
         None for the run's ``config.eval_checkpoint``.
       batch_size: images per jitted call.
+      convolutions: the inference kernels (``posenet.inference.CONVOLUTIONS``; "auto" picks the fastest
+        measured: XLA's Eigen convolutions for float32 on CPU, see docs/2026-12-cpu-performance.md).
 
     Raises:
       ValueError: not a run directory (names the missing file), an invalid run config, no such checkpoint,
@@ -242,7 +250,7 @@ def load_run(workdir: str, checkpoint: str | int | None = "best", batch_size: in
     which = config.eval_checkpoint if checkpoint is None else checkpoint
     state, _, step, kind = rundir.restore(workdir, rundir.template_state(config), which, config.checkpoint_keep)
     run = Run(workdir, config, state, rundir.read_normalization(workdir), rundir.read_input_format(workdir), kind,
-              int(step), int(batch_size))
+              int(step), int(batch_size), convolutions)
     logging.info("loaded %s (%s checkpoint, step %d): %s, lam %g", workdir, kind, step, config.dataset, run.lam)
     return run
 

@@ -10,13 +10,20 @@ with the values of :func:`posenet.train.inference_step` (up to float rounding), 
   1x1 convolution's output, as :class:`posenet.inception.ConvBN` does; the folded bias is added before
   the pool, which it commutes with: the pool's weights at every pixel sum to one (the padding is left
   out of the count).
-- **Winograd** (:mod:`posenet.winograd`), in float32 with matrix-product convolutions (``conv_impl``
-  ``"matmul"``, what ``"auto"`` picks on CPU from width 0.5): F(2x2, 3x3) for the stride-1 3x3
-  convolutions with at least ``WINOGRAD_MIN_CHANNELS`` inputs, F(2, 7) along one axis for the 1x7 and
-  7x1 ones. The other convolutions use the backbone's own implementation
-  (:func:`posenet.conv.conv2d_as_matmul` or ``lax.conv``; 1x1 ones a matrix product).
+- **The convolution kernels** (``convolutions``, one of :data:`CONVOLUTIONS`; the 1x1 convolutions are
+  always one matrix product each):
 
-Running the 1x1 convolutions that share an input as one product was measured too, and gained nothing.
+  - ``"eigen"`` (what ``"auto"`` picks for float32 on CPU): ``lax.conv`` in an executable compiled with
+    XLA:CPU's YNNPACK library limited to the matrix products (:data:`EIGEN_COMPILER_OPTIONS`), so that
+    the convolutions run on XLA's Eigen kernels. YNNPACK's convolutions, this jaxlib's default, are
+    about 2x slower than Eigen's on Inception v3's layers, and slower than our matrix-product forms.
+  - ``"winograd"``: matrix-product convolutions (:func:`posenet.conv.conv2d_as_matmul`) with Winograd
+    (:mod:`posenet.winograd`, float32 only): F(2x2, 3x3) for the stride-1 3x3 convolutions with at
+    least ``WINOGRAD_MIN_CHANNELS`` inputs, F(2, 7) along one axis for the 1x7 and 7x1 ones.
+  - ``"matmul"`` (what ``"auto"`` picks for bfloat16 on CPU, whose AVX512-BF16 products the matrix form
+    reaches): :func:`posenet.conv.conv2d_as_matmul`, no Winograd.
+  - ``"xla"`` (what ``"auto"`` picks off the CPU): ``lax.conv`` with the backend's default options.
+
 The architecture is not repeated: :func:`posenet.inception.inception_v3_body` runs once with recording
 ``ops`` to list its layers, then on arrays with the folded ones. Measurements:
 docs/2026-12-cpu-performance.md ("Inference").
@@ -25,6 +32,7 @@ docs/2026-12-cpu-performance.md ("Inference").
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable
 
 import jax
@@ -33,7 +41,7 @@ import numpy as np
 
 import cga
 from posenet import winograd
-from posenet.conv import conv_geometry, conv2d_as_matmul, resolve_conv_impl
+from posenet.conv import conv_geometry, conv2d_as_matmul
 from posenet.inception import BN_EPSILON, InceptionV3, inception_v3_body, resolve_dtype
 from posenet.model import outputs_to_motor, outputs_to_pose
 from posenet.pooling import avg_pool_3x3_same, max_pool_3x3_s2
@@ -101,8 +109,18 @@ class _Plan:
     act_dtype: Any  # the dtype of activations between layers
     conv_impl: str  # "matmul" or "xla"
     use_winograd: bool
+    compiler_options: tuple[tuple[str, str], ...] = ()  # XLA options of the jitted network
+
+    @property
+    def jit_options(self) -> dict[str, str] | None:
+        """``compiler_options`` as :func:`jax.jit` takes them (None: the defaults)."""
+        return dict(self.compiler_options) or None
 
 
+CONVOLUTIONS = ("auto", "eigen", "winograd", "matmul", "xla")
+# XLA:CPU's YNNPACK library kept for the matrix products only, so that the convolutions run on XLA's
+# Eigen kernels (option "eigen"; this jaxlib's default also gives YNNPACK the convolutions and reductions).
+EIGEN_COMPILER_OPTIONS = (("xla_cpu_experimental_ynn_fusion_type", "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"),)
 WINOGRAD_MIN_CHANNELS = 64  # Winograd for 3x3 stride-1 convolutions with at least this many inputs
 
 
@@ -188,15 +206,38 @@ def _dense(params: dict, x, dtype):
     return y
 
 
-def make_plan(backbone: InceptionV3, backbone_params: dict) -> _Plan:
-    """The static :class:`_Plan` of ``backbone`` (its dtype and ``conv_impl``) for its parameters."""
+def resolve_convolutions(convolutions: str, dtype: Any, backend: str | None = None) -> str:
+    """The kernels ``convolutions`` (one of :data:`CONVOLUTIONS`) stands for, for a network computing in
+    ``dtype`` on ``backend`` (default ``jax.default_backend()``): ``"auto"`` gives ``"eigen"`` for
+    float32 and ``"matmul"`` for bfloat16 on CPU, ``"xla"`` elsewhere; the others are returned as they
+    are, except that ``"winograd"`` and ``"eigen"`` need float32 and ``"eigen"`` the CPU (errors)."""
+    if convolutions not in CONVOLUTIONS:
+        raise ValueError(f"convolutions must be one of {CONVOLUTIONS}, got {convolutions!r}")
+    on_cpu = (backend or jax.default_backend()) == "cpu"
+    is_float32 = jnp.dtype(dtype) == jnp.float32
+    if convolutions == "auto":
+        return ("eigen" if is_float32 else "matmul") if on_cpu else "xla"
+    if convolutions in ("eigen", "winograd") and not is_float32:
+        raise ValueError(f"convolutions={convolutions!r} computes in float32; the network's dtype is "
+                         f"{jnp.dtype(dtype).name} (use 'matmul' or 'xla')")
+    if convolutions == "eigen" and not on_cpu:
+        raise ValueError("convolutions='eigen' selects XLA:CPU kernels; the backend is "
+                         f"{backend or jax.default_backend()!r} (use 'xla' or 'auto')")
+    return convolutions
+
+
+def make_plan(backbone: InceptionV3, backbone_params: dict, convolutions: str = "auto",
+              backend: str | None = None) -> _Plan:
+    """The static :class:`_Plan` of ``backbone`` (its dtype) for its parameters and the kernels
+    ``convolutions`` (see the module and :func:`resolve_convolutions`)."""
     dtype = resolve_dtype(backbone.dtype)
-    conv_impl = resolve_conv_impl(backbone.conv_impl, backbone.width, dtype=dtype)
+    kernels = resolve_convolutions(convolutions, dtype, backend)
     layers = [dataclasses.replace(layer, in_channels=int(
         backbone_params[f"ConvBN_{layer.index}"]["conv"]["kernel"].shape[2])) for layer in record_layers()]
+    conv_impl = "matmul" if kernels in ("winograd", "matmul") else "xla"
     act_dtype = jnp.float32 if conv_impl == "matmul" else dtype
-    use_winograd = conv_impl == "matmul" and jnp.dtype(dtype) == jnp.float32
-    return _Plan(tuple(layers), jnp.dtype(dtype), jnp.dtype(act_dtype), conv_impl, use_winograd)
+    options = EIGEN_COMPILER_OPTIONS if kernels == "eigen" else ()
+    return _Plan(tuple(layers), jnp.dtype(dtype), jnp.dtype(act_dtype), conv_impl, kernels == "winograd", options)
 
 
 def _network(plan: _Plan, backbone: InceptionV3, head: str, head_dtype, weights: dict, images):
@@ -216,7 +257,7 @@ def _network(plan: _Plan, backbone: InceptionV3, head: str, head_dtype, weights:
             _dense(weights["orientation"], x, head_dtype).astype(jnp.float32))
 
 
-def make_inference_fn(state: Any) -> Callable[[jnp.ndarray], dict[str, jnp.ndarray]]:
+def make_inference_fn(state: Any, convolutions: str = "auto") -> Callable[[jnp.ndarray], dict[str, jnp.ndarray]]:
     """A jitted ``fn(images)`` with the values of ``posenet.train.inference_step(state, images)``.
 
     ``state``: a :class:`posenet.train.TrainState` whose model is a :class:`posenet.model.PoseNet` on an
@@ -224,7 +265,9 @@ def make_inference_fn(state: Any) -> Callable[[jnp.ndarray], dict[str, jnp.ndarr
     parameters when ``state.ema_decay > 0``) are folded once, here. ``images`` float32 ``(B, S, S, 3)``,
     prepared. Returns ``{"pred_motor" (B, 8), "pred_position" (B, 3), "pred_orientation" (B, 4)}`` float32
     in the target (normalised) space, as :func:`posenet.train.inference_step`. Later changes to ``state``
-    are not seen. Another backbone: the jitted reference itself.
+    are not seen. ``convolutions``: the kernels (:data:`CONVOLUTIONS`, see the module); the training
+    config's ``model.conv_impl`` does not enter, since all kernels give the same values up to rounding.
+    Another backbone: the jitted reference itself.
     """
     from posenet import train as posenet_train  # train imports losses; keep this module light
 
@@ -236,7 +279,7 @@ def make_inference_fn(state: Any) -> Callable[[jnp.ndarray], dict[str, jnp.ndarr
         return lambda images: reference(state, images)
     variables = state.eval_variables
     params, stats = variables["params"], variables["batch_stats"]
-    plan = make_plan(backbone, params["backbone"])
+    plan = make_plan(backbone, params["backbone"], convolutions)
     weights = {name: value for name, value in params.items() if name != "backbone"}
     weights["backbone"] = fold_backbone(params["backbone"], stats["backbone"], plan)
     if backbone.include_top:
@@ -244,7 +287,7 @@ def make_inference_fn(state: Any) -> Callable[[jnp.ndarray], dict[str, jnp.ndarr
     head_dtype = resolve_dtype(model.dtype)
     lam = state.loss_fn.lam
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options=plan.jit_options)
     def run(weights, images):
         outputs = _network(plan, backbone, model.head, head_dtype, weights, images)
         position, orientation = outputs_to_pose(outputs, lam)

@@ -70,6 +70,15 @@ def test_localize_takes_paths_bytes_and_arrays_of_any_size_and_kind(run, photos)
         run.localize([np.zeros((8, 8, 3), np.float32)])
 
 
+def test_load_run_kernels_are_a_choice_of_speed_not_of_values(run, uninterrupted, photos):
+    images = [str(photos / "seq1" / f"frame{k:05d}.png") for k in range(3)]
+    assert run.convolutions == "auto"
+    other = inference.load_run(uninterrupted, checkpoint="best", batch_size=8, convolutions="matmul")
+    np.testing.assert_allclose(other.motors(images), run.motors(images), rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match=r"convolutions must be one of \('auto', 'eigen'"):
+        inference.load_run(uninterrupted, checkpoint="best", convolutions="fastest")
+
+
 def test_the_cli_writes_poses_and_the_cambridge_layout(run, uninterrupted, photos, tmp_path):
     out = tmp_path / "poses.csv"
     proc = subprocess.run(

@@ -1,5 +1,5 @@
-"""posenet.inference (folded BatchNorm, Winograd) against posenet.train.inference_step; posenet.winograd
-against lax.conv for every kernel shape it serves."""
+"""posenet.inference (folded BatchNorm; Eigen, Winograd and matrix-product kernels) against
+posenet.train.inference_step; posenet.winograd against lax.conv for every kernel shape it serves."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from posenet import inference, winograd
+from posenet.inception import InceptionV3
 from posenet.train import create_train_state
 from posenet.train import inference_step as _inference_step
 
@@ -105,15 +106,47 @@ def _assert_same_predictions(got, expected, tol):
 
 
 def test_fast_inference_equals_inference_step_in_float32_with_winograd(monkeypatch, fast_compile, state_of):
-    """The paper head; the pooled head is checked with lax.conv and the baseline head with the EMA."""
+    """The paper head; the pooled head is checked with the other kernels and the baseline head with the EMA."""
     monkeypatch.setattr(inference, "WINOGRAD_MIN_CHANNELS", 1)  # every 3x3 stride-1 layer, even narrow
     state, images = state_of("paper"), _images()
-    _assert_same_predictions(inference.make_inference_fn(state)(images), inference_step(state, images), 1e-4)
+    fn = inference.make_inference_fn(state, convolutions="winograd")
+    _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
 
 
-def test_fast_inference_with_lax_conv_equals_inference_step(fast_compile, state_of):
+@pytest.mark.parametrize("convolutions", ["auto", "eigen", "matmul", "xla"])
+def test_fast_inference_equals_inference_step_with_every_kernel_choice(fast_compile, state_of, convolutions):
     state, images = state_of("pooled", conv_impl="xla"), _images()
-    _assert_same_predictions(inference.make_inference_fn(state)(images), inference_step(state, images), 1e-4)
+    fn = inference.make_inference_fn(state, convolutions=convolutions)
+    _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
+
+
+def test_auto_kernels_are_eigen_in_float32_and_matrix_products_in_bfloat16_on_cpu():
+    assert inference.resolve_convolutions("auto", jnp.float32, "cpu") == "eigen"
+    assert inference.resolve_convolutions("auto", jnp.bfloat16, "cpu") == "matmul"
+    assert inference.resolve_convolutions("auto", jnp.float32, "gpu") == "xla"
+    assert inference.resolve_convolutions("winograd", jnp.float32, "gpu") == "winograd"
+
+
+@pytest.mark.parametrize("convolutions, dtype, backend, message", [
+    ("eigen", jnp.bfloat16, "cpu", "computes in float32; the network's dtype is bfloat16"),
+    ("winograd", jnp.bfloat16, "cpu", "computes in float32"),
+    ("eigen", jnp.float32, "gpu", "selects XLA:CPU kernels; the backend is 'gpu'"),
+    ("fastest", jnp.float32, "cpu", "convolutions must be one of"),
+])
+def test_unavailable_kernel_choices_are_refused_by_name(convolutions, dtype, backend, message):
+    with pytest.raises(ValueError, match=message):
+        inference.resolve_convolutions(convolutions, dtype, backend)
+
+
+def test_eigen_plan_keeps_ynnpack_for_products_only_and_the_others_use_the_defaults(state_of):
+    params = state_of("pooled").params["backbone"]
+    backbone = InceptionV3(width=0.125)
+    eigen = inference.make_plan(backbone, params, "eigen", "cpu")
+    assert eigen.jit_options == {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"}
+    assert (eigen.conv_impl, eigen.use_winograd) == ("xla", False)
+    winograd_plan = inference.make_plan(backbone, params, "winograd", "cpu")
+    assert winograd_plan.jit_options is None
+    assert (winograd_plan.conv_impl, winograd_plan.use_winograd) == ("matmul", True)
 
 
 def test_fast_inference_reads_the_moving_average(fast_compile, state_of):
