@@ -32,7 +32,7 @@ docs/2026-12-cpu-performance.md ("Inference").
 from __future__ import annotations
 
 import dataclasses
-import functools
+import logging
 from typing import Any, Callable
 
 import jax
@@ -287,11 +287,35 @@ def make_inference_fn(state: Any, convolutions: str = "auto") -> Callable[[jnp.n
     head_dtype = resolve_dtype(model.dtype)
     lam = state.loss_fn.lam
 
-    @functools.partial(jax.jit, compiler_options=plan.jit_options)
     def run(weights, images):
         outputs = _network(plan, backbone, model.head, head_dtype, weights, images)
         position, orientation = outputs_to_pose(outputs, lam)
         return {"pred_motor": outputs_to_motor(outputs, lam).coeffs, "pred_position": position,
                 "pred_orientation": orientation}
 
-    return lambda images: run(weights, images)
+    jitted = _JitWithOptions(run, plan.jit_options)
+    return lambda images: jitted(weights, images)
+
+
+class _JitWithOptions:
+    """``jax.jit(fn, compiler_options=options)``, falling back to ``jax.jit(fn)`` (logged once) when this
+    jaxlib refuses one of the options: XLA's option names are not stable across the versions
+    ``pyproject.toml`` allows, and a missing tuning option must not stop inference."""
+
+    def __init__(self, fn: Callable, options: dict[str, str] | None):
+        self._options = options
+        self._fn = jax.jit(fn, compiler_options=options) if options else jax.jit(fn)
+        self._plain = jax.jit(fn) if options else None
+
+    def __call__(self, *args):
+        if self._plain is None:
+            return self._fn(*args)
+        try:
+            return self._fn(*args)
+        except jax.errors.JaxRuntimeError as error:
+            if not any(name in str(error) for name in self._options):
+                raise
+            logging.warning("posenet.inference: this jaxlib refused the XLA options %s (%s); compiling "
+                            "with the defaults, which give the same values, more slowly", self._options, error)
+            self._fn, self._plain = self._plain, None
+            return self._fn(*args)

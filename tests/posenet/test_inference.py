@@ -3,6 +3,8 @@ posenet.train.inference_step; posenet.winograd against lax.conv for every kernel
 
 from __future__ import annotations
 
+import logging
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -113,11 +115,25 @@ def test_fast_inference_equals_inference_step_in_float32_with_winograd(monkeypat
     _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
 
 
-@pytest.mark.parametrize("convolutions", ["auto", "eigen", "matmul", "xla"])
+@pytest.mark.parametrize("convolutions", ["eigen", "matmul", "xla"])  # "auto" (eigen): the EMA test
 def test_fast_inference_equals_inference_step_with_every_kernel_choice(fast_compile, state_of, convolutions):
     state, images = state_of("pooled", conv_impl="xla"), _images()
     fn = inference.make_inference_fn(state, convolutions=convolutions)
     _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
+
+
+def test_a_refused_xla_option_falls_back_to_the_defaults_with_a_warning(monkeypatch, fast_compile, state_of,
+                                                                        caplog):
+    monkeypatch.setattr(inference, "EIGEN_COMPILER_OPTIONS", (("xla_cpu_no_such_option_anywhere", "1"),))
+    state, images = state_of("pooled", conv_impl="xla"), _images()
+    fn = inference.make_inference_fn(state, convolutions="eigen")
+    with caplog.at_level(logging.WARNING):
+        got = fn(images)
+        again = fn(images)
+    _assert_same_predictions(got, inference_step(state, images), 1e-4)
+    np.testing.assert_array_equal(np.asarray(again["pred_motor"]), np.asarray(got["pred_motor"]))
+    warnings = [r for r in caplog.records if "refused the XLA options" in r.getMessage()]
+    assert len(warnings) == 1 and "xla_cpu_no_such_option_anywhere" in warnings[0].getMessage()
 
 
 def test_auto_kernels_are_eigen_in_float32_and_matrix_products_in_bfloat16_on_cpu():
