@@ -17,6 +17,7 @@ with the values of :func:`posenet.train.inference_step` (up to float rounding), 
     XLA:CPU's YNNPACK library limited to the matrix products (:data:`EIGEN_COMPILER_OPTIONS`), so that
     the convolutions run on XLA's Eigen kernels. YNNPACK's convolutions, this jaxlib's default, are
     about 2x slower than Eigen's on Inception v3's layers, and slower than our matrix-product forms.
+    A jaxlib that refuses the option compiles with its defaults instead (same values; logged once).
   - ``"winograd"``: matrix-product convolutions (:func:`posenet.conv.conv2d_as_matmul`) with Winograd
     (:mod:`posenet.winograd`, float32 only): F(2x2, 3x3) for the stride-1 3x3 convolutions with at
     least ``WINOGRAD_MIN_CHANNELS`` inputs, F(2, 7) along one axis for the 1x7 and 7x1 ones.
