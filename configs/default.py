@@ -70,7 +70,11 @@ def get_config() -> ml_collections.ConfigDict:
     config.model.width = 1.0  # Inception v3 channel multiplier; 1.0 = Inception v3, 0.1-0.25 for CPU runs.
     config.model.head = "paper"  # "paper": Dense(2048, linear) -> Dense(8) on the 1000 logits (notebook);
     #                              "pooled": global average pool, dropout, Dense(8);
-    #                              "baseline": position (3) + quaternion (4) output for the PoseNet losses.
+    #                              "baseline": pooled features, Dense(2048) + ReLU, then position (3) +
+    #                              quaternion (4), PoseNet's head (Kendall 2015).
+    config.model.outputs = "auto"  # The head's last layer: "motor" (Dense(8)), "pose" (Dense(3) + Dense(4))
+    #                                or "auto", the head's own (paper, pooled: motor; baseline: pose). The
+    #                                loss study trains one trunk with either ("baseline" + "motor").
     config.model.dropout = 0.0  # Dropout rate on the head's input features (every head; 0 = none, as the paper).
     config.model.dtype = "float32"  # Compute dtype: "float32" or "bfloat16" (parameters stay float32;
     # on CPU with conv_impl "matmul" only the convolutions' products take bfloat16 operands).

@@ -8,7 +8,9 @@ per-frame ``points`` / ``points_valid`` / ``intrinsics``). Conventions:
 - pixel ``(u, v) = (column, row)``, the centre of the top-left pixel at ``(0, 0)``, so an image resized
   from width ``W`` to ``W'`` maps ``u`` to ``(u + 0.5) W' / W - 0.5`` (:func:`scale_intrinsics`);
 - a frame's sample is deterministic: at most ``k`` rows evenly spaced over its candidates in their given
-  order (:func:`sample_rows`), zero padding (``valid`` False) when it has fewer, never duplicates.
+  order (:func:`sample_rows`), zero padding (``valid`` False) when it has fewer, never duplicates; pixels
+  of an image are sampled spread over the image (:func:`sample_pixels`): raster order with a step of
+  whole rows would take every point from one column, and such points leave the pose unconstrained.
 """
 
 from __future__ import annotations
@@ -35,6 +37,31 @@ def sample_rows(count: int, k: int) -> np.ndarray:
     if count <= k:
         return np.arange(count)
     return np.floor(np.arange(k) * (count / k)).astype(np.int64)
+
+
+def sample_pixels(rows: np.ndarray, cols: np.ndarray, height: int, width: int, k: int) -> np.ndarray:
+    """Indices of at most ``k`` of the candidate pixels ``(rows[i], cols[i])`` spread over an ``height x
+    width`` image: the image is cut into a grid of about ``k`` cells of its aspect, each non-empty cell
+    gives the candidate nearest its centre (cells in raster order, evenly thinned when more than ``k``),
+    and remaining places are filled by the other candidates evenly spaced in their given order.
+    Deterministic; no index twice; all of them when there are at most ``k`` candidates."""
+    rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+    count = len(rows)
+    if count <= k:
+        return np.arange(count)
+    gx = max(1, int(round(np.sqrt(k * width / height))))
+    gy = max(1, int(np.ceil(k / gx)))
+    cell_r, cell_c = rows * gy // height, cols * gx // width
+    centre_r, centre_c = (cell_r + 0.5) * height / gy, (cell_c + 0.5) * width / gx
+    distance = (rows + 0.5 - centre_r) ** 2 + (cols + 0.5 - centre_c) ** 2
+    cell = cell_r * gx + cell_c
+    order = np.lexsort((np.arange(count), distance, cell))  # by cell, then nearest the centre
+    firsts = order[np.r_[True, cell[order][1:] != cell[order][:-1]]]
+    chosen = firsts[sample_rows(len(firsts), k)]
+    if len(chosen) < k:
+        rest = np.setdiff1d(np.arange(count), chosen)
+        chosen = np.concatenate([chosen, rest[sample_rows(len(rest), k - len(chosen))]])
+    return np.sort(chosen)
 
 
 def pad_points(points: np.ndarray, k: int = features_lib.POINTS_PER_FRAME) -> tuple[np.ndarray, np.ndarray]:
@@ -105,14 +132,14 @@ def backproject_depth(depth_mm: np.ndarray, intrinsics, position: np.ndarray, or
       position: ``(3,)`` camera centre, world metres; orientation: ``(4,)`` camera-to-world ``(w, x, y, z)``.
       k: rows of the result.
 
-    The sample is ``k`` valid pixels evenly spaced in raster order (row by row), each back-projected to
+    The sample is ``k`` valid pixels spread over the map (:func:`sample_pixels`), each back-projected to
     ``p_cam = (z (u - cx) / fx, z (v - cy) / fy, z)`` and mapped to the world by ``R p_cam + t``.
     """
     depth_mm = np.asarray(depth_mm)
     if depth_mm.ndim != 2:
         raise ValueError(f"backproject_depth: expected a (H, W) depth map, got shape {depth_mm.shape}")
     rows, cols = np.nonzero(~np.isin(depth_mm, DEPTH_INVALID))
-    chosen = sample_rows(len(rows), k)
+    chosen = sample_pixels(rows, cols, depth_mm.shape[0], depth_mm.shape[1], k)
     v, u = rows[chosen].astype(np.float64), cols[chosen].astype(np.float64)
     z = depth_mm[rows[chosen], cols[chosen]].astype(np.float64) / 1000.0
     fx, fy, cx, cy = (float(a) for a in intrinsics)

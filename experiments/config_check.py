@@ -118,6 +118,7 @@ RULES: dict[str, Rule] = {
     "cache_train_images": boolean(),
     "model.width": _POSITIVE,
     "model.head": one_of(model.HEADS),
+    "model.outputs": one_of(model.OUTPUTS),
     "model.dropout": _FRACTION,
     "model.dtype": one_of(("float32", "bfloat16")),
     "model.conv_impl": one_of(conv.CONV_IMPLS),

@@ -213,8 +213,11 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
                 np.asarray(paper["position"], np.float64) * norm.scale,  # target units -> metres
                 np.asarray(paper["rotation"], np.float64))
 
-    def summaries(motors, t, q):
+    reference_errors = {}  # per-frame standard errors of retrieval and the oracle, for predictions.csv
+
+    def summaries(name, motors, t, q):
         pos, rot, ppos, prot = errors(motors, t, q)
+        reference_errors[f"{name}_position_error_m"], reference_errors[f"{name}_rotation_error_deg"] = pos, rot
         return {"standard": standard_summary(pos, rot), "paper": standard_summary(ppos, prot)}
 
     pos_err, rot_err, paper_pos, paper_rot = errors(pred["pred_motor"], pred_t, pred_q)
@@ -271,6 +274,7 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
             "paper_rotation_error_deg": paper_rot,
             **({"point_sq_error_m2": np.array([np.nan if v is None else v for v in cloud["per_frame_m2"]])}
                if cloud is not None else {}),
+            **reference_errors,
         },
     )
     reporting.write_table_row(out_dir, table)

@@ -100,8 +100,10 @@ def evaluate_retrieval(config, state, normalization, mesh, test: dict, ks: Seque
       test: the evaluated frames' arrays (``position`` world metres, ``orientation``, and ``features``
         ``(Q, F)`` from :func:`make_feature_fn`), in the order of the split's table.
       ks: neighbour counts (:func:`parse_ks`).
-      summarize: ``(motors (Q, 8) target space, positions (Q, 3) world m, quaternions (Q, 4)) -> {"standard":
-        ..., "paper": ...}`` (the evaluation's own summaries, so that both metrics are computed alike).
+      summarize: ``(name, motors (Q, 8) target space, positions (Q, 3) world m, quaternions (Q, 4)) ->
+        {"standard": ..., "paper": ...}`` (the evaluation's own summaries, so that both metrics are computed
+        alike; ``name`` is ``"retrieval_k<k>"`` or ``"nearest_training_pose_oracle"``, for its per-frame
+        errors).
 
     The reference frames are the run's training frames (``datasets.frames.select_frames(config, "train")``,
     centre crop, no augmentation) with their label motors; their features are computed here.
@@ -123,12 +125,14 @@ def evaluate_retrieval(config, state, normalization, mesh, test: dict, ks: Seque
         index, _ = cosine_neighbours(train_features, test["features"], k)
         motors = retrieve_motors(train_motors, index)
         t, q = cga.pose_from_motor(jnp.asarray(motors, jnp.float32), float(config.lam))
-        summary = summarize(motors, normalization.decode(np.asarray(t, np.float64)), np.asarray(q, np.float64))
+        summary = summarize(f"retrieval_k{k}", motors, normalization.decode(np.asarray(t, np.float64)),
+                            np.asarray(q, np.float64))
         results["retrieval"][f"k{k}"] = {"method": f"nearest {k} training frames in feature space (cosine); "
                                                    + ("their label pose" if k == 1 else "cga.mean of their motors"),
                                          **summary}
     t, q, _ = nearest_position_oracle(train.position, train.orientation, test["position"])
     motors = targets.motor_labels(t, q, float(config.lam), normalization)["motor"]
     results["nearest_training_pose_oracle"] = {"method": "pose of the training frame nearest in position (knows "
-                                                         "the ground truth)", **summarize(motors, t, q)}
+                                                         "the ground truth)",
+                                                **summarize("nearest_training_pose_oracle", motors, t, q)}
     return results

@@ -5,6 +5,7 @@ Layout of ``workdir`` (besides TensorBoard events and the evaluation reports)::
     config.json                   the resolved config the run trains with
     position_normalization.json   the map from world metres to the regressed positions
     input_format.json             how the dataset stores frames (short side, JPEG quality), for photos
+    validation_curve.jsonl        one line per validation: step, epoch, loss, median errors (m, deg)
     checkpoints/, checkpoints_best/   see :mod:`experiments.checkpointing`
 """
 
@@ -25,6 +26,7 @@ from posenet import train as posenet_train
 CONFIG_FILE = "config.json"
 NORMALIZATION_FILE = "position_normalization.json"
 INPUT_FORMAT_FILE = "input_format.json"
+VALIDATION_CURVE_FILE = "validation_curve.jsonl"
 
 
 def write_run_files(workdir: str, config: ml_collections.ConfigDict,
@@ -50,6 +52,33 @@ def write_run_files(workdir: str, config: ml_collections.ConfigDict,
         json.dump(normalization.to_dict(), f, indent=2)
     with open(os.path.join(workdir, INPUT_FORMAT_FILE), "w") as f:
         json.dump(input_format, f, indent=2)
+
+
+def append_validation(workdir: str, record: dict) -> None:
+    """Appends one validation's ``record`` (``step``, ``epoch``, ``loss``, ``median_position_m``,
+    ``median_rotation_deg``) to ``workdir/validation_curve.jsonl`` (process 0 only)."""
+    if jax.process_index() != 0:
+        return
+    with open(os.path.join(workdir, VALIDATION_CURVE_FILE), "a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
+def read_validation_curve(workdir: str) -> list[dict]:
+    """The run's validations in step order, one per step (a step validated again after a resume keeps
+    its last record); ``[]`` when the run never validated."""
+    path = os.path.join(workdir, VALIDATION_CURVE_FILE)
+    if not os.path.exists(path):
+        return []
+    by_step = {}
+    with open(path) as f:
+        for number, line in enumerate(f, 1):
+            if line.strip():
+                try:
+                    record = json.loads(line)
+                    by_step[int(record["step"])] = record
+                except (ValueError, KeyError) as error:
+                    raise ValueError(f"{path}, line {number}: not a validation record ({error})") from error
+    return [by_step[s] for s in sorted(by_step)]
 
 
 def _run_file(workdir: str, name: str) -> str:

@@ -1,341 +1,293 @@
-"""A study: a grid of run configs x seeds trained one after another, then collected into one table.
+"""The loss study's runner: tuning trials on validation, the selected settings on fresh seeds.
 
-``run_study(study, workdir)`` trains every entry of ``study.runs`` (``configs/studies/losses.py`` says what
-an entry holds) for each of its seeds in ``workdir/<name>/seed_<k>`` with
-:func:`experiments.train_lib.train_and_evaluate` and evaluates it on the test split
-(:func:`experiments.evaluation.evaluate`). It is resumable: a run whose ``study_run.json`` exists is
-finished and skipped; a run killed while training resumes from its own checkpoints (the trainer's exact
-resume). ``collect(study, workdir)`` reads every ``results.json`` into ``workdir/study.json``,
-``workdir/study.md`` (the tables) and ``workdir/study_<scene>.png`` (per method: medians, mean and spread
-over seeds) and ``workdir/study_cdf_<scene>.png`` (error CDFs of each method's median seed).
+For each scene of ``study.scenes`` and each method in ``study.order`` (``configs/studies/losses.py`` says
+what they hold): every trial of the method's grid (learning rates x its own hyperparameter) trains with
+``study.tuning_seed`` and is evaluated on the validation split only; the trial with the lowest
+:func:`validation_score` is selected (:func:`select`, which reads nothing but validation results); then
+the selected settings train once per seed of ``study.seeds`` and are evaluated on the test split (with
+retrieval in the run's features and the nearest-training-pose oracle) and on validation. A method with
+``init_from`` fine-tunes: its trials start from the selected trial of that method, its final runs from
+that method's final run of the same seed.
 
-Significance (:func:`compare`): for each method X and the reference (``study.reference``, motor MSE), the
-per-seed differences ``d_k = median_X(seed k) - median_ref(seed k)`` (seeds pair the data order and the
-initialisation); a difference is called only when every ``d_k`` has the same sign and ``|mean d|`` exceeds
-the larger of the two methods' seed standard deviations; otherwise it is "within the seed spread".
+Directories: ``workdir/<scene>/<method>/{trial_<i>,seed_<k>}`` hold the runs (checkpoints, reports);
+``results_dir/<scene>/<method>/{trial_<i>,seed_<k>}`` their small outputs, written when a run finishes and
+meant to be committed: ``study_run.json`` (settings, times, validation and test medians),
+``validation_curve.jsonl`` and, for final runs, ``test_errors.csv`` (per-frame errors of the regression,
+retrieval and the oracle). A run whose ``study_run.json`` is in ``results_dir`` is finished and skipped,
+so a study resumes from committed results on a fresh machine; a fine-tune whose start has no checkpoint
+in ``workdir`` retrains that start first (same config and seed: the same weights). ``--scenes`` runs one
+scene at a time. :mod:`experiments.study_report` turns ``results_dir`` into the summary and the plots.
 """
 
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import os
+import shutil
 import time
 
 import ml_collections
 import numpy as np
 from absl import logging
 
-from experiments import reporting
+from experiments import reporting, rundir
 
-DONE_FILE = "study_run.json"
-METRICS = (("standard", "median_position_m"), ("standard", "median_rotation_deg"),
-           ("paper", "median_position_m"), ("paper", "median_rotation_deg"))
+RUN_FILE = "study_run.json"
+ERRORS_FILE = "test_errors.csv"
+LAMBDA_FILE = "lambda.json"
 
 
-def order(study) -> list[str]:
-    """The entries in ``study.order`` (every entry once), checked so that each entry's ``init_from`` and
-    ``select_from`` come before it."""
+def trials(study, method: str) -> list[dict]:
+    """The method's tuning grid, one ``{field: value}`` per trial (``optimizer.learning_rate`` crossed
+    with its own field; a method without ``learning_rates`` tunes its own field alone)."""
+    entry = study.methods[method]
+    own = [(entry.grid.field, v) for v in entry.grid.choices]
+    if not entry.learning_rates:
+        return [dict([pair]) for pair in own]
+    return [{"optimizer.learning_rate": float(lr), field: value}
+            for lr, (field, value) in itertools.product(entry.learning_rates, own)]
+
+
+def check_order(study) -> list[str]:
+    """``study.order``: every method once, each fine-tune after the method it starts from."""
     names = list(study.order)
-    if sorted(names) != sorted(study.runs):
-        raise ValueError(f"study.order {names} must list every entry of study.runs {sorted(study.runs)} once")
+    if sorted(names) != sorted(study.methods):
+        raise ValueError(f"study.order {names} must list every method of study.methods {sorted(study.methods)} once")
     for i, name in enumerate(names):
-        entry = study.runs[name]
-        for needed in ([entry.init_from] if entry.init_from else []) + list(entry.select_from):
-            if needed not in names[:i]:
-                raise ValueError(f"study entry {name!r} needs {needed!r} to run before it (study.order)")
+        start = study.methods[name].init_from
+        if start and start not in names[:i]:
+            raise ValueError(f"study method {name!r} fine-tunes {start!r}, which must come before it in study.order")
     return names
 
 
-def run_dir(workdir: str, name: str, seed: int) -> str:
-    return os.path.join(workdir, name, f"seed_{seed}")
+def run_config(study, scene: str, method: str, settings: dict, seed: int, scene_lam: float,
+               init_from: str = "") -> ml_collections.ConfigDict:
+    """The run config of one trial or final run: ``study.base`` with the scene, the method's loss, last
+    layer and steps, ``settings`` (``lam_factor`` multiplies ``scene_lam``), the seed and the start."""
+    entry, where = study.methods[method], study.scenes[scene]
+    config = ml_collections.ConfigDict(study.base.to_dict())
+    config.dataset = where.dataset
+    config.lambda_analysis.depths = tuple(where.depths)
+    if where.validation_sequences:
+        config.validation_mode = "sequences"
+        config.validation_sequences = tuple(where.validation_sequences)
+    config.loss = entry.loss
+    config.model.outputs = entry.outputs
+    config.num_train_steps = int(entry.steps)
+    config.optimizer.decay_steps = int(entry.steps)
+    config.lam = float(scene_lam)
+    for field, value in settings.items():
+        if field == "lam_factor":
+            config.lam = float(scene_lam) * float(value)
+            continue
+        *parents, leaf = field.split(".")
+        target = config
+        for part in parents:
+            target = target[part]
+        target[leaf] = value
+    config.seed = int(seed)
+    config.init_from_workdir = init_from
+    return config
 
 
-def _read_json(path: str) -> dict:
+def validation_score(results: dict) -> float:
+    """``median_pos / mean_pose_pos + median_rot / mean_pose_rot`` of a validation ``results.json``
+    (standard medians, each divided by the mean-pose baseline's on the same frames; lower is better)."""
+    if results.get("split") != "validation":
+        raise ValueError(f"validation_score: expected validation results, got split {results.get('split')!r}")
+    s, b = results["standard"], results["mean_pose_baseline"]
+    return s["median_position_m"] / b["median_position_m"] + s["median_rotation_deg"] / b["median_rotation_deg"]
+
+
+def select(records: list[dict]) -> int:
+    """Index of the selected trial: the lowest ``validation.score`` of the trial records (their
+    ``study_run.json``); only the ``validation`` block of each is read."""
+    scores = [r["validation"]["score"] for r in records]
+    if not scores or not all(np.isfinite(scores)):
+        raise ValueError(f"study selection: no finite validation scores among {len(scores)} trials")
+    return int(np.argmin(scores))
+
+
+def _read(path: str) -> dict:
     with open(path) as f:
         return json.load(f)
 
 
-def scene_lam(study, scene: str, config, workdir: str) -> float:
-    """The lam ``experiments.lambda_analysis`` recommends for ``scene``'s training poses (cached in
-    ``workdir/lambda/<scene>``); the config's own lam when the analysis recommends none."""
-    from experiments import lambda_analysis
-
-    out = os.path.join(workdir, "lambda", scene)
-    path = os.path.join(out, "lambda_analysis.json")
-    result = _read_json(path) if os.path.exists(path) else lambda_analysis.run(config, out)
-    lam = result["recommendation"]["lam"]
-    if lam is None:
-        logging.warning("lambda_analysis recommends no lam for %s: using the config's %g", scene, config.lam)
-        return float(config.lam)
-    return float(lam)
+def _write(path: str, value: dict) -> None:
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path + ".tmp", "w") as f:
+        json.dump(value, f, indent=2)
+    os.replace(path + ".tmp", path)
 
 
-def resolved_config(study, name: str, seed: int, workdir: str, lams: dict) -> ml_collections.ConfigDict:
-    """Entry ``name``'s run config for ``seed``: its lam (``lam_factor`` x the scene's), the seed, the
-    run it starts from and the selected value of its ``select_field``."""
-    entry = study.runs[name]
-    config = ml_collections.ConfigDict(entry.config.to_dict())
-    if entry.scene not in lams:
-        lams[entry.scene] = scene_lam(study, entry.scene, config, workdir)
-    config.lam = lams[entry.scene] * float(entry.lam_factor)
-    config.seed = int(seed)
-    if entry.init_from:
-        config.init_from_workdir = run_dir(workdir, entry.init_from, seed)
-    if entry.select_from:
-        choice = select(study, name, workdir)
-        config[entry.select_field] = choice["value"]
-    return config
+def _medians(results: dict) -> dict:
+    s, b = results["standard"], results["mean_pose_baseline"]
+    return {"median_position_m": s["median_position_m"], "median_rotation_deg": s["median_rotation_deg"],
+            "mean_pose": {"median_position_m": b["median_position_m"], "median_rotation_deg": b["median_rotation_deg"]},
+            "num_frames": results["num_test_frames"]}
 
 
-def select(study, name: str, workdir: str) -> dict:
-    """The candidate of entry ``name`` with the lowest validation score ``median_pos / baseline_pos +
-    median_rot / baseline_rot`` (standard medians on the validation split of each candidate's first seed,
-    divided by the mean-pose baseline's on the same split): ``{"candidate", "value", "scores"}``."""
-    entry = study.runs[name]
-    scores = {}
-    for candidate in entry.select_from:
-        seed = study.runs[candidate].seeds[0]
-        path = os.path.join(run_dir(workdir, candidate, seed), "eval_validation", "results.json")
+class Study:
+    """One study's runs: ``study`` (the config), ``workdir`` (runs) and ``results_dir`` (small outputs)."""
+
+    def __init__(self, study, workdir: str, results_dir: str):
+        self.study, self.workdir, self.results_dir = study, os.path.abspath(workdir), os.path.abspath(results_dir)
+        self._lams: dict[str, float] = {}
+
+    def run_dir(self, scene: str, method: str, name: str) -> str:
+        return os.path.join(self.workdir, scene, method, name)
+
+    def result_dir(self, scene: str, method: str, name: str) -> str:
+        return os.path.join(self.results_dir, scene, method, name)
+
+    def scene_lam(self, scene: str) -> float:
+        """The lam ``experiments.lambda_analysis`` recommends for the scene's training poses (kept in
+        ``results_dir/<scene>/lambda.json``)."""
+        if scene in self._lams:
+            return self._lams[scene]
+        path = os.path.join(self.results_dir, scene, LAMBDA_FILE)
         if not os.path.exists(path):
-            raise ValueError(f"study entry {name!r} selects from {candidate!r}, whose validation results {path} "
-                             "do not exist yet: list the candidates before it")
-        r = _read_json(path)
-        s, b = r["standard"], r["mean_pose_baseline"]
-        scores[candidate] = (s["median_position_m"] / b["median_position_m"]
-                             + s["median_rotation_deg"] / b["median_rotation_deg"])
-    best = min(scores, key=scores.get)
-    value = study.runs[best].config[entry.select_field]
-    return {"candidate": best, "value": value, "scores": scores, "field": entry.select_field}
+            from experiments import lambda_analysis
+
+            config = run_config(self.study, scene, self.study.order[0], {}, 0, float(self.study.base.lam))
+            result = lambda_analysis.run(config, os.path.join(self.workdir, scene, "lambda"))
+            lam = result["recommendation"]["lam"]
+            if lam is None:
+                raise ValueError(f"lambda_analysis recommends no lam for {scene} within its grid: widen "
+                                 "study.base.lambda_analysis.lams")
+            _write(path, {"lam": float(lam), "recommendation": result["recommendation"]})
+        self._lams[scene] = float(_read(path)["lam"])
+        logging.info("study: %s lam %g (%s)", scene, self._lams[scene], path)
+        return self._lams[scene]
+
+    def record(self, scene: str, method: str, name: str) -> dict | None:
+        return read_record(self.results_dir, scene, method, name)
+
+    def trial_records(self, scene: str, method: str) -> list[dict]:
+        """The method's finished trial records, in grid order (raises if one is missing)."""
+        records = [self.record(scene, method, f"trial_{i}") for i in range(len(trials(self.study, method)))]
+        missing = [i for i, r in enumerate(records) if r is None]
+        if missing:
+            raise ValueError(f"study: {scene}/{method} trials {missing} have not run: no selection yet")
+        return records
+
+    def selected(self, scene: str, method: str) -> tuple[int, dict]:
+        records = self.trial_records(scene, method)
+        i = select(records)
+        return i, records[i]["settings"]
+
+    def start_of(self, scene: str, method: str, name: str) -> str:
+        """The run directory a fine-tune starts from (retrained first when it has no checkpoint)."""
+        entry = self.study.methods[method]
+        if not entry.init_from:
+            return ""
+        start_name = name if name.startswith("seed_") else f"trial_{self.selected(scene, entry.init_from)[0]}"
+        directory = self.run_dir(scene, entry.init_from, start_name)
+        if not os.path.isdir(os.path.join(directory, "checkpoints")):
+            record = self.record(scene, entry.init_from, start_name)
+            if record is None:
+                raise ValueError(f"study: {scene}/{method}/{name} starts from {scene}/{entry.init_from}/{start_name}, "
+                                 "which has not run")
+            logging.warning("study: %s has no checkpoint here (a fresh machine?): retraining it, same config and "
+                            "seed, for the fine-tune %s/%s/%s", directory, scene, method, name)
+            self._train(self._config(scene, entry.init_from, record["settings"], record["seed"], start_name), directory)
+        return directory
+
+    def _config(self, scene, method, settings, seed, name):
+        return run_config(self.study, scene, method, settings, seed, self.scene_lam(scene),
+                          self.start_of(scene, method, name))
+
+    def _train(self, config, directory: str) -> float:
+        from experiments import train_lib
+
+        t0 = time.perf_counter()
+        train_lib.train_and_evaluate(config, directory)
+        release_memory()
+        return time.perf_counter() - t0
+
+    def run(self, scene: str, method: str, name: str, settings: dict, seed: int) -> dict:
+        """Trains and evaluates one run unless its record exists; returns the record."""
+        from experiments import evaluation
+
+        done = self.record(scene, method, name)
+        if done is not None:
+            logging.info("study: %s/%s/%s finished earlier: skipped", scene, method, name)
+            return done
+        directory = self.run_dir(scene, method, name)
+        config = self._config(scene, method, settings, seed, name)
+        logging.info("study: training %s/%s/%s (%s, seed %d) in %s", scene, method, name, settings, seed, directory)
+        trained = self._train(config, directory)
+        t0 = time.perf_counter()
+        validation = evaluation.evaluate(directory, split="validation")
+        record = {"scene": scene, "method": method, "name": name, "kind": "final" if name.startswith("seed_") else "trial",
+                  "settings": settings, "seed": int(seed), "lam": float(config.lam), "steps": int(config.num_train_steps),
+                  "init_from": config.init_from_workdir and os.path.relpath(config.init_from_workdir, self.workdir),
+                  "train_seconds": trained,
+                  "validation": dict(_medians(validation), score=validation_score(validation))}
+        out = self.result_dir(scene, method, name)
+        os.makedirs(out, exist_ok=True)
+        if record["kind"] == "final":
+            test = evaluation.evaluate(directory, split="test", retrieval=tuple(self.study.retrieval_k))
+            record["test"] = _medians(test)
+            record["test"]["retrieval"] = {k: {"median_position_m": v["standard"]["median_position_m"],
+                                               "median_rotation_deg": v["standard"]["median_rotation_deg"]}
+                                           for k, v in test["retrieval"].items()}
+            oracle = test["nearest_training_pose_oracle"]["standard"]
+            record["test"]["oracle"] = {"median_position_m": oracle["median_position_m"],
+                                        "median_rotation_deg": oracle["median_rotation_deg"]}
+            write_errors(os.path.join(directory, reporting.PREDICTIONS_FILE), os.path.join(out, ERRORS_FILE))
+        record["eval_seconds"] = time.perf_counter() - t0
+        curve = os.path.join(directory, rundir.VALIDATION_CURVE_FILE)
+        if os.path.exists(curve):
+            shutil.copyfile(curve, os.path.join(out, rundir.VALIDATION_CURVE_FILE))
+        _write(os.path.join(out, RUN_FILE), record)
+        release_memory()
+        return record
+
+    def run_scene(self, scene: str) -> None:
+        """Every method of ``scene`` in order: its trials, the selection, its final seeds."""
+        if scene not in self.study.scenes:
+            raise ValueError(f"--scenes: {scene!r} is not a scene of the study (its scenes: {sorted(self.study.scenes)})")
+        t0 = time.perf_counter()
+        for method in check_order(self.study):
+            for i, settings in enumerate(trials(self.study, method)):
+                self.run(scene, method, f"trial_{i}", settings, int(self.study.tuning_seed))
+            chosen, settings = self.selected(scene, method)
+            logging.info("study: %s/%s selected trial %d %s on validation", scene, method, chosen, settings)
+            for seed in self.study.seeds:
+                self.run(scene, method, f"seed_{int(seed)}", settings, int(seed))
+        logging.info("study: %s finished in %.0f s (this invocation)", scene, time.perf_counter() - t0)
 
 
-def is_selection_candidate(study, name: str) -> bool:
-    return any(name in e.select_from for e in study.runs.values())
+def read_record(results_dir: str, scene: str, method: str, name: str) -> dict | None:
+    """The ``study_run.json`` of ``results_dir/<scene>/<method>/<name>``, or None when it has not finished."""
+    path = os.path.join(results_dir, scene, method, name, RUN_FILE)
+    return _read(path) if os.path.exists(path) else None
 
 
-def run_one(study, name: str, seed: int, workdir: str, lams: dict) -> dict:
-    """Trains (or resumes) and evaluates one run unless it is finished; returns its ``study_run.json``."""
-    from experiments import evaluation, train_lib
-
-    directory = run_dir(workdir, name, seed)
-    done = os.path.join(directory, DONE_FILE)
-    if os.path.exists(done):
-        logging.info("study: %s seed %d finished earlier (%s): skipped", name, seed, done)
-        return _read_json(done)
-    entry = study.runs[name]
-    config = resolved_config(study, name, seed, workdir, lams)
-    t0 = time.perf_counter()
-    logging.info("study: training %s seed %d in %s", name, seed, directory)
-    train_lib.train_and_evaluate(config, directory)
-    trained = time.perf_counter() - t0
-    evaluation.evaluate(directory, split="test", retrieval=tuple(entry.retrieval))
-    if is_selection_candidate(study, name):
-        evaluation.evaluate(directory, split="validation")
-    record = {"name": name, "seed": seed, "method": entry.method, "scene": entry.scene, "lam": float(config.lam),
-              "train_seconds": trained, "total_seconds": time.perf_counter() - t0}
-    if entry.select_from:
-        record["selection"] = select(study, name, workdir)
-    with open(done, "w") as f:
-        json.dump(record, f, indent=2)
-    release_memory()
-    return record
+def write_errors(predictions_csv: str, out_csv: str) -> None:
+    """The per-frame error columns of an evaluation's ``predictions.csv`` (regression, retrieval, the
+    oracle), with ``image_path``, as ``out_csv``."""
+    with open(predictions_csv) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{predictions_csv}: no frames")
+    columns = ["image_path"] + [c for c in rows[0] if c.endswith("_error_m") or c.endswith("_error_deg")]
+    columns = [c for c in columns if not c.startswith("paper_")]
+    with open(out_csv, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def release_memory() -> None:
     """Drops the finished run's compiled programs and buffers: one process makes every run, and without
-    this XLA's caches grow until the OS refuses memory (after about 20 runs of the loss study)."""
+    this XLA's caches grow until the OS refuses memory (after about 20 runs)."""
     import gc
 
     import jax
 
     jax.clear_caches()
     gc.collect()
-
-
-def run_study(study, workdir: str) -> dict:
-    """Runs every entry x seed in order (skipping finished runs), then :func:`collect`; returns its dict."""
-    workdir = os.path.abspath(workdir)
-    os.makedirs(workdir, exist_ok=True)
-    lams: dict[str, float] = {}
-    t0 = time.perf_counter()
-    for name in order(study):
-        for seed in study.runs[name].seeds:
-            run_one(study, name, int(seed), workdir, lams)
-    logging.info("study: all runs finished in %.0f s (this invocation)", time.perf_counter() - t0)
-    return collect(study, workdir)
-
-
-def _summary(values: list[float]) -> dict:
-    return {"mean": float(np.mean(values)), "std": float(np.std(values, ddof=1)) if len(values) > 1 else 0.0,
-            "values": [float(v) for v in values]}
-
-
-def _rows_of(study, workdir: str) -> list[dict]:
-    """One row per (scene, method): per-seed medians of the trained runs, retrieval and the references."""
-    rows = []
-    for name in order(study):
-        entry = study.runs[name]
-        results = []
-        for seed in entry.seeds:
-            path = os.path.join(run_dir(workdir, name, seed), "results.json")
-            if os.path.exists(path):
-                results.append((int(seed), _read_json(path)))
-        if not results:
-            continue
-        rows.append(_row(entry.scene, entry.method, name, [(s, r) for s, r in results], lambda r: r))
-        for k in entry.retrieval:
-            rows.append(_row(entry.scene, f"retrieval, k={k} ({entry.method} features)", name, results,
-                             lambda r, k=k: r["retrieval"][f"k{k}"]))
-        if entry.retrieval:
-            rows.append(_row(entry.scene, "nearest training pose (oracle)", name, results[:1],
-                             lambda r: r["nearest_training_pose_oracle"]))
-        if entry.method == study.reference:
-            rows.append(_row(entry.scene, "mean pose", name, results[:1],
-                             lambda r: {"standard": r["mean_pose_baseline"], "paper": None}))
-    return rows
-
-
-def _row(scene, method, name, results, part) -> dict:
-    row = {"scene": scene, "method": method, "entry": name, "seeds": [s for s, _ in results]}
-    for kind, key in METRICS:
-        values = [part(r)[kind][key] for _, r in results if part(r).get(kind)]
-        row[f"{kind}.{key}"] = _summary(values) if values else None
-    return row
-
-
-def compare(rows: list[dict], reference: str) -> list[dict]:
-    """Per scene, each method against ``reference`` on the standard medians (see the module docstring)."""
-    out = []
-    for ref in [r for r in rows if r["method"] == reference]:
-        for row in rows:
-            if row["scene"] != ref["scene"] or row is ref or len(row["seeds"]) < 2:
-                continue
-            for key in ("standard.median_position_m", "standard.median_rotation_deg"):
-                mine = dict(zip(row["seeds"], row[key]["values"]))
-                theirs = dict(zip(ref["seeds"], ref[key]["values"]))
-                common = sorted(set(mine) & set(theirs))
-                d = [mine[s] - theirs[s] for s in common]
-                spread = max(row[key]["std"], ref[key]["std"])
-                called = len(d) >= 2 and (all(x > 0 for x in d) or all(x < 0 for x in d)) and abs(np.mean(d)) > spread
-                verdict = ("within the seed spread" if not called else
-                           f"{reference} {'better' if np.mean(d) > 0 else 'worse'}")
-                out.append({"scene": ref["scene"], "method": row["method"], "metric": key, "seeds": common,
-                            "differences": d, "mean_difference": float(np.mean(d)) if d else None,
-                            "seed_spread": spread, "verdict": verdict})
-    return out
-
-
-def _cell(summary, digits=2) -> str:
-    if summary is None:
-        return "-"
-    if len(summary["values"]) == 1:
-        return f"{summary['mean']:.{digits}f}"
-    return f"{summary['mean']:.{digits}f} ± {summary['std']:.{digits}f}"
-
-
-def markdown(rows: list[dict], comparisons: list[dict], reference: str) -> str:
-    """The study's tables: medians (mean ± std over seeds; one value for single-seed rows), then the
-    comparison with ``reference``."""
-    lines = []
-    for scene in dict.fromkeys(r["scene"] for r in rows):
-        lines += [f"### {scene}", "",
-                  "| method | seeds | median position (m) | median rotation (°) | paper-compatible position (m) | "
-                  "paper-compatible rotation (°) |", "|---|---|---|---|---|---|"]
-        for r in [r for r in rows if r["scene"] == scene]:
-            lines.append(f"| {r['method']} | {len(r['seeds'])} | {_cell(r['standard.median_position_m'])} | "
-                         f"{_cell(r['standard.median_rotation_deg'])} | {_cell(r['paper.median_position_m'])} | "
-                         f"{_cell(r['paper.median_rotation_deg'])} |")
-        lines += ["", f"Against {reference} (per-seed differences of the standard medians, X - {reference}):", "",
-                  "| method | metric | differences | mean | seed spread | verdict |", "|---|---|---|---|---|---|"]
-        for c in [c for c in comparisons if c["scene"] == scene and c["differences"]]:
-            metric = "position (m)" if "position" in c["metric"] else "rotation (°)"
-            diffs = ", ".join(f"{x:+.2f}" for x in c["differences"])
-            lines.append(f"| {c['method']} | {metric} | {diffs} | {c['mean_difference']:+.2f} | "
-                         f"{c['seed_spread']:.2f} | {c['verdict']} |")
-        lines.append("")
-    return "\n".join(lines)
-
-
-def _errors(directory: str) -> tuple[np.ndarray, np.ndarray]:
-    with open(os.path.join(directory, reporting.PREDICTIONS_FILE)) as f:
-        rows = list(csv.DictReader(f))
-    return (np.array([float(r["position_error_m"]) for r in rows]),
-            np.array([float(r["rotation_error_deg"]) for r in rows]))
-
-
-def plot(rows: list[dict], study, workdir: str) -> list[str]:
-    """Per scene: medians per method (mean, error bar = std over seeds) and the error CDFs of each trained
-    method's median seed. Returns the files written."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    written = []
-    for scene in dict.fromkeys(r["scene"] for r in rows):
-        mine = [r for r in rows if r["scene"] == scene and r["standard.median_position_m"]]
-        fig, axes = plt.subplots(1, 2, figsize=(12, 0.45 * len(mine) + 1.5))
-        for ax, key, unit in zip(axes, ("standard.median_position_m", "standard.median_rotation_deg"), ("m", "°")):
-            means = [r[key]["mean"] for r in mine]
-            stds = [r[key]["std"] for r in mine]
-            ax.barh(range(len(mine)), means, xerr=stds, color="tab:blue", alpha=0.8)
-            ax.set_yticks(range(len(mine)), [r["method"] for r in mine], fontsize=8)
-            ax.invert_yaxis()
-            ax.set_xlabel(f"median error ({unit}), mean ± std over seeds")
-        axes[0].set_title(f"{scene}: position")
-        axes[1].set_title(f"{scene}: rotation")
-        fig.tight_layout()
-        path = os.path.join(workdir, f"study_{scene}.png")
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
-        fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-        for r in [r for r in mine if r["method"] == study.runs[r["entry"]].method and len(r["seeds"]) > 1]:
-            values = r["standard.median_position_m"]["values"]
-            seed = r["seeds"][int(np.argsort(values)[len(values) // 2])]
-            directory = run_dir(workdir, r["entry"], seed)
-            if not os.path.exists(os.path.join(directory, reporting.PREDICTIONS_FILE)):
-                logging.warning("study: no per-frame predictions in %s: %s left out of the CDF plot", directory,
-                                r["method"])
-                continue
-            pos, rot = _errors(directory)
-            for ax, err in zip(axes, (pos, rot)):
-                ax.plot(np.sort(err), np.arange(1, len(err) + 1) / len(err), label=f"{r['method']} (seed {seed})")
-        for ax, unit in zip(axes, ("position error (m)", "rotation error (°)")):
-            ax.set_xscale("log")
-            ax.set_xlabel(unit)
-            ax.set_ylabel("fraction of test frames")
-            ax.grid(alpha=0.3)
-        axes[1].legend(fontsize=7)
-        fig.suptitle(f"{scene}: error CDFs of each method's median seed")
-        fig.tight_layout()
-        path = os.path.join(workdir, f"study_cdf_{scene}.png")
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
-    return written
-
-
-def collect(study, workdir: str) -> dict:
-    """Reads every finished run into ``study.json``, ``study.md`` and the plots; returns the study dict."""
-    workdir = os.path.abspath(workdir)
-    rows = _rows_of(study, workdir)
-    comparisons = compare(rows, study.reference)
-    records = []
-    for name in order(study):
-        for seed in study.runs[name].seeds:
-            done = os.path.join(run_dir(workdir, name, seed), DONE_FILE)
-            if os.path.exists(done):
-                records.append(_read_json(done))
-    out = {"reference": study.reference, "rows": rows, "comparisons": comparisons, "runs": records,
-           "wall_seconds_of_runs": sum(r["total_seconds"] for r in records)}
-    with open(os.path.join(workdir, "study.json"), "w") as f:
-        json.dump(out, f, indent=2)
-    text = markdown(rows, comparisons, study.reference)
-    with open(os.path.join(workdir, "study.md"), "w") as f:
-        f.write(text)
-    if rows:
-        out["plots"] = plot(rows, study, workdir)
-    out["markdown"] = text
-    return out
-

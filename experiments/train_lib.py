@@ -40,7 +40,7 @@ from flax.training import early_stopping
 
 from datasets import frames, streams, targets
 from experiments import checkpointing, config_check, rundir, runtime, sharding
-from posenet import train as posenet_train
+from posenet import metrics, train as posenet_train
 
 
 class NonFiniteLossError(RuntimeError):
@@ -143,20 +143,28 @@ def check_finite(steps: list[int], losses: Iterable[Any]) -> None:
             raise NonFiniteLossError(f"non-finite training loss {value} at step {step}")
 
 
-def validation_loss(eval_step, state, batches: Iterable[dict], mesh) -> float:
-    """Mean per-frame loss over a padded, masked split (padding frames excluded).
+def validation_measures(eval_step, state, batches: Iterable[dict], mesh,
+                        normalization: targets.PositionNormalization) -> dict[str, float]:
+    """The validation split's mean per-frame loss and standard median errors (padding frames excluded).
 
     ``eval_step`` is the jitted ``posenet.train.eval_step`` (the same executable the evaluation uses).
+    Returns ``{"loss", "median_position_m", "median_rotation_deg"}``: positions decoded to world metres
+    with ``normalization``, errors ``||t^ - t||_2`` and ``2 arccos|<q^, q>|`` (``posenet.metrics``).
     """
-    total, count = 0.0, 0.0
+    losses, positions, rotations = [], [], []
     for batch in batches:
         out = sharding.to_host(eval_step(state, sharding.global_batch(batch, mesh)))
-        mask = sharding.to_host(sharding.global_batch({"mask": batch["mask"]}, mesh))["mask"]
-        total += float(np.sum(np.asarray(out["loss"], np.float64) * mask))
-        count += float(np.sum(mask))
-    if count == 0:
+        real = np.asarray(sharding.to_host(sharding.global_batch({"mask": batch["mask"]}, mesh))["mask"]) > 0
+        losses.append(np.asarray(out["loss"], np.float64)[real])
+        predicted = normalization.decode(np.asarray(out["pred_position"], np.float64)[real])
+        positions.append(np.asarray(metrics.position_error(predicted, np.asarray(batch["position"], np.float64)[real])))
+        rotations.append(np.asarray(metrics.rotation_error(np.asarray(out["pred_orientation"], np.float64)[real],
+                                                           np.asarray(batch["orientation"], np.float64)[real])))
+    if not losses or not sum(len(x) for x in losses):
         raise ValueError("the validation split is empty: check config.validation_fraction / validation_sequences")
-    return total / count
+    return {"loss": float(np.mean(np.concatenate(losses))),
+            "median_position_m": float(np.median(np.concatenate(positions))),
+            "median_rotation_deg": float(np.median(np.concatenate(rotations)))}
 
 
 @dataclasses.dataclass
@@ -288,9 +296,14 @@ class _Run:
             self.bar.describe(self.progress.epoch, means["loss"], means["images_per_s"])
 
     def validate(self, step: int) -> None:
-        """Validation loss -> early stopping, best step, and ``finished`` when patience runs out."""
-        loss = validation_loss(self.eval_step, self.state, self.inputs.validation, self.mesh)
-        self.writer.write_scalars(step, {"validation/loss": loss})
+        """Validation loss -> early stopping, best step, and ``finished`` when patience runs out; the loss
+        and the median errors are also written as scalars and to the run's validation curve
+        (``rundir.VALIDATION_CURVE_FILE``)."""
+        measures = validation_measures(self.eval_step, self.state, self.inputs.validation, self.mesh,
+                                       self.inputs.normalization)
+        loss = measures["loss"]
+        self.writer.write_scalars(step, {f"validation/{k}": v for k, v in measures.items()})
+        rundir.append_validation(self.workdir, dict(step=step, epoch=self.progress.epoch, **measures))
         progress = self.progress
         if self.session(step) < int(self.config.training_sessions) - 1:
             logging.info("step %d epoch %d (session %d of %d, no early stopping): validation loss %.6g", step,

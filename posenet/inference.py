@@ -44,7 +44,7 @@ import cga
 from posenet import winograd
 from posenet.conv import conv_geometry, conv2d_as_matmul
 from posenet.inception import BN_EPSILON, InceptionV3, inception_v3_body, resolve_dtype
-from posenet.model import outputs_to_motor, outputs_to_pose
+from posenet.model import head_outputs, outputs_to_motor, outputs_to_pose
 from posenet.pooling import avg_pool_3x3_same, max_pool_3x3_s2
 
 
@@ -241,7 +241,7 @@ def make_plan(backbone: InceptionV3, backbone_params: dict, convolutions: str = 
     return _Plan(tuple(layers), jnp.dtype(dtype), jnp.dtype(act_dtype), conv_impl, kernels == "winograd", options)
 
 
-def _network(plan: _Plan, backbone: InceptionV3, head: str, head_dtype, weights: dict, images):
+def _network(plan: _Plan, backbone: InceptionV3, head: str, outputs: str, head_dtype, weights: dict, images):
     """The folded PoseNet on ``images`` ``(B, S, S, 3)``: a :class:`cga.Motor` or ``(t, q)`` (float32)."""
     x = inception_v3_body(_FoldedOps(plan, weights["backbone"]), images.astype(plan.act_dtype))
     x = jnp.mean(x.astype(jnp.float32), axis=(1, 2))
@@ -250,10 +250,10 @@ def _network(plan: _Plan, backbone: InceptionV3, head: str, head_dtype, weights:
     x = x.astype(head_dtype)
     if head == "paper":
         x = _dense(weights["hidden"], x, head_dtype)
+    elif head == "baseline":
+        x = jax.nn.relu(_dense(weights["hidden"], x, head_dtype))
+    if head_outputs(head, outputs) == "motor":
         return cga.Motor(_dense(weights["motor"], x, head_dtype).astype(jnp.float32))
-    if head == "pooled":
-        return cga.Motor(_dense(weights["motor"], x, head_dtype).astype(jnp.float32))
-    x = jax.nn.relu(_dense(weights["hidden"], x, head_dtype))
     return (_dense(weights["position"], x, head_dtype).astype(jnp.float32),
             _dense(weights["orientation"], x, head_dtype).astype(jnp.float32))
 
@@ -289,7 +289,7 @@ def make_inference_fn(state: Any, convolutions: str = "auto") -> Callable[[jnp.n
     lam = state.loss_fn.lam
 
     def run(weights, images):
-        outputs = _network(plan, backbone, model.head, head_dtype, weights, images)
+        outputs = _network(plan, backbone, model.head, model.outputs, head_dtype, weights, images)
         position, orientation = outputs_to_pose(outputs, lam)
         return {"pred_motor": outputs_to_motor(outputs, lam).coeffs, "pred_position": position,
                 "pred_orientation": orientation}

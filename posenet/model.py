@@ -11,6 +11,11 @@ Heads (``PoseNet.head``):
   then ``Dense(3)`` position and ``Dense(4)`` quaternion ``(w, x, y, z)`` (not normalised). Returns
   ``(t, q)``.
 
+The last layer can be chosen apart from the head's trunk (``PoseNet.outputs``, ``config.model.outputs``):
+``"motor"`` is one ``Dense(8)``, ``"pose"`` a ``Dense(3)`` position and a ``Dense(4)`` quaternion; ``"auto"``
+(the default) is each head's own (motor for ``"paper"`` and ``"pooled"``, pose for ``"baseline"``), so the
+same trunk can be trained with the motor loss and with PoseNet's losses, differing only in that layer.
+
 Raw motor outputs are not projected onto valid motors: the paper's loss is an MSE on the raw
 coefficients; :func:`cga.pose_from_motor` projects when poses are read out. Positions live in the
 training target space (normalised metres, see ``config.position_normalization``); the motor encodes them
@@ -31,6 +36,7 @@ from posenet.conv import KERNEL_INIT, resolve_conv_impl
 from posenet.inception import InceptionV3, resolve_dtype
 
 HEADS = ("paper", "pooled", "baseline")
+OUTPUTS = ("auto", "motor", "pose")
 PAPER_HIDDEN = 2048  # the authors' Dense(2048) on the logits
 BASELINE_HIDDEN = 2048  # PoseNet's fully connected layer before the regressors
 MOTOR_SIZE = 8
@@ -48,9 +54,11 @@ class PoseNet(nn.Module):
       head: ``"paper"``, ``"pooled"`` or ``"baseline"``.
       dropout: dropout rate on the head's input features (all heads; 0 disables; the authors used none).
       dtype: compute dtype of the head's dense layers (parameters and outputs float32).
+      outputs: the last layer, ``"auto"`` (the head's own), ``"motor"`` (8) or ``"pose"`` (3 + 4); see
+        :func:`head_outputs`.
 
-    ``__call__(images (B, S, S, 3), train)`` -> :class:`cga.Motor` with coeffs ``(B, 8)`` float32, or for
-    ``"baseline"`` ``(t (B, 3), q (B, 4))`` float32. In training mode, dropout needs the ``"dropout"`` rng
+    ``__call__(images (B, S, S, 3), train)`` -> :class:`cga.Motor` with coeffs ``(B, 8)`` float32 (motor
+    outputs), or ``(t (B, 3), q (B, 4))`` float32 (pose outputs). In training mode, dropout needs the ``"dropout"`` rng
     and ``batch_stats`` must be mutable.
     """
 
@@ -58,6 +66,7 @@ class PoseNet(nn.Module):
     head: str = "paper"
     dropout: float = 0.0
     dtype: Any = jnp.float32
+    outputs: str = "auto"
 
     @nn.compact
     def __call__(self, images: jnp.ndarray, train: bool) -> Output:
@@ -79,19 +88,32 @@ class PoseNet(nn.Module):
 
         if self.head == "paper":
             x = dense(PAPER_HIDDEN, "hidden")(x)
+        elif self.head == "baseline":
+            x = nn.relu(dense(BASELINE_HIDDEN, "hidden")(x))
+            if self.dropout > 0:
+                x = nn.Dropout(self.dropout, deterministic=not train)(x)
+        if head_outputs(self.head, self.outputs) == "motor":
             return cga.Motor(dense(MOTOR_SIZE, "motor")(x).astype(jnp.float32))
-        if self.head == "pooled":
-            return cga.Motor(dense(MOTOR_SIZE, "motor")(x).astype(jnp.float32))
-        x = nn.relu(dense(BASELINE_HIDDEN, "hidden")(x))
-        if self.dropout > 0:
-            x = nn.Dropout(self.dropout, deterministic=not train)(x)
         t = dense(3, "position")(x).astype(jnp.float32)
         q = dense(4, "orientation")(x).astype(jnp.float32)
         return t, q
 
 
+def head_outputs(head: str, outputs: str = "auto") -> str:
+    """The last layer of ``head`` with ``outputs``: ``"motor"`` (``Dense(8)``, named ``motor``) or ``"pose"``
+    (``Dense(3)`` ``position`` and ``Dense(4)`` ``orientation``); ``"auto"`` is the head's own ("paper",
+    "pooled": motor; "baseline": pose)."""
+    if head not in HEADS:
+        raise ValueError(f"head must be one of {HEADS}, got {head!r}")
+    if outputs not in OUTPUTS:
+        raise ValueError(f"outputs must be one of {OUTPUTS}, got {outputs!r}")
+    if outputs != "auto":
+        return outputs
+    return "pose" if head == "baseline" else "motor"
+
+
 def build_posenet(model_config: Any) -> PoseNet:
-    """A :class:`PoseNet` from ``config.model`` (fields ``width``, ``head``, ``dropout``, ``dtype``,
+    """A :class:`PoseNet` from ``config.model`` (fields ``width``, ``head``, ``outputs``, ``dropout``, ``dtype``,
     ``num_classes`` and ``conv_impl``, see :class:`posenet.inception.InceptionV3`); the backbone keeps
     its classifier for the ``"paper"`` head only."""
     head = model_config.head
@@ -111,7 +133,8 @@ def build_posenet(model_config: Any) -> PoseNet:
     # classifier does (see InceptionV3.dtype): XLA:CPU would upcast bfloat16 Dense layers anyway.
     matmul = resolve_conv_impl(backbone.conv_impl, backbone.width, dtype=dtype) == "matmul"
     head_dtype = jnp.float32 if matmul else dtype
-    return PoseNet(backbone=backbone, head=head, dropout=float(model_config.dropout), dtype=head_dtype)
+    return PoseNet(backbone=backbone, head=head, dropout=float(model_config.dropout), dtype=head_dtype,
+                   outputs=str(model_config.get("outputs", "auto")))
 
 
 def outputs_to_motor(outputs: Output, lam) -> cga.Motor:

@@ -1,107 +1,142 @@
-"""The loss study (``python -m experiments.study --study=configs/studies/losses.py --workdir=DIR``).
+"""The loss study (``python -m experiments.study --study=configs/studies/losses.py --workdir=DIR --scenes=S``).
 
-Motor MSE against PoseNet's weighted losses, the reprojection loss and retrieval, on both synthetic scenes,
-the same network, input, steps and schedule for every method, three seeds each. Every run is an ordinary
-``experiments.train`` run (``DIR/<name>/seed_<k>``); ``experiments.study_lib`` runs and collects them.
+Does the paper's plain motor MSE do as well as PoseNet's weighted losses? Every method trains the same
+network (``MODEL``: one trunk, only the last layer's output count differs: 8 motor coefficients, or 3 + 4),
+on the same data, input, budget and schedule; each is tuned with the same number of trials, on a
+validation split of whole training walks (never on test), then trained again with ``SEEDS``, seeds not
+used in tuning. ``experiments.study_lib`` runs it; ``docs/study.md`` is the write-up.
 
-Entries of ``runs`` (made in the order of ``order``: candidates before the selection, the start of a
-fine-tune before it), each a ConfigDict:
-  ``scene``, ``method`` (the row of the table), ``config`` (a whole run config), ``seeds``;
-  ``lam_factor``: the run's lam is this times the lam ``experiments.lambda_analysis`` recommends for the
-  scene (computed once per scene on the training poses, ``DIR/lambda/<scene>``);
-  ``init_from``: the entry whose run of the same seed this one starts from (``config.init_from_workdir``);
-  ``select_from`` + ``select_field``: candidates (entries run before) evaluated on the validation split,
-  the best one's ``config.<select_field>`` is used (never the test split);
-  ``retrieval``: also report retrieval (k nearest training frames in this run's feature space) and the
-  nearest-training-pose oracle.
+Fields of ``get_config()`` (a ConfigDict):
+  ``scenes``: name -> ``dataset`` (TFDS), ``depths`` (lambda_analysis' distortion depths, m),
+    ``validation_sequences`` (the held-out walks) and ``validation_rule`` (how they were chosen, words);
+  ``base``: the run config every trial and final run starts from;
+  ``methods``: name -> ``loss``, ``outputs`` (``config.model.outputs``), ``grid`` (own hyperparameter:
+    a run-config field, or ``lam_factor``, times the scene's recommended lam, with its values),
+    ``learning_rates`` (crossed with ``grid``), ``init_from`` (a method whose selected trial / final run
+    of the same seed this one fine-tunes), ``steps`` (its training steps);
+  ``order``: the methods in the order they run (a fine-tune after the method it starts from);
+  ``tuning_seed``, ``seeds``; ``retrieval_k``; ``statistics`` (bootstrap samples, its seed, alpha).
 
-Sizing (2-core CPU): a width-0.1 Inception v3 on 99x99 squashed frames, batch 16, ``STEPS`` steps, EMA
-evaluation of the last weights. Measured: 0.108 s a step, and about 22 s for the evaluation with retrieval,
-so about 2 minutes 10 s a run; 40 runs, about 80 minutes (2026-12-15).
+Compute (2-core CPU, measured 2026-12-18): see ``docs/study.md``. For a GPU and a real scene:
+``get_config("kings")`` (``configs/studies/losses.py:kings``) keeps every rule and scales the network up.
 """
 
 import ml_collections
 
 from configs import synthetic
 
-# TFDS name and the depths (m) of lambda_analysis' distortion points: a camera in the 6.4 x 5.6 m room
-# sees surfaces 1-5 m away, in the courtyard 10-30 m.
-SCENES = {"courtyard": ("synthetic_scene/courtyard", (10.0, 30.0)), "room": ("synthetic_scene/room", (1.5, 4.0))}
+STEPS = 2400  # training steps of every run trained from scratch (flat validation curves: docs/study.md)
+FINE_TUNE_STEPS = 600  # the reprojection fine-tune's steps, after its start's STEPS
+EVAL_EVERY_EPOCHS = 2  # validation (the curves) every this many epochs
+LEARNING_RATES = (1e-3, 3e-3)  # shared by every method trained from scratch (Adam's first rate)
+TUNING_SEED = 100  # the seed of every tuning trial; the final runs use SEEDS
 SEEDS = (0, 1, 2)
-STEPS = 1000  # training steps of every run (the reprojection fine-tune: REPROJECTION_STEPS more)
-REPROJECTION_STEPS = 300
-LAM_SWEEP = (0.1, 3.0)  # factors of the scene's lam, one seed each
-BETAS = (100.0, 300.0, 1000.0)  # posenet_beta candidates, inside PoseNet's ranges (120-750 indoor, 250-2000 outdoor)
-RETRIEVAL_K = (1, 5)
+
+# Validation: whole training walks from inside the covered area. Rule: for each test lane, the training
+# lane just inside it is held out in one direction only (its reverse walk stays in training), the
+# directions alternating; never the innermost or outermost lane. Why one direction: a test frame lies
+# between two training lanes walked both ways, so its nearest training views are 0.2-0.6 m away in both
+# directions; a held-out walk keeps its reverse walk (same places, looking the other way) and has the
+# neighbouring lanes 0.4-0.6 m away each way, as test does. Holding out both directions would leave a
+# gap of two lane spacings with no training view at all (extrapolation again, as the last-10 % split).
+SCENES = {
+    "courtyard": dict(dataset="synthetic_scene/courtyard", depths=(10.0, 30.0),
+                      # lanes 1/9, 4/9, 7/9 (clockwise, anticlockwise, clockwise)
+                      validation_sequences=("train_01", "train_04", "train_07")),
+    "room": dict(dataset="synthetic_scene/room", depths=(1.5, 4.0),
+                 # lane 1/3 (train_01): inside the test lanes 1/2 and 1/6 is only the innermost lane
+                 validation_sequences=("train_01",)),
+}
+VALIDATION_RULE = ("one direction of the training lane just inside each test lane (not the innermost or "
+                   "outermost lane), its reverse walk kept in training; the same walks for every method")
+
+# The one network: Inception v3 at width 0.25 on the whole frame squashed to 99x99, then PoseNet's trunk
+# (pooled features, Dense(2048) + ReLU); only the last layer differs (model.outputs).
+MODEL = dict(width=0.25, head="baseline", dropout=0.0)
+IMAGE_SIZE = 99
 
 
-def base(dataset: str, depths) -> ml_collections.ConfigDict:
-    """The common run config: the demo's recipe, smaller and shorter (lam set by the runner)."""
+def base(steps: int = STEPS) -> ml_collections.ConfigDict:
+    """The run config every trial and final run starts from (dataset, lam and the method set later)."""
     config = synthetic.get_config()
-    config.dataset = dataset
-    config.lambda_analysis.depths = depths
-    config.image_size = 99
-    config.model.width = 0.1
-    config.num_train_steps = STEPS
-    config.num_epochs = 100  # long enough for STEPS steps (the stream is cut at num_train_steps)
-    config.optimizer.decay_steps = STEPS  # smooth decay to 0.16 of the start at the end, as the demo
-    config.optimizer.decay_rate = 0.16
+    config.image_size = IMAGE_SIZE
+    config.model.update(MODEL)
+    config.num_train_steps = steps
+    config.num_epochs = 1000  # longer than any run (the stream is cut at num_train_steps)
+    config.validation_mode = "sequences"
+    config.optimizer.decay_steps = steps  # smooth decay to decay_rate of the first rate at the last step
+    config.optimizer.decay_rate = 0.1
     config.optimizer.staircase = False
-    config.optimizer.ema_decay = 0.99
-    config.eval_every_epochs = 0  # no validation during training: every run evaluates its last weights
-    config.validation_fraction = 0.1
-    config.checkpoint_every_steps = 200
+    config.optimizer.ema_decay = 0.99  # evaluated: the parameter average of the last step
+    config.eval_every_epochs = EVAL_EVERY_EPOCHS
+    config.early_stopping_patience = 10_000  # no early stopping: every run trains its whole budget
+    config.restore_best = False
+    config.eval_checkpoint = "latest"
+    config.checkpoint_keep = 1
+    config.checkpoint_every_steps = 600
     config.progress_bar = False
     config.log_every_steps = 100
     return config
 
 
-def _entry(scene, method, config, seeds=SEEDS, **extra) -> ml_collections.ConfigDict:
-    return ml_collections.ConfigDict(dict(scene=scene, method=method, config=config, seeds=seeds,
-                                          lam_factor=extra.get("lam_factor", 1.0),
-                                          init_from=extra.get("init_from", ""),
-                                          select_from=extra.get("select_from", ()),
-                                          select_field=extra.get("select_field", ""),
-                                          retrieval=extra.get("retrieval", ())))
+def _method(loss, outputs, grid, learning_rates=LEARNING_RATES, init_from="", steps=STEPS):
+    name, values = grid
+    return dict(loss=loss, outputs=outputs, grid=dict(field=name, choices=tuple(values)),
+                learning_rates=tuple(learning_rates), init_from=init_from, steps=steps)
 
 
-def get_config() -> ml_collections.ConfigDict:
+def methods() -> dict:
+    """Each method's loss, last layer and tuning grid (learning rates x its own hyperparameter)."""
+    return {
+        # lam: the scene's lambda_analysis value (x1) and 10x below it (a log grid)
+        "motor_mse": _method("motor_mse", "motor", ("lam_factor", (1.0, 0.1))),
+        # beta inside PoseNet's ranges (120-750 indoor, 250-2000 outdoor)
+        "posenet_beta": _method("posenet_beta", "pose", ("beta", (250.0, 1000.0))),
+        # initial s_q: Kendall and Cipolla's -3, and 0
+        "homoscedastic": _method("homoscedastic", "pose", ("homoscedastic_init_s_q", (-3.0, 0.0))),
+        # Kendall and Cipolla's fine-tune from the learned-weights model; its own hyperparameter is the rate
+        "reprojection": _method("reprojection", "pose", ("optimizer.learning_rate", (1e-5, 3e-5, 1e-4, 3e-4)),
+                                learning_rates=(), init_from="homoscedastic", steps=FINE_TUNE_STEPS),
+    }
+
+
+def get_config(arg: str = "") -> ml_collections.ConfigDict:
+    """The study on the two synthetic scenes; ``"kings"``: the same study on Cambridge's King's College
+    at the paper's size (width 1.0, 224 px, ImageNet weights) for a GPU (see docs/study.md)."""
     study = ml_collections.ConfigDict()
-    study.reference = "motor_mse"  # the method every other one is compared with
-    runs = {}
-    for scene, (dataset, depths) in SCENES.items():
-        motor = base(dataset, depths)
-        runs[f"{scene}-motor_mse"] = _entry(scene, "motor_mse", motor, retrieval=RETRIEVAL_K)
-        for factor in LAM_SWEEP:
-            runs[f"{scene}-motor_mse-lam_x{factor:g}".replace(".", "_")] = _entry(scene, f"motor_mse, lam x {factor:g}",
-                                                                 base(dataset, depths), seeds=SEEDS[:1],
-                                                                 lam_factor=factor)
-        sign = base(dataset, depths)
-        sign.loss = "motor_mse_sign_invariant"
-        runs[f"{scene}-sign_invariant"] = _entry(scene, "motor_mse_sign_invariant", sign)
-        candidates = []
-        for beta in BETAS:
-            c = base(dataset, depths)
-            c.update(loss="posenet_beta", beta=beta)
-            c.model.head = "baseline"
-            candidates.append(f"{scene}-posenet_beta-b{beta:g}")
-            runs[candidates[-1]] = _entry(scene, f"posenet_beta, beta {beta:g} (candidate)", c, seeds=SEEDS[:1])
-        chosen = base(dataset, depths)
-        chosen.loss = "posenet_beta"
-        chosen.model.head = "baseline"
-        runs[f"{scene}-posenet_beta"] = _entry(scene, "posenet_beta", chosen, select_from=tuple(candidates),
-                                               select_field="beta")
-        homo = base(dataset, depths)
-        homo.loss = "homoscedastic"
-        homo.model.head = "baseline"
-        runs[f"{scene}-homoscedastic"] = _entry(scene, "homoscedastic", homo)
-        reproj = base(dataset, depths)
-        reproj.loss = "reprojection"
-        reproj.num_train_steps = REPROJECTION_STEPS
-        reproj.optimizer.decay_steps = REPROJECTION_STEPS
-        reproj.optimizer.learning_rate = motor.optimizer.learning_rate / 20  # a fine-tune: 1e-4
-        runs[f"{scene}-reprojection"] = _entry(scene, "reprojection (from motor_mse)", reproj,
-                                               init_from=f"{scene}-motor_mse")
-    study.runs = runs
-    study.order = tuple(runs)  # ConfigDict sorts its keys: this is the order the runs are made in
+    study.scenes = {name: dict(scene, validation_rule=VALIDATION_RULE) for name, scene in SCENES.items()}
+    study.base = base()
+    study.methods = methods()
+    study.order = ("motor_mse", "posenet_beta", "homoscedastic", "reprojection")
+    study.reference = "motor_mse"
+    study.tuning_seed = TUNING_SEED
+    study.seeds = SEEDS
+    study.retrieval_k = (1, 5)
+    study.statistics = dict(bootstrap_samples=10_000, bootstrap_seed=0, alpha=0.05)
+    if arg == "kings":
+        _kings(study)
+    elif arg:
+        raise ValueError(f"configs/studies/losses.py: unknown variant {arg!r} (expected '' or 'kings')")
     return study
+
+
+def _kings(study: ml_collections.ConfigDict) -> None:
+    """King's College at the paper's network size, the rules and grids unchanged. Validation: training
+    sequence 4 (the training sequences are 1, 4, 5, 6, 8; test 2, 3, 7), a whole walk; check its share and
+    place (the runner logs both) before trusting it, since the synthetic rule needs lanes."""
+    study.scenes = {"kings": dict(dataset="cambridge_landmarks/kings_college", depths=(10.0, 50.0),
+                                  validation_sequences=("seq4",),
+                                  validation_rule="one whole training sequence (seq4), its frames never in training")}
+    config = study.base
+    config.image_size = 224
+    config.preprocessing = "inception"
+    config.model.width = 1.0
+    config.model.pretrained_weights = "imagenet"
+    config.batch_size = 32
+    config.num_train_steps = 30_000
+    config.optimizer.decay_steps = 30_000
+    config.cache_train_images = False
+    config.num_workers = 8
+    config.checkpoint_every_steps = 2000
+    for method in study.methods.values():
+        method.steps = 30_000 if not method.init_from else 5_000

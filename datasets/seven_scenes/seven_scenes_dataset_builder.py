@@ -19,8 +19,8 @@ The rotation block is projected on the nearest rotation and stored as a unit qua
 and other files are ignored. Dropped poses (non-finite, not a rotation, farther than
 ``max_abs_position``) are logged and listed in ``info.metadata["cleaning"]``.
 
-3D points (1.1.0): each frame stores ``points``, an evenly spaced (raster order) sample of at most
-``features.POINTS_PER_FRAME`` pixels of its depth map (16-bit PNG, millimetres; 0 and 65535 skipped)
+3D points (1.2.0): each frame stores ``points``, a sample spread over the map
+(``datasets.points.sample_pixels``) of at most ``features.POINTS_PER_FRAME`` pixels of its depth map (16-bit PNG, millimetres; 0 and 65535 skipped)
 back-projected with the depth camera's intrinsics (focal 585 px, principal point (320, 240) for 640x480,
 scaled to the depth map's size) and mapped to the world by the frame's cleaned camera-to-world pose (the
 ``.pose.txt`` matrices are the depth sensor's). ``intrinsics`` are those of the depth camera scaled to the
@@ -113,7 +113,7 @@ def open_sequence(scene_tree: sources.Tree, number: int, *, split_file: str, lin
 class Builder(scene_builder.SceneBuilder):
     """7-Scenes, one config per scene (see the module docstring)."""
 
-    VERSION = tfds.core.Version("1.1.0")
+    VERSION = tfds.core.Version("1.2.0")
     RELEASE_NOTES = {
         "1.0.0": "First release: 7 scenes, official splits, camera-to-world quaternions.",
         "1.0.1": "Quaternions computed with scipy, differences of at most ~4e-16 from 1.0.0; float32 labels "
@@ -121,6 +121,8 @@ class Builder(scene_builder.SceneBuilder):
         "1.1.0": "New features points, points_valid (a sample of each frame's depth map back-projected to the "
                  "world) and intrinsics (depth camera, scaled to the stored image); the scene cloud (union of "
                  "the samples) in scene_points.npz; metadata 'points'. Images and poses unchanged.",
+        "1.2.0": "Each frame's depth points are spread over the map (datasets.points.sample_pixels); 1.1.0 took "
+                 "them evenly spaced in raster order, from four columns only. Images and poses unchanged.",
     }
     BUILDER_CONFIGS = list(SCENE_CONFIGS)
     DEFAULT_BUILDER_CONFIG_NAME = "chess"

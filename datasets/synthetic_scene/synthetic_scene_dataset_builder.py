@@ -13,9 +13,9 @@ the world frame (metres, z up), ``orientation`` the camera-to-world unit quatern
 conventions, the trajectory parameters, the per-sequence frame counts, the smallest train/test camera
 distance and the scene's emblem landmarks (known 3D points) are in ``info.metadata``.
 
-3D points (1.3.0): each frame stores ``points``, the surface points its own pixels see, from the renderer's
-geometry (ray length and face of every pixel): at most ``features.POINTS_PER_FRAME`` pixels evenly spaced in
-raster order among those that hit a box or the ground / floor / walls (never the courtyard's sky), each at
+3D points (1.4.0): each frame stores ``points``, the surface points its own pixels see, from the renderer's
+geometry (ray length and face of every pixel): at most ``features.POINTS_PER_FRAME`` pixels spread over the
+image (``datasets.points.sample_pixels``) among those that hit a box or the ground / floor / walls (never the courtyard's sky), each at
 ``position + t d`` with ``d`` the pixel centre's ray; ``intrinsics`` are the config's pinhole ``fx, fy, cx, cy``
 unchanged (the renderer's camera is already the contract's: OpenCV, x right, y down, looks along +z, pixel
 centres at integers, images stored at the rendered size). The union of the frames' samples is the scene
@@ -183,7 +183,7 @@ def surface_points(config: SyntheticSceneConfig, position: np.ndarray, rotation:
     k = config.intrinsics
     sky = scene_arrays(config.scene).materials[:, materials.SKY] > 0.5
     rows, cols = np.nonzero(~sky[face])
-    chosen = points_lib.sample_rows(len(rows), features_lib.POINTS_PER_FRAME)
+    chosen = points_lib.sample_pixels(rows, cols, face.shape[0], face.shape[1], features_lib.POINTS_PER_FRAME)
     v, u = rows[chosen].astype(np.float64), cols[chosen].astype(np.float64)
     d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1)
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
@@ -220,7 +220,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
     other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work.
     """
 
-    VERSION = tfds.core.Version("1.3.0")
+    VERSION = tfds.core.Version("1.4.0")
     RELEASE_NOTES = {
         "1.0.0": "Initial release: courtyard and room, renderer 1.0.0.",
         "1.1.0": "Every training lane is also walked in the opposite direction (train_04...train_07, the same "
@@ -232,6 +232,10 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
         "1.3.0": "New features points, points_valid (surface points each frame's pixels see, from the renderer's "
                  "geometry) and intrinsics (the config's pinhole); the scene cloud (union of the samples) in "
                  "scene_points.npz. Images and poses unchanged.",
+        "1.4.0": "Each frame's 128 points are spread over the image (datasets.points.sample_pixels); 1.3.0 took "
+                 "them evenly spaced in raster order, a step of exactly two rows, so all from one image column "
+                 "near the left edge, which leaves the pose unconstrained by the reprojection loss. Images, "
+                 "poses and intrinsics unchanged.",
     }
     BUILDER_CONFIGS = [COURTYARD, ROOM]
 

@@ -13,6 +13,7 @@ import subprocess
 import sys
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import tensorflow_datasets as tfds
@@ -73,7 +74,7 @@ def test_builder_is_registered_with_both_configs_and_a_version():
         builder = tfds.builder(f"synthetic_scene/{name}", data_dir="/nonexistent_synthetic_scene_dir")
         assert isinstance(builder, ssb.Builder)
         assert builder.builder_config.name == name
-        assert str(builder.version) == "1.3.0"
+        assert str(builder.version) == "1.4.0"
     assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room"]
 
 
@@ -247,6 +248,77 @@ def test_stored_points_are_visible_surface_points_of_a_fresh_render(built, name)
         assert not sky[face_ids[i, row, col]].any()
     cloud = np.load(pathlib.Path(builder.data_path) / "scene_points.npz")["points"]
     assert cloud.shape == (128 * sum(len(v) for v in examples.values()), 3)
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_stored_points_are_spread_over_the_image(built, name):
+    """Version 1.4.0: every stored frame's points cover the image in both directions (1.3.0's raster
+    sample, a step of two whole rows, put every point in one column near the left edge)."""
+    _, _, examples = built[name]
+    k = strided(name).intrinsics
+    for e in examples["train"] + examples["test"]:
+        pc = (e["points"].astype(np.float64) - e["position"]) @ matrices(e["orientation"][None].astype(np.float64))[0]
+        u, v = k.fx * pc[:, 0] / pc[:, 2] + k.cx, k.fy * pc[:, 1] / pc[:, 2] + k.cy
+        assert np.ptp(u) > 0.6 * k.width and np.ptp(v) > 0.6 * k.height, e["image_path"]
+        assert len(np.unique(np.round(u))) > 8 and len(np.unique(np.round(v))) > 8, e["image_path"]
+
+
+def _quaternion_product(a, b):
+    w1, x1, y1, z1 = jnp.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = jnp.moveaxis(b, -1, 0)
+    return jnp.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
+
+
+def _minimise_reprojection(t0, q0, frames, steps=3000):
+    """Adam on the reprojection loss over the poses alone (a position and a rotation increment per frame;
+    no network) from ``(t0, q0)``; returns the final ``(t, q)``."""
+    import optax
+
+    from posenet import reprojection
+
+    truth = [jnp.asarray(frames[k]) for k in ("position", "orientation", "points", "points_valid", "intrinsics")]
+    optimiser = optax.adam(optax.exponential_decay(0.05, steps, 1e-3))
+
+    def pose(params):
+        t, w = params
+        dq = jnp.concatenate([jnp.ones_like(w[:, :1]), w / 2], -1)
+        return t, _quaternion_product(q0, dq / jnp.linalg.norm(dq, axis=-1, keepdims=True))
+
+    def loss(params):
+        t, q = pose(params)
+        return jnp.mean(reprojection.reprojection_error(t, q, *truth, 1000.0, 0.05)[0])
+
+    def step(carry, _):
+        params, opt = carry
+        updates, opt = optimiser.update(jax.grad(loss)(params), opt, params)
+        return (optax.apply_updates(params, updates), opt), None
+
+    params = (jnp.asarray(t0), jnp.zeros_like(jnp.asarray(t0)))
+    (params, _), _ = jax.lax.scan(step, (params, optimiser.init(params)), None, length=steps)
+    return tuple(np.asarray(x, np.float64) for x in pose(params))
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_the_reprojection_loss_over_the_pose_alone_reaches_the_true_pose(built, name):
+    """The reprojection loss works before it is judged: minimised over the pose alone, for stored frames,
+    from a perturbation of 1 m and 5 degrees, it returns to the stored pose within 2 cm and 0.2 degrees."""
+    _, _, examples = built[name]
+    ex = examples["train"][:6] + examples["test"][:4]
+    frames = {k: np.stack([e[k] for e in ex]).astype(np.float32)
+              for k in ("position", "orientation", "points", "points_valid", "intrinsics")}
+    rng = np.random.default_rng(0)
+    direction = rng.normal(size=(len(ex), 3))
+    axis = rng.normal(size=(len(ex), 3))
+    t0 = frames["position"] + direction / np.linalg.norm(direction, axis=1, keepdims=True)
+    start = Rotation.from_quat(frames["orientation"][:, [1, 2, 3, 0]]) * Rotation.from_rotvec(
+        np.deg2rad(5.0) * axis / np.linalg.norm(axis, axis=1, keepdims=True))
+    q0 = start.as_quat()[:, [3, 0, 1, 2]]
+    t, q = _minimise_reprojection(t0.astype(np.float32), jnp.asarray(q0, jnp.float32), frames)
+    position_error = np.linalg.norm(t - frames["position"], axis=1)
+    rotation_error = (Rotation.from_quat(q[:, [1, 2, 3, 0]]).inv()
+                      * Rotation.from_quat(frames["orientation"][:, [1, 2, 3, 0]].astype(np.float64))).magnitude()
+    assert position_error.max() < 0.02 and np.rad2deg(rotation_error).max() < 0.2, (position_error, rotation_error)
 
 
 # --- smoothness and trajectories -------------------------------------------------------------------------

@@ -33,11 +33,11 @@ def stopped_early(tiny_env, tmp_path_factory):
     monkeypatch = pytest.MonkeyPatch()
     asked, values = [], iter([3.0, 1.0, 2.0, 4.0, 0.5])
 
-    def validation_loss(eval_step, state, batches, mesh):
+    def validation_measures(eval_step, state, batches, mesh, normalization):
         asked.append(int(jax.device_get(state.step)))
-        return next(values)
+        return {"loss": next(values), "median_position_m": 1.0, "median_rotation_deg": 1.0}
 
-    monkeypatch.setattr(train_lib, "validation_loss", validation_loss)
+    monkeypatch.setattr(train_lib, "validation_measures", validation_measures)
     workdir = str(tmp_path_factory.mktemp("stopped") / "run")
     config = make_config(tiny_env, **STOPPED)
     try:

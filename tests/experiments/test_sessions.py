@@ -46,11 +46,11 @@ def test_three_sessions_are_the_uninterrupted_run_of_their_epochs(tiny_env, unin
 def test_early_stopping_counts_only_the_last_sessions_validations(tiny_env, tmp_path, monkeypatch):
     asked, values = [], iter([5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0])
 
-    def validation_loss(eval_step, state, batches, mesh):
+    def validation_measures(eval_step, state, batches, mesh, normalization):
         asked.append(int(jax.device_get(state.step)))
-        return next(values)
+        return {"loss": next(values), "median_position_m": 1.0, "median_rotation_deg": 1.0}
 
-    monkeypatch.setattr(train_lib, "validation_loss", validation_loss)
+    monkeypatch.setattr(train_lib, "validation_measures", validation_measures)
     config = make_config(tiny_env, training_sessions=2, num_epochs=3, early_stopping_patience=1, **SMALL)
     final = train_lib.train_and_evaluate(config, str(tmp_path / "run"))
     # 2 steps an epoch. Session 1 (steps 1-6) validates at 2, 4, 6 with rising losses and does not stop; session 2's first validation (step 8)

@@ -1,9 +1,10 @@
-"""``experiments.study_lib``: a two-run study of tiny configs (a kill resumes without redoing the finished
-run), the aggregate tables from hand-made ``results.json`` files, the significance rule, the selection on
-validation, and the study config's structure."""
+"""The loss study: the runner (selection on validation only, resume from results, fine-tune starts), the
+report (summary, convergence), the statistics against direct computations, and the study config's rules
+(one network, equal tuning, validation walks)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 
@@ -11,148 +12,280 @@ import ml_collections
 import numpy as np
 import pytest
 
-from conftest import make_config
 from configs.studies import losses as losses_study
-from experiments import study_lib, train_lib
+from experiments import rundir, study_lib, study_report, study_stats
+
+# --- statistics ----------------------------------------------------------------------------------------
 
 
-def _entry(method, config, seeds=(0,), **extra):
-    return ml_collections.ConfigDict(dict(scene="tiny", method=method, config=config, seeds=seeds,
-                                          lam_factor=1.0, init_from=extra.get("init_from", ""),
-                                          select_from=extra.get("select_from", ()),
-                                          select_field=extra.get("select_field", ""),
-                                          retrieval=extra.get("retrieval", ())))
+def test_the_bootstrap_matches_the_exact_distribution_of_resampled_seeds_and_frames():
+    """Two seeds, three frames: every resampling (seeds, then frames within each drawn seed) is equally
+    likely, so the bootstrap's percentiles and sign shares are those of the enumerated distribution."""
+    a = np.array([[1.0, 2.0, 4.0], [2.0, 3.0, 7.0]])
+    b = np.array([[1.5, 1.0, 3.0], [1.0, 2.5, 5.0]])
+    outcomes = []
+    for seeds in itertools.product(range(2), repeat=2):
+        for frames in itertools.product(itertools.product(range(3), repeat=3), repeat=2):
+            da = [np.median(a[s, list(f)]) for s, f in zip(seeds, frames)]
+            db = [np.median(b[s, list(f)]) for s, f in zip(seeds, frames)]
+            outcomes.append(np.mean(da) - np.mean(db))
+    outcomes = np.array(outcomes)
+    replicates = study_stats.bootstrap_differences(a, b, samples=40_000, seed=1)
+    for q in (2.5, 25, 50, 75, 97.5):
+        assert abs(np.percentile(replicates, q) - np.percentile(outcomes, q)) <= 0.26  # the medians' grid is 0.5
+    np.testing.assert_allclose(np.mean(replicates <= 0), np.mean(outcomes <= 0), atol=0.01)
+    result = study_stats.paired_bootstrap(a, b, samples=40_000, seed=1)
+    assert result["difference"] == pytest.approx((2.0 + 3.0) / 2 - (1.5 + 2.5) / 2)
+    expected_p = min(1.0, 2 * min(np.mean(outcomes <= 0), np.mean(outcomes >= 0)))
+    assert result["p_value"] == pytest.approx(expected_p, abs=0.02)
 
 
-def _study(runs: dict) -> ml_collections.ConfigDict:
-    return ml_collections.ConfigDict(dict(reference="motor_mse", runs=runs, order=tuple(runs)))
+def test_a_clear_paired_difference_is_significant_and_a_null_one_is_not():
+    rng = np.random.default_rng(0)
+    base = rng.gamma(2.0, 1.0, size=(3, 200))
+    worse = base * 1.5 + 0.5
+    clear = study_stats.paired_bootstrap(worse, base, samples=2000)
+    assert clear["p_value"] < 0.01 and clear["ci95"][0] > 0
+    same = study_stats.paired_bootstrap(base, base.copy(), samples=2000)
+    assert same["difference"] == 0 and same["p_value"] == 1.0 and same["ci95"] == [0.0, 0.0]
 
 
-def test_a_killed_study_resumes_and_skips_the_finished_run(tiny_env, tmp_path, monkeypatch):
-    """Two tiny configs; training and evaluation are stand-ins that write what the real ones write (the
-    real ones are covered by tests/experiments/test_training.py), lambda_analysis is the real one."""
-    from experiments import evaluation
-
-    study = _study({"first": _entry("motor_mse", make_config(tiny_env), retrieval=(1,)),
-                    "second": _entry("fine-tuned", make_config(tiny_env, loss="motor_mse_sign_invariant"),
-                                     init_from="first")})
-    trained = []
-
-    def train(config, workdir):
-        trained.append(config)
-        if os.path.basename(os.path.dirname(workdir)) == "second" and len(trained) == 2:
-            raise KeyboardInterrupt  # the study is killed while training its second run
-        os.makedirs(workdir)
-
-    def evaluate(workdir, split="test", retrieval=()):
-        reference = {"standard": {"median_position_m": 1.0, "median_rotation_deg": 2.0}}
-        _write_results(workdir, (1.0, 2.0))
-        results = json.load(open(os.path.join(workdir, "results.json")))
-        results.update({"retrieval": {"k1": reference}, "nearest_training_pose_oracle": reference} if retrieval else {})
-        json.dump(results, open(os.path.join(workdir, "results.json"), "w"))
-        os.remove(os.path.join(workdir, study_lib.DONE_FILE))  # the runner writes it, not the evaluation
-
-    monkeypatch.setattr(train_lib, "train_and_evaluate", train)
-    monkeypatch.setattr(evaluation, "evaluate", evaluate)
-    with pytest.raises(KeyboardInterrupt):
-        study_lib.run_study(study, str(tmp_path))
-    assert [os.path.exists(tmp_path / n / "seed_0" / study_lib.DONE_FILE) for n in ("first", "second")] == [True, False]
-    trained.clear()
-    out = study_lib.run_study(study, str(tmp_path))
-    assert len(trained) == 1 and trained[0].init_from_workdir == str(tmp_path / "first" / "seed_0")  # only the second
-    lam = json.load(open(tmp_path / "lambda" / "tiny" / "lambda_analysis.json"))["recommendation"]["lam"]
-    assert trained[0].lam == lam and trained[0].seed == 0
-    methods = [r["method"] for r in out["rows"]]
-    assert methods == ["motor_mse", "retrieval, k=1 (motor_mse features)", "nearest training pose (oracle)",
-                       "mean pose", "fine-tuned"]
-    assert [r["name"] for r in out["runs"]] == ["first", "second"]
-    assert os.path.exists(tmp_path / "study.md") and os.path.exists(tmp_path / "study_tiny.png")
+def test_holm_on_hand_made_p_values():
+    # sorted 0.005, 0.01, 0.03, 0.04 -> 4x, 3x, 2x, 1x = 0.02, 0.03, 0.06, 0.04 -> running max 0.06
+    adjusted, significant = study_stats.holm([0.01, 0.04, 0.03, 0.005])
+    np.testing.assert_allclose(adjusted, [0.03, 0.06, 0.06, 0.02])
+    assert list(significant) == [True, False, False, True]
+    np.testing.assert_allclose(study_stats.holm([0.5, 0.9])[0], [1.0, 1.0])  # capped at 1
+    with pytest.raises(ValueError, match="p-values"):
+        study_stats.holm([0.1, 1.5])
 
 
-def _write_results(directory, standard, paper=(1.0, 1.0), validation=None):
-    os.makedirs(directory, exist_ok=True)
-    block = lambda p, r: {"median_position_m": p, "median_rotation_deg": r}  # noqa: E731
-    results = {"standard": block(*standard), "paper": block(*paper), "mean_pose_baseline": block(10.0, 90.0)}
-    json.dump(results, open(os.path.join(directory, "results.json"), "w"))
-    json.dump({"total_seconds": 1.0}, open(os.path.join(directory, study_lib.DONE_FILE), "w"))
-    with open(os.path.join(directory, "predictions.csv"), "w") as f:  # the per-frame errors the CDFs read
-        f.write("image_path,position_error_m,rotation_error_deg\n" + "".join(
-            f"f{k},{standard[0] * (0.5 + k / 4)},{standard[1] * (0.5 + k / 4)}\n" for k in range(5)))
-    if validation:
-        os.makedirs(os.path.join(directory, "eval_validation"))
-        json.dump({"standard": block(*validation), "mean_pose_baseline": block(10.0, 90.0)},
-                  open(os.path.join(directory, "eval_validation", "results.json"), "w"))
+def test_paired_errors_must_have_one_shape_and_be_finite():
+    with pytest.raises(ValueError, match="one shape"):
+        study_stats.paired_bootstrap(np.ones((3, 4)), np.ones((2, 4)))
+    with pytest.raises(ValueError, match="non-finite"):
+        study_stats.paired_bootstrap(np.array([[1.0, np.nan]]), np.ones((1, 2)))
 
 
-def test_the_aggregate_table_holds_the_per_seed_numbers_and_calls_only_clear_differences(tmp_path):
-    study = _study({"motor": _entry("motor_mse", {}, seeds=(0, 1, 2)),
-                    "clear": _entry("clearly worse", {}, seeds=(0, 1, 2)),
-                    "noisy": _entry("noisy", {}, seeds=(0, 1, 2))})
-    motor = [(1.0, 5.0), (1.2, 5.5), (1.1, 4.5)]
-    clear = [(2.0, 5.2), (2.3, 5.1), (2.1, 4.4)]  # position: every seed +0.9..1.1; rotation: signs differ
-    noisy = [(1.5, 5.0), (0.9, 5.5), (1.3, 4.5)]  # +0.5, -0.3, +0.2: within the spread
-    for name, values in (("motor", motor), ("clear", clear), ("noisy", noisy)):
-        for seed, v in enumerate(values):
-            _write_results(tmp_path / name / f"seed_{seed}", v, paper=(v[0] / 2, v[1] / 2))
-    out = study_lib.collect(study, str(tmp_path))
-    rows = {r["method"]: r for r in out["rows"]}
-    np.testing.assert_allclose(rows["motor_mse"]["standard.median_position_m"]["mean"], 1.1)
-    np.testing.assert_allclose(rows["motor_mse"]["standard.median_position_m"]["std"], 0.1)
-    np.testing.assert_allclose(rows["clearly worse"]["paper.median_rotation_deg"]["values"], [2.6, 2.55, 2.2])
-    verdicts = {(c["method"], c["metric"]): c for c in out["comparisons"]}
-    position = verdicts[("clearly worse", "standard.median_position_m")]
-    np.testing.assert_allclose(position["differences"], [1.0, 1.1, 1.0])
-    assert position["verdict"] == "motor_mse better"
-    assert verdicts[("clearly worse", "standard.median_rotation_deg")]["verdict"] == "within the seed spread"
-    assert verdicts[("noisy", "standard.median_position_m")]["verdict"] == "within the seed spread"
-    table = open(tmp_path / "study.md").read()
-    assert "| motor_mse | 3 | 1.10 ± 0.10 | 5.00 ± 0.50 | 0.55 ± 0.05 | 2.50 ± 0.25 |" in table
-    assert json.load(open(tmp_path / "study.json"))["rows"][0]["method"] == "motor_mse"
-    assert out["plots"] == [str(tmp_path / "study_tiny.png"), str(tmp_path / "study_cdf_tiny.png")]
+# --- the study config ----------------------------------------------------------------------------------
 
 
-def test_the_selection_uses_the_validation_split_never_the_test_split(tmp_path):
-    configs = {b: ml_collections.ConfigDict({"beta": b}) for b in (100.0, 300.0)}
-    study = _study({"b100": _entry("c", configs[100.0]), "b300": _entry("c", configs[300.0]),
-                    "chosen": _entry("posenet_beta", {}, select_from=("b100", "b300"), select_field="beta")})
-    # b100 is better on test, b300 on validation: the validation decides.
-    _write_results(tmp_path / "b100" / "seed_0", (1.0, 1.0), validation=(3.0, 9.0))
-    _write_results(tmp_path / "b300" / "seed_0", (5.0, 5.0), validation=(2.0, 9.0))
-    choice = study_lib.select(study, "chosen", str(tmp_path))
-    assert (choice["candidate"], choice["value"]) == ("b300", 300.0)
-    np.testing.assert_allclose(choice["scores"]["b100"], 3.0 / 10.0 + 9.0 / 90.0)
+def _all_configs(study, lam=10.0):
+    """Every trial and final run config of the study on every scene (fine-tune starts left empty)."""
+    out = []
+    for scene, method in itertools.product(study.scenes, study.order):
+        for settings in study_lib.trials(study, method):
+            out.append((scene, method, study_lib.run_config(study, scene, method, settings, study.tuning_seed, lam)))
+        for seed in study.seeds:
+            out.append((scene, method, study_lib.run_config(study, scene, method, {}, seed, lam)))
+    return out
 
 
-def test_the_order_must_put_what_an_entry_needs_before_it():
-    study = _study({"tune": _entry("x", {}, init_from="base"), "base": _entry("motor_mse", {})})
-    with pytest.raises(ValueError, match="'tune' needs 'base' to run before it"):
-        study_lib.order(study)
+@pytest.mark.parametrize("variant", ["", "kings"])
+def test_every_run_of_the_study_is_the_same_network_but_for_its_output_count(variant):
+    study = losses_study.get_config(variant)
+    configs = _all_configs(study)
+    models = {json.dumps({k: v for k, v in c.model.to_dict().items() if k != "outputs"}, sort_keys=True)
+              for _, _, c in configs}
+    assert len(models) == 1
+    outputs = {(c.loss, c.model.outputs) for _, _, c in configs}
+    assert outputs == {("motor_mse", "motor"), ("posenet_beta", "pose"), ("homoscedastic", "pose"),
+                       ("reprojection", "pose")}
+    same = {(c.image_size, c.batch_size, c.preprocessing, c.optimizer.ema_decay, c.optimizer.decay_rate)
+            for _, _, c in configs}
+    assert len(same) == 1  # one input, batch and schedule shape for all
+    scratch = {c.num_train_steps for _, m, c in configs if not study.methods[m].init_from}
+    assert scratch == {int(study.base.num_train_steps)}
+    from experiments import config_check
+
+    for _, _, config in configs:
+        config_check.validate(config)
 
 
-def test_the_loss_study_compares_every_method_on_both_scenes_with_three_seeds_and_one_budget():
+def test_every_method_gets_the_same_number_of_trials_and_the_same_learning_rates():
     study = losses_study.get_config()
-    names = study_lib.order(study)
-    entries = [study.runs[n] for n in names]
-    assert {e.scene for e in entries} == {"courtyard", "room"}
-    main = {(e.scene, e.config.loss) for e in entries if len(e.seeds) == 3}
-    assert main == {(s, loss) for s in ("courtyard", "room") for loss in
-                    ("motor_mse", "motor_mse_sign_invariant", "posenet_beta", "homoscedastic", "reprojection")}
-    trained = [e.config for e in entries if e.config.loss != "reprojection"]
-    budget = {(c.num_train_steps, c.batch_size, c.image_size, c.model.width, c.optimizer.learning_rate) for c in trained}
-    assert len(budget) == 1  # same network, input, steps and schedule for every method
-    assert all(study.runs[n].init_from for n in names if study.runs[n].config.loss == "reprojection")
-    assert all(study.runs[n].select_field == "beta" for n in names if study.runs[n].method == "posenet_beta")
+    counts = {m: len(study_lib.trials(study, m)) for m in study.order}
+    assert set(counts.values()) == {4}
+    scratch = [m for m in study.order if not study.methods[m].init_from]
+    grids = {m: sorted({t["optimizer.learning_rate"] for t in study_lib.trials(study, m)}) for m in scratch}
+    assert len({tuple(v) for v in grids.values()}) == 1
+    lam = study_lib.trials(study, "motor_mse")
+    assert {t["lam_factor"] for t in lam} == {1.0, 0.1}  # the rule's lam and 10x below it
+    assert study.tuning_seed not in study.seeds and len(study.seeds) >= 3
+    finetune = [m for m in study.order if study.methods[m].init_from]
+    assert finetune == ["reprojection"] and study.methods.reprojection.init_from == "homoscedastic"
 
 
-@pytest.mark.slow
-@pytest.mark.xdist_group("tiny_scene")
-def test_retrieval_of_the_training_frames_finds_each_frame_itself(uninterrupted, tmp_path):
-    from experiments import evaluation
+@pytest.mark.parametrize("scene", ["courtyard", "room"])
+def test_the_validation_walks_are_inner_lanes_held_out_one_way_and_about_a_tenth(scene):
+    """The rule of configs/studies/losses.py on the scenes' own walks (poses only, no rendering)."""
+    from datasets.synthetic_scene import synthetic_scene_dataset_builder as ssb
+    from datasets.synthetic_scene import trajectories
 
-    results = evaluation.evaluate(uninterrupted, split="train", output_dir=str(tmp_path), retrieval=(1, 3))
-    itself = results["retrieval"]["k1"]
-    # each training frame's nearest neighbour in feature space is the frame itself: zero error
-    assert itself["standard"]["median_position_m"] < 1e-4 and itself["standard"]["median_rotation_deg"] < 0.1
-    assert results["retrieval"]["k3"]["standard"]["num_frames"] == results["standard"]["num_frames"]
-    oracle = results["nearest_training_pose_oracle"]["standard"]
-    assert oracle["median_position_m"] < 1e-4  # the oracle on training frames: the frame itself
+    study = losses_study.get_config()
+    config = {"courtyard": ssb.COURTYARD, "room": ssb.ROOM}[scene]
+    walks = trajectories.make_sequences(config.trajectory)["train"]
+    lanes = config.trajectory.train_lanes
+    held = set(study.scenes[scene].validation_sequences)
+    frames = {w.name: len(w.positions) for w in walks}
+    share = sum(frames[n] for n in held) / sum(frames.values())
+    assert 0.09 <= share <= 0.15, share
+    for name in held:
+        index = int(name.split("_")[1])
+        lane = lanes[index % len(lanes)]
+        assert 0.0 < lane < 1.0  # neither the innermost nor the outermost lane
+        reverse = f"train_{(index + len(lanes)) % (2 * len(lanes)):02d}"
+        assert reverse not in held  # its other direction stays in training
+
+
+# --- the runner ----------------------------------------------------------------------------------------
+
+
+def _tiny_study(tmp_path) -> ml_collections.ConfigDict:
+    from configs import default
+
+    base = default.get_config()
+    base.dataset = "tiny"
+    study = ml_collections.ConfigDict()
+    study.scenes = {"tiny": dict(dataset="tiny", depths=(1.0,), validation_sequences=(), validation_rule="last")}
+    study.base = base
+    study.methods = {
+        "motor_mse": dict(loss="motor_mse", outputs="motor", grid=dict(field="lam_factor", choices=(1.0, 0.1)),
+                          learning_rates=(1e-3, 3e-3), init_from="", steps=5),
+        "reprojection": dict(loss="reprojection", outputs="pose",
+                             grid=dict(field="optimizer.learning_rate", choices=(1e-5, 1e-4)),
+                             learning_rates=(), init_from="motor_mse", steps=2),
+    }
+    study.order = ("motor_mse", "reprojection")
+    study.reference = "motor_mse"
+    study.tuning_seed = 7
+    study.seeds = (0, 1)
+    study.retrieval_k = (1,)
+    study.statistics = dict(bootstrap_samples=200, bootstrap_seed=0, alpha=0.05)
+    os.makedirs(tmp_path / "results" / "tiny", exist_ok=True)
+    json.dump({"lam": 10.0}, open(tmp_path / "results" / "tiny" / study_lib.LAMBDA_FILE, "w"))
+    return study
+
+
+# Validation scores of the tiny study's trials (position median; the mean pose is 10 m, 90 deg): motor
+# trial 2 (lr 3e-3, lam x1) and reprojection trial 1 are best on validation; on test they are the worst.
+VALIDATION = {("motor_mse", 0): 4.0, ("motor_mse", 1): 3.0, ("motor_mse", 2): 1.0, ("motor_mse", 3): 2.0,
+              ("reprojection", 0): 2.0, ("reprojection", 1): 0.5}
+
+
+class FakeRuns:
+    """Stand-ins for training and evaluation that write what the real ones write (those are covered by
+    tests/experiments/test_training.py); ``test_value`` is what every test evaluation reports."""
+
+    def __init__(self, monkeypatch, test_value=5.0, kill_at=None):
+        from experiments import evaluation, train_lib
+
+        self.trained, self.evaluated, self.test_value, self.kill_at = [], [], test_value, kill_at
+        monkeypatch.setattr(train_lib, "train_and_evaluate", self.train)
+        monkeypatch.setattr(evaluation, "evaluate", self.evaluate)
+
+    def train(self, config, workdir):
+        if self.kill_at is not None and len(self.trained) == self.kill_at:
+            raise KeyboardInterrupt  # the study is killed while training
+        self.trained.append((workdir, config))
+        os.makedirs(os.path.join(workdir, "checkpoints"), exist_ok=True)
+        for step in (2, 4, 6, 8):
+            rundir.append_validation(workdir, {"step": step, "epoch": 1, "loss": 1.0,
+                                               "median_position_m": 1.0 + 4.0 / step, "median_rotation_deg": 3.0})
+
+    def evaluate(self, workdir, split="test", retrieval=()):
+        self.evaluated.append((workdir, split))
+        method, name = workdir.split(os.sep)[-2:]
+        if split == "validation":
+            position = VALIDATION[(method, int(name.split("_")[1]))] if name.startswith("trial_") else 1.0
+        else:
+            position = self.test_value
+        block = {"median_position_m": position, "median_rotation_deg": 5.0}
+        results = {"split": split, "num_test_frames": 4, "standard": block,
+                   "mean_pose_baseline": {"median_position_m": 10.0, "median_rotation_deg": 90.0}}
+        if split == "test":
+            results["retrieval"] = {"k1": {"standard": block}}
+            results["nearest_training_pose_oracle"] = {"standard": block}
+            errors = [position * (0.5 + k / 4) for k in range(4)]
+            with open(os.path.join(workdir, "predictions.csv"), "w") as f:
+                f.write("image_path,gt_x,position_error_m,rotation_error_deg,paper_position_error_m,"
+                        "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg\n")
+                f.write("".join(f"f{k},0,{e},{e},{e},{e / 2},{e}\n" for k, e in enumerate(errors)))
+        return results
+
+
+def test_the_selection_reads_validation_only_and_never_evaluates_a_trial_on_test(tmp_path, monkeypatch):
+    runs = {}
+    for test_value in (5.0, -1e9):  # absurd test results change nothing
+        study = _tiny_study(tmp_path / str(test_value))
+        fake = FakeRuns(monkeypatch, test_value=test_value)
+        study_lib.Study(study, tmp_path / str(test_value) / "work", tmp_path / str(test_value) / "results").run_scene("tiny")
+        runs[test_value] = fake
+        chosen = study_lib.Study(study, "unused", tmp_path / str(test_value) / "results")
+        assert chosen.selected("tiny", "motor_mse") == (2, {"optimizer.learning_rate": 3e-3, "lam_factor": 1.0})
+        assert chosen.selected("tiny", "reprojection") == (1, {"optimizer.learning_rate": 1e-4})
+        trials_on_test = [w for w, split in fake.evaluated if split == "test" and "trial_" in w]
+        assert trials_on_test == []
+    finals = [(w, c) for w, c in runs[5.0].trained if "seed_" in w]
+    assert [(c.lam, c.optimizer.learning_rate, c.seed) for w, c in finals if "motor_mse" in w] == [(10.0, 3e-3, 0),
+                                                                                                  (10.0, 3e-3, 1)]
+    # the reprojection trials fine-tune the selected motor trial, its final runs the motor run of their seed
+    starts = [(os.path.basename(w), os.path.basename(c.init_from_workdir)) for w, c in runs[5.0].trained
+              if "reprojection" in w]
+    assert starts == [("trial_0", "trial_2"), ("trial_1", "trial_2"), ("seed_0", "seed_0"), ("seed_1", "seed_1")]
+
+
+def test_a_killed_study_resumes_from_its_results_even_on_a_fresh_machine(tmp_path, monkeypatch):
+    study = _tiny_study(tmp_path)
+    fake = FakeRuns(monkeypatch, kill_at=5)  # killed in the second motor_mse final run
+    with pytest.raises(KeyboardInterrupt):
+        study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    assert len(fake.trained) == 5
+    fresh = FakeRuns(monkeypatch)  # a fresh machine: the results survive (committed), the runs do not
+    study_lib.Study(study, tmp_path / "new_work", tmp_path / "results").run_scene("tiny")
+    names = [os.path.relpath(w, tmp_path / "new_work") for w, _ in fresh.trained]
+    # the rest of motor_mse, the selected motor trial retrained for the reprojection trials' start, and the
+    # finished seed_0 retrained for its fine-tune
+    assert names == [os.path.join("tiny", "motor_mse", "seed_1"), os.path.join("tiny", "motor_mse", "trial_2"),
+                     os.path.join("tiny", "reprojection", "trial_0"), os.path.join("tiny", "reprojection", "trial_1"),
+                     os.path.join("tiny", "motor_mse", "seed_0"), os.path.join("tiny", "reprojection", "seed_0"),
+                     os.path.join("tiny", "reprojection", "seed_1")]
+    record = study_lib.read_record(str(tmp_path / "results"), "tiny", "reprojection", "seed_1")
+    assert record["init_from"] == os.path.join("tiny", "motor_mse", "seed_1") and record["steps"] == 2
+    with open(tmp_path / "results" / "tiny" / "reprojection" / "seed_1" / study_lib.ERRORS_FILE) as f:
+        assert f.readline().strip() == ("image_path,position_error_m,rotation_error_deg,"
+                                        "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg")
+
+
+def test_the_summary_has_the_issue_keys_and_holm_over_the_scene(tmp_path, monkeypatch):
+    study = _tiny_study(tmp_path)
+    FakeRuns(monkeypatch)
+    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    out = study_report.summary(study, str(tmp_path / "results"))
+    scene = out["scenes"]["tiny"]
+    assert scene["mean_pose"] == {"median_position_m": 10.0, "median_rotation_deg": 90.0}
+    motor = scene["methods"]["motor_mse"]
+    for key in ("head", "steps", "selected", "trials", "seeds", "median_position_m", "median_rotation_deg",
+                "curve", "converged"):
+        assert key in motor
+    assert motor["selected"] == {"optimizer.learning_rate": 3e-3, "lam_factor": 1.0} and motor["trials"] == 4
+    assert motor["median_position_m"] == [5.0, 5.0] and motor["seeds"] == [0, 1]
+    assert scene["methods"]["reprojection"]["steps"] == 2 + 5  # its own and its start's
+    assert set(scene["methods"]) == {"motor_mse", "reprojection", "retrieval_k1", "retrieval_k1@reprojection"}
+    pairs = {(c["a"], c["b"], c["metric"]) for c in out["comparisons"]}
+    assert ("motor_mse", "retrieval_k1", "position") in pairs and ("reprojection", "retrieval_k1@reprojection",
+                                                                    "rotation") in pairs
+    for c in out["comparisons"]:
+        assert set(c) >= {"scene", "a", "b", "metric", "difference", "ci95", "holm_significant"}
+    retrieval = next(c for c in out["comparisons"] if c["b"] == "retrieval_k1" and c["metric"] == "position")
+    assert retrieval["difference"] == pytest.approx(np.median([5 * (0.5 + k / 4) for k in range(4)]) / 2)
+
+
+def test_a_curve_is_flat_when_its_last_quarter_improves_less_than_five_percent():
+    def curve(values):
+        return [{"step": 100 * (i + 1), "median_position_m": v} for i, v in enumerate(values)]
+
+    assert study_report.flat(curve([5, 3, 2.0, 1.9, 1.95, 1.92, 1.91, 1.9]))["flat"]
+    steep = study_report.flat(curve([5, 4, 3.5, 3.0, 2.8, 2.6, 2.4, 2.0]))
+    assert not steep["flat"] and steep["improvement_last_quarter"] == pytest.approx((2.6 - 2.0) / 2.6)
+    assert not study_report.flat(curve([1, 1]))["flat"]  # too short to tell

@@ -1,0 +1,208 @@
+"""The loss study's report, made from its results directory alone (what ``experiments.study_lib`` wrote and
+the repository keeps under ``docs/study/runs``): ``summary.json``, the curves and the tables.
+
+``summary(study, results_dir)`` -> the dict of ``docs/study/summary.json``:
+``{"scenes": {SCENE: {"mean_pose", "nearest_training_pose_oracle", "validation", "lam", "methods": {METHOD:
+{"head", "steps", "selected", "trials", "trial_results", "seeds", "median_position_m", "median_rotation_deg",
+"curve", "converged", ...}}}}, "comparisons": [...], "wall_seconds"}``. Methods: the regressors of the
+study, ``retrieval_k<k>`` (retrieval in the reference method's features) and ``retrieval_k<k>@<method>`` (in
+another regressor's). Comparisons (:mod:`experiments.study_stats`): the reference against every other
+method, and each other regressor against retrieval in its own features, per scene and metric; Holm's
+correction over all comparisons of one scene. Convergence (:func:`flat`): the last quarter of training
+improves the seed-averaged validation median position by less than ``FLAT_TOLERANCE`` over the best
+value before it, and the final value is at least ``TARGET_RATIO`` times better than the mean pose.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+
+import numpy as np
+
+from experiments import rundir, study_lib, study_stats
+
+FLAT_TOLERANCE = 0.05  # the last quarter may improve the best validation median position by less than this
+TARGET_RATIO = 3.0  # every regressor at least this many times better than the mean pose (median position)
+METRICS = {"position": "position_error_m", "rotation": "rotation_error_deg"}
+
+
+def _read_errors(path: str) -> dict[str, np.ndarray]:
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{path}: no frames")
+    return {"image_path": np.array([r["image_path"] for r in rows], object),
+            **{c: np.array([float(r[c]) for r in rows]) for c in rows[0] if c != "image_path"}}
+
+
+def final_errors(results_dir: str, scene: str, method: str, seeds) -> dict[str, np.ndarray]:
+    """Per-frame test errors of the method's final runs stacked over seeds: ``{column: (S, N)}`` (columns of
+    ``test_errors.csv``: the regression's, ``retrieval_k<k>_*`` and ``nearest_training_pose_oracle_*``).
+
+    Raises:
+      ValueError: a seed's errors are missing, or the seeds' frames differ (names the file).
+    """
+    tables = []
+    for seed in seeds:
+        path = os.path.join(results_dir, scene, method, f"seed_{int(seed)}", study_lib.ERRORS_FILE)
+        if not os.path.exists(path):
+            raise ValueError(f"{path}: missing (has {scene}/{method} seed {seed} finished?)")
+        tables.append(_read_errors(path))
+        if list(tables[-1]["image_path"]) != list(tables[0]["image_path"]):
+            raise ValueError(f"{path}: its test frames differ from seed {seeds[0]}'s")
+    return {c: np.stack([t[c] for t in tables]) for c in tables[0] if c != "image_path"}
+
+
+def seed_curve(results_dir: str, scene: str, method: str, seeds) -> list[dict]:
+    """The validation curve averaged over the final seeds: ``[{"step", "median_position_m",
+    "median_rotation_deg"}]`` at the steps every seed validated."""
+    curves = [{r["step"]: r for r in rundir.read_validation_curve(os.path.join(results_dir, scene, method, f"seed_{int(s)}"))}
+              for s in seeds]
+    steps = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
+    return [{"step": step, **{k: float(np.mean([c[step][k] for c in curves]))
+                              for k in ("median_position_m", "median_rotation_deg")}} for step in steps]
+
+
+def flat(curve: list[dict], key: str = "median_position_m") -> dict:
+    """``{"flat", "improvement_last_quarter"}``: how much the last quarter of the curve's steps improves on
+    the best value before it (a fraction of that value; flat when below :data:`FLAT_TOLERANCE`)."""
+    if len(curve) < 4:
+        return {"flat": False, "improvement_last_quarter": None}
+    last = curve[-1]["step"]
+    before = [c[key] for c in curve if c["step"] <= 0.75 * last]
+    after = [c[key] for c in curve if c["step"] > 0.75 * last]
+    if not before or not after:
+        return {"flat": False, "improvement_last_quarter": None}
+    improvement = (min(before) - min(after)) / min(before)
+    return {"flat": bool(improvement < FLAT_TOLERANCE), "improvement_last_quarter": float(improvement)}
+
+
+def _method_entry(study, results_dir, scene, method, head) -> dict | None:
+    finals = [study_lib.read_record(results_dir, scene, method, f"seed_{int(s)}")
+              for s in study.seeds]
+    trial_runs = [study_lib.read_record(results_dir, scene, method, f"trial_{i}")
+                  for i in range(len(study_lib.trials(study, method)))]
+    if any(r is None for r in finals) or any(r is None for r in trial_runs):
+        return None
+    chosen = study_lib.select(trial_runs)
+    curve = seed_curve(results_dir, scene, method, study.seeds)
+    shape = flat(curve)
+    val = [r["validation"] for r in finals]
+    val_ratio = float(np.mean([v["mean_pose"]["median_position_m"] / v["median_position_m"] for v in val]))
+    test_ratio = float(np.mean([r["test"]["mean_pose"]["median_position_m"] / r["test"]["median_position_m"]
+                                for r in finals]))
+    return {
+        "head": head, "steps": _total_steps(study, method),
+        "selected": trial_runs[chosen]["settings"], "selected_trial": chosen, "trials": len(trial_runs),
+        "trial_results": [{"settings": r["settings"], "lam": r["lam"], "validation": r["validation"]} for r in trial_runs],
+        "seeds": [int(s) for s in study.seeds], "lam": finals[0]["lam"],
+        "median_position_m": [r["test"]["median_position_m"] for r in finals],
+        "median_rotation_deg": [r["test"]["median_rotation_deg"] for r in finals],
+        "validation_median_position_m": [v["median_position_m"] for v in val],
+        "validation_median_rotation_deg": [v["median_rotation_deg"] for v in val],
+        "curve": f"docs/study/curves_{scene}.png", "curve_points": curve,
+        "improvement_last_quarter": shape["improvement_last_quarter"], "flat": shape["flat"],
+        "validation_ratio_to_mean_pose": val_ratio, "test_ratio_to_mean_pose": test_ratio,
+        "converged": bool(shape["flat"] and val_ratio >= TARGET_RATIO),
+        "train_seconds": float(sum(r["train_seconds"] + r.get("eval_seconds", 0.0) for r in finals + trial_runs)),
+    }
+
+
+def _total_steps(study, method: str) -> int:
+    """Training steps behind a method's model: its own, plus those of the run it fine-tunes."""
+    entry = study.methods[method]
+    return int(entry.steps) + (_total_steps(study, entry.init_from) if entry.init_from else 0)
+
+
+def _retrieval_entry(study, base: dict, results_dir, scene, method, k) -> dict:
+    finals = [study_lib.read_record(results_dir, scene, method, f"seed_{int(s)}")
+              for s in study.seeds]
+    return {"head": base["head"], "steps": base["steps"], "selected": base["selected"], "trials": base["trials"],
+            "features_of": method, "seeds": base["seeds"],
+            "median_position_m": [r["test"]["retrieval"][f"k{k}"]["median_position_m"] for r in finals],
+            "median_rotation_deg": [r["test"]["retrieval"][f"k{k}"]["median_rotation_deg"] for r in finals],
+            "curve": base["curve"], "converged": base["converged"]}
+
+
+def scene_summary(study, results_dir: str, scene: str) -> dict | None:
+    """The summary of one scene, or None while any of its runs is missing."""
+    head = str(study.base.model.head)
+    methods = {}
+    for method in study.order:
+        entry = _method_entry(study, results_dir, scene, method, head)
+        if entry is None:
+            return None
+        methods[method] = entry
+    for method in study.order:
+        for k in study.retrieval_k:
+            name = f"retrieval_k{k}" if method == study.reference else f"retrieval_k{k}@{method}"
+            methods[name] = _retrieval_entry(study, methods[method], results_dir, scene, method, k)
+    first = study_lib.read_record(results_dir, scene, study.reference, f"seed_{int(study.seeds[0])}")
+    where = study.scenes[scene]
+    val = first["validation"]
+    return {
+        "lam": _read_lam(results_dir, scene),
+        "mean_pose": first["test"]["mean_pose"],
+        "nearest_training_pose_oracle": first["test"]["oracle"],
+        "validation": {"sequences": list(where.validation_sequences), "rule": where.validation_rule,
+                       "frames": val["num_frames"], "train_frames": first.get("train_frames"),
+                       "mean_pose": val["mean_pose"]},
+        "test_frames": first["test"]["num_frames"],
+        "methods": methods,
+    }
+
+
+def _read_lam(results_dir: str, scene: str) -> float | None:
+    path = os.path.join(results_dir, scene, study_lib.LAMBDA_FILE)
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return float(json.load(f)["lam"])
+
+
+def _errors_of(study, results_dir, scene, name) -> dict[str, np.ndarray]:
+    """``{"position": (S, N), "rotation": (S, N)}`` of a summary method name."""
+    method, _, owner = name.partition("@")
+    if method.startswith("retrieval_k"):
+        owner = owner or study.reference
+        columns = final_errors(results_dir, scene, owner, study.seeds)
+        return {m: columns[f"{method}_{c}"] for m, c in METRICS.items()}
+    columns = final_errors(results_dir, scene, method, study.seeds)
+    return {m: columns[c] for m, c in METRICS.items()}
+
+
+def comparisons(study, results_dir: str, scene: str, methods: dict) -> list[dict]:
+    """The scene's paired comparisons (see the module docstring), with Holm's correction over them."""
+    pairs = [(study.reference, m) for m in methods if m != study.reference]
+    for method in study.order:
+        if method != study.reference:
+            pairs += [(method, f"retrieval_k{k}@{method}") for k in study.retrieval_k]
+    stats = study.statistics
+    out = []
+    for a, b in pairs:
+        ea, eb = _errors_of(study, results_dir, scene, a), _errors_of(study, results_dir, scene, b)
+        for metric in METRICS:
+            result = study_stats.paired_bootstrap(ea[metric], eb[metric], int(stats.bootstrap_samples),
+                                                  int(stats.bootstrap_seed))
+            out.append({"scene": scene, "a": a, "b": b, "metric": metric, **result})
+    adjusted, significant = study_stats.holm([c["p_value"] for c in out], float(stats.alpha))
+    for c, p, s in zip(out, adjusted, significant):
+        c["p_holm"], c["holm_significant"] = float(p), bool(s)
+    return out
+
+
+def summary(study, results_dir: str) -> dict:
+    """The whole study's summary from ``results_dir`` (scenes with missing runs are listed as pending)."""
+    scenes, comps, pending = {}, [], []
+    for scene in study.scenes:
+        s = scene_summary(study, results_dir, scene)
+        if s is None:
+            pending.append(scene)
+            continue
+        scenes[scene] = s
+        comps += comparisons(study, results_dir, scene, s["methods"])
+    return {"scenes": scenes, "comparisons": comps, "pending_scenes": pending,
+            "wall_seconds": {scene: sum(m.get("train_seconds", 0.0) for m in s["methods"].values())
+                             for scene, s in scenes.items()}}
