@@ -125,6 +125,10 @@ def get_config() -> ml_collections.ConfigDict:
     config.log_every_steps = 50  # Fetch metrics to the host and write them every this many steps.
     config.eval_every_epochs = 1  # Validate (and checkpoint) every this many epochs; 0 = no validation
     #                               (no early stopping, no best checkpoint: evaluation uses the latest).
+    config.monitor_train_frames = 0  # At every validation also measure the median errors on this many
+    #                                  evenly spaced training frames (evaluation transform; "train_*" keys
+    #                                  of validation_curve.jsonl): is a fine-tune fitting its training
+    #                                  frames while validation gets worse? 0 = off.
     config.progress_bar = True  # tqdm bar with step, epoch, loss, images/s and ETA (process 0 only).
 
     # ---- evaluation ----

@@ -144,6 +144,7 @@ RULES: dict[str, Rule] = {
     "checkpoint_every_steps": integer(0),
     "log_every_steps": integer(1),
     "eval_every_epochs": integer(0),
+    "monitor_train_frames": integer(0),
     "progress_bar": boolean(),
     "eval_checkpoint": Rule(_checkpoint_name, "'best', 'latest' or a step number >= 0"),
     "paper_decode_with_gt_norm": boolean(),

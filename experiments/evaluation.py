@@ -160,7 +160,9 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
         sequence order (0 or 1 = off).
       retrieval: neighbour counts k (e.g. ``(1, 5)``): also report retrieval in the run's feature space
         and the nearest-training-pose oracle (``experiments.retrieval``), as ``results["retrieval"]``
-        and ``results["nearest_training_pose_oracle"]`` (standard and paper-compatible); () = off.
+        and ``results["nearest_training_pose_oracle"]`` (standard and paper-compatible), and their per-frame
+        standard errors as ``predictions.csv`` columns ``retrieval_k<k>_position_error_m`` ... and
+        ``nearest_training_pose_oracle_*``; () = off.
 
     Returns the results dict (also written as ``results.json``) with an extra ``table_markdown`` entry.
 

@@ -1,8 +1,10 @@
-"""``python -m experiments.study --study=configs/studies/losses.py --workdir=DIR [--collect_only]``.
+"""``python -m experiments.study --study=configs/studies/losses.py --workdir=DIR [--scenes=courtyard,room]``.
 
-Trains and evaluates every run of the study one after another (``DIR/<name>/seed_<k>``; a killed study
-continues where it stopped and skips finished runs), then writes ``DIR/study.json``, ``DIR/study.md`` and
-the plots (:mod:`experiments.study_lib`). ``--collect_only`` only collects what has finished.
+Runs the study's tuning trials and final runs, one scene after another (``DIR/<scene>/<method>/...``; a
+killed study continues where it stopped, from what ``--results_dir`` holds), then writes the summary, the
+tables and the curves (:mod:`experiments.study_lib`, :mod:`experiments.study_report`). ``--report_only``
+only rewrites the report from ``--results_dir``. Run it from a fixed commit (a ``git worktree``) with the
+workdir outside the work tree, and commit ``--results_dir`` as runs finish.
 """
 
 from __future__ import annotations
@@ -10,22 +12,32 @@ from __future__ import annotations
 from absl import app, flags
 from ml_collections import config_flags
 
-from experiments import study_lib
+from experiments import study_lib, study_report
 
 _STUDY = config_flags.DEFINE_config_file("study", None, "Study config file (configs/studies/*.py).")
-_WORKDIR = flags.DEFINE_string("workdir", None, "Directory of the study's runs and tables.")
-_COLLECT_ONLY = flags.DEFINE_bool("collect_only", False, "Only collect the finished runs' results.")
+_WORKDIR = flags.DEFINE_string("workdir", None, "Directory of the study's runs (checkpoints, reports).")
+_RESULTS = flags.DEFINE_string("results_dir", "docs/study/runs", "Where each finished run's small outputs go.")
+_REPORT = flags.DEFINE_string("report_dir", "docs/study", "Where summary.json, tables.md and the curves go.")
+_SCENES = flags.DEFINE_list("scenes", None, "Scenes to run (default: every scene of the study).")
+_REPORT_ONLY = flags.DEFINE_bool("report_only", False, "Only write the report from --results_dir.")
 
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
     study = _STUDY.value
-    out = (study_lib.collect(study, _WORKDIR.value) if _COLLECT_ONLY.value
-           else study_lib.run_study(study, _WORKDIR.value))
+    if not _REPORT_ONLY.value:
+        if not _WORKDIR.value:
+            raise app.UsageError("--workdir is required unless --report_only")
+        runner = study_lib.Study(study, _WORKDIR.value, _RESULTS.value)
+        for scene in _SCENES.value or list(study.scenes):
+            runner.run_scene(scene)
+    out = study_report.write(study, _RESULTS.value, _REPORT.value)
     print(out["markdown"])
+    if out["pending_scenes"]:
+        print(f"not yet finished: {', '.join(out['pending_scenes'])}")
 
 
 if __name__ == "__main__":
-    flags.mark_flags_as_required(["study", "workdir"])
+    flags.mark_flags_as_required(["study"])
     app.run(main)

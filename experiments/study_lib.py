@@ -77,6 +77,8 @@ def run_config(study, scene: str, method: str, settings: dict, seed: int, scene_
     config.model.outputs = entry.outputs
     config.num_train_steps = int(entry.steps)
     config.optimizer.decay_steps = int(entry.steps)
+    config.monitor_train_frames = int(entry.get("monitor_train_frames", 0))
+    config.eval_every_epochs = int(entry.get("eval_every_epochs", config.eval_every_epochs))
     config.lam = float(scene_lam)
     for field, value in settings.items():
         if field == "lam_factor":
@@ -196,8 +198,11 @@ class Study:
         return directory
 
     def _config(self, scene, method, settings, seed, name):
-        return run_config(self.study, scene, method, settings, seed, self.scene_lam(scene),
-                          self.start_of(scene, method, name))
+        config = run_config(self.study, scene, method, settings, seed, self.scene_lam(scene),
+                            self.start_of(scene, method, name))
+        if not config.compilation_cache_dir:  # runs of one shape compile once for the whole study
+            config.compilation_cache_dir = os.path.join(self.workdir, "xla_cache")
+        return config
 
     def _train(self, config, directory: str) -> float:
         from experiments import train_lib

@@ -206,3 +206,101 @@ def summary(study, results_dir: str) -> dict:
     return {"scenes": scenes, "comparisons": comps, "pending_scenes": pending,
             "wall_seconds": {scene: sum(m.get("train_seconds", 0.0) for m in s["methods"].values())
                              for scene, s in scenes.items()}}
+
+
+def plot_curves(study, results_dir: str, scene: str, path: str) -> str:
+    """``path``: the scene's validation median position and rotation against training step, every method
+    (seed mean, thick; each seed, thin), a fine-tune drawn after the steps of its start; the mean pose's
+    validation medians dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    mean_pose = None
+    for i, method in enumerate(study.order):
+        entry, colour = study.methods[method], f"C{i}"
+        offset = _total_steps(study, entry.init_from) if entry.init_from else 0
+        for seed in study.seeds:
+            directory = os.path.join(results_dir, scene, method, f"seed_{int(seed)}")
+            points = rundir.read_validation_curve(directory)
+            for ax, key in zip(axes, ("median_position_m", "median_rotation_deg")):
+                ax.plot([offset + p["step"] for p in points], [p[key] for p in points], color=colour, lw=0.6, alpha=0.5)
+            record = study_lib.read_record(results_dir, scene, method, f"seed_{int(seed)}")
+            mean_pose = mean_pose or (record or {}).get("validation", {}).get("mean_pose")
+        curve = seed_curve(results_dir, scene, method, study.seeds)
+        for ax, key in zip(axes, ("median_position_m", "median_rotation_deg")):
+            ax.plot([offset + p["step"] for p in curve], [p[key] for p in curve], color=colour, lw=2, label=method)
+    for ax, key, unit in zip(axes, ("median_position_m", "median_rotation_deg"), ("position (m)", "rotation (°)")):
+        if mean_pose:
+            ax.axhline(mean_pose[key], color="grey", ls="--", lw=1, label="mean pose")
+        ax.set_yscale("log")
+        ax.set_xlabel("training step")
+        ax.set_ylabel(f"validation median {unit}")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{scene}: validation medians while training (final runs, seeds {list(study.seeds)})")
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _fmt(values, digits=2) -> str:
+    values = [float(v) for v in values]
+    return f"{np.mean(values):.{digits}f} ({', '.join(f'{v:.{digits}f}' for v in values)})"
+
+
+def markdown(out: dict) -> str:
+    """The study's tables: per scene the trials, the final medians (mean over seeds, then each seed) and
+    the comparisons with their intervals and Holm-adjusted p-values."""
+    lines = []
+    for scene, s in out["scenes"].items():
+        lines += [f"### {scene}", "", f"lam (lambda_analysis): {s['lam']}; mean pose {s['mean_pose']['median_position_m']:.2f} m "
+                  f"/ {s['mean_pose']['median_rotation_deg']:.1f}°; oracle {s['nearest_training_pose_oracle']['median_position_m']:.2f} m "
+                  f"/ {s['nearest_training_pose_oracle']['median_rotation_deg']:.1f}°; {s['test_frames']} test frames", "",
+                  "Trials (tuning seed, validation medians; * selected):", "",
+                  "| method | settings | lam | validation position (m) | validation rotation (°) | score |", "|---|---|---|---|---|---|"]
+        for method, m in s["methods"].items():
+            for i, t in enumerate(m.get("trial_results", [])):
+                star = " *" if i == m["selected_trial"] else ""
+                v = t["validation"]
+                lines.append(f"| {method}{star} | {t['settings']} | {t['lam']:g} | {v['median_position_m']:.2f} | "
+                             f"{v['median_rotation_deg']:.2f} | {v['score']:.3f} |")
+        lines += ["", "Final runs (test medians, mean over seeds and each seed):", "",
+                  "| method | steps | position (m) | rotation (°) | validation position (m) | x mean pose (val) | last-quarter gain | converged |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for method, m in s["methods"].items():
+            gain = m.get("improvement_last_quarter")
+            lines.append(f"| {method} | {m['steps']} | {_fmt(m['median_position_m'])} | {_fmt(m['median_rotation_deg'])} | "
+                         f"{_fmt(m['validation_median_position_m']) if 'validation_median_position_m' in m else '-'} | "
+                         f"{m.get('validation_ratio_to_mean_pose', float('nan')):.1f} | "
+                         f"{'-' if gain is None else f'{100 * gain:.1f} %'} | {m['converged']} |")
+        lines += ["", "Comparisons (difference a - b of seed-mean medians, 95 % paired hierarchical bootstrap interval, "
+                  "Holm over this scene):", "",
+                  "| a | b | metric | difference | 95 % interval | p | p (Holm) | called |", "|---|---|---|---|---|---|---|---|"]
+        for c in [c for c in out["comparisons"] if c["scene"] == scene]:
+            unit = "m" if c["metric"] == "position" else "°"
+            lines.append(f"| {c['a']} | {c['b']} | {c['metric']} | {c['difference']:+.2f} {unit} | "
+                         f"[{c['ci95'][0]:+.2f}, {c['ci95'][1]:+.2f}] | {c['p_value']:.4f} | {c['p_holm']:.4f} | "
+                         f"{'yes' if c['holm_significant'] else 'no'} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write(study, results_dir: str, out_dir: str) -> dict:
+    """Writes ``out_dir/summary.json``, ``out_dir/tables.md`` and ``out_dir/curves_<scene>.png`` from
+    ``results_dir``; returns the summary (with ``"markdown"``)."""
+    out = summary(study, results_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    for scene in out["scenes"]:
+        plot_curves(study, results_dir, scene, os.path.join(out_dir, f"curves_{scene}.png"))
+    with open(os.path.join(out_dir, "summary.json"), "w") as f:
+        json.dump(out, f, indent=2)
+    text = markdown(out)
+    with open(os.path.join(out_dir, "tables.md"), "w") as f:
+        f.write(text)
+    out["markdown"] = text
+    return out

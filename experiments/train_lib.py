@@ -80,6 +80,7 @@ class Inputs:
     steps_per_epoch: int
     train: Any
     _validation: Any = None
+    _train_monitor: Any = None
 
     @property
     def validation(self):
@@ -87,6 +88,15 @@ class Inputs:
             self._validation, _ = streams.make_eval_dataset(self.config, "validation", self.normalization,
                                                             num_workers=0)
         return self._validation
+
+    @property
+    def train_monitor(self):
+        """``config.monitor_train_frames`` evenly spaced training frames as padded evaluation batches."""
+        if self._train_monitor is None:
+            config = ml_collections.ConfigDict(self.config.to_dict())
+            config.max_train_frames = int(self.config.monitor_train_frames)
+            self._train_monitor, _ = streams.make_eval_dataset(config, "train", self.normalization, num_workers=0)
+        return self._train_monitor
 
 
 def prepare_inputs(config: ml_collections.ConfigDict) -> Inputs:
@@ -302,7 +312,13 @@ class _Run:
         measures = validation_measures(self.eval_step, self.state, self.inputs.validation, self.mesh,
                                        self.inputs.normalization)
         loss = measures["loss"]
-        self.writer.write_scalars(step, {f"validation/{k}": v for k, v in measures.items()})
+        scalars = {f"validation/{k}": v for k, v in measures.items()}
+        if self.config.monitor_train_frames:
+            on_train = validation_measures(self.eval_step, self.state, self.inputs.train_monitor, self.mesh,
+                                           self.inputs.normalization)
+            measures.update({f"train_{k}": v for k, v in on_train.items()})
+            scalars.update({f"train_eval/{k}": v for k, v in on_train.items()})
+        self.writer.write_scalars(step, scalars)
         rundir.append_validation(self.workdir, dict(step=step, epoch=self.progress.epoch, **measures))
         progress = self.progress
         if self.session(step) < int(self.config.training_sessions) - 1:

@@ -13,7 +13,9 @@ Fields of ``get_config()`` (a ConfigDict):
   ``methods``: name -> ``loss``, ``outputs`` (``config.model.outputs``), ``grid`` (own hyperparameter:
     a run-config field, or ``lam_factor``, times the scene's recommended lam, with its values),
     ``learning_rates`` (crossed with ``grid``), ``init_from`` (a method whose selected trial / final run
-    of the same seed this one fine-tunes), ``steps`` (its training steps);
+    of the same seed this one fine-tunes), ``steps`` (its training steps), ``monitor_train_frames``
+    (``config.monitor_train_frames``: training frames also measured at each validation),
+    ``eval_every_epochs`` (how often its curve is measured);
   ``order``: the methods in the order they run (a fine-tune after the method it starts from);
   ``tuning_seed``, ``seeds``; ``retrieval_k``; ``statistics`` (bootstrap samples, its seed, alpha).
 
@@ -25,8 +27,9 @@ import ml_collections
 
 from configs import synthetic
 
-STEPS = 2400  # training steps of every run trained from scratch (flat validation curves: docs/study.md)
-FINE_TUNE_STEPS = 600  # the reprojection fine-tune's steps, after its start's STEPS
+STEPS = 2000  # training steps of every run trained from scratch (flat validation curves: docs/study.md)
+FINE_TUNE_STEPS = 500  # the reprojection fine-tune's steps, after its start's STEPS
+MONITOR_TRAIN_FRAMES = 300  # the fine-tune also measures its training frames at every validation
 EVAL_EVERY_EPOCHS = 2  # validation (the curves) every this many epochs
 LEARNING_RATES = (1e-3, 3e-3)  # shared by every method trained from scratch (Adam's first rate)
 TUNING_SEED = 100  # the seed of every tuning trial; the final runs use SEEDS
@@ -79,10 +82,12 @@ def base(steps: int = STEPS) -> ml_collections.ConfigDict:
     return config
 
 
-def _method(loss, outputs, grid, learning_rates=LEARNING_RATES, init_from="", steps=STEPS):
+def _method(loss, outputs, grid, learning_rates=LEARNING_RATES, init_from="", steps=STEPS, monitor_train_frames=0,
+            eval_every_epochs=EVAL_EVERY_EPOCHS):
     name, values = grid
     return dict(loss=loss, outputs=outputs, grid=dict(field=name, choices=tuple(values)),
-                learning_rates=tuple(learning_rates), init_from=init_from, steps=steps)
+                learning_rates=tuple(learning_rates), init_from=init_from, steps=steps,
+                monitor_train_frames=monitor_train_frames, eval_every_epochs=eval_every_epochs)
 
 
 def methods() -> dict:
@@ -96,7 +101,8 @@ def methods() -> dict:
         "homoscedastic": _method("homoscedastic", "pose", ("homoscedastic_init_s_q", (-3.0, 0.0))),
         # Kendall and Cipolla's fine-tune from the learned-weights model; its own hyperparameter is the rate
         "reprojection": _method("reprojection", "pose", ("optimizer.learning_rate", (1e-5, 3e-5, 1e-4, 3e-4)),
-                                learning_rates=(), init_from="homoscedastic", steps=FINE_TUNE_STEPS),
+                                learning_rates=(), init_from="homoscedastic", steps=FINE_TUNE_STEPS,
+                                monitor_train_frames=MONITOR_TRAIN_FRAMES, eval_every_epochs=1),
     }
 
 

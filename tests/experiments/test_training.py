@@ -133,6 +133,25 @@ def test_training_frames_can_be_evaluated_like_the_test_set(uninterrupted, tmp_p
     assert not os.path.exists(os.path.join(out, "checkpoints"))  # the run itself is untouched
 
 
+def test_the_validation_curve_holds_each_validation_and_its_last_point_is_the_evaluation(uninterrupted, tmp_path):
+    """Every validation (each epoch: steps 4, 8, 12) is one line of validation_curve.jsonl with the loss
+    and the standard median errors; the last one equals evaluating the last weights on validation."""
+    curve = rundir.read_validation_curve(uninterrupted)
+    assert [r["step"] for r in curve] == [4, 8, 12] and [r["epoch"] for r in curve] == [1, 2, 3]
+    results = evaluation.evaluate(uninterrupted, checkpoint="latest", split="validation",
+                                  output_dir=str(tmp_path / "validation"))
+    last = curve[-1]
+    np.testing.assert_allclose(last["median_position_m"], results["standard"]["median_position_m"], rtol=1e-5)
+    np.testing.assert_allclose(last["median_rotation_deg"], results["standard"]["median_rotation_deg"], rtol=1e-4)
+    np.testing.assert_allclose(last["loss"], results["mean_eval_loss"], rtol=1e-5)
+
+
+def test_a_validation_curve_line_that_is_not_a_record_names_the_file_and_line(tmp_path):
+    (tmp_path / rundir.VALIDATION_CURVE_FILE).write_text('{"step": 2, "loss": 1.0}\nnot json\n')
+    with pytest.raises(ValueError, match=r"validation_curve.jsonl, line 2"):
+        rundir.read_validation_curve(str(tmp_path))
+
+
 def test_nonfinite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint(tiny_env, tmp_path, monkeypatch):
     def poison_fifth(n, batch):
         return dict(batch, image=np.full_like(batch["image"], np.nan)) if n == 5 else batch

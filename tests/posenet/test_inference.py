@@ -89,9 +89,9 @@ def _random_statistics(state, seed=5):
 def _state_of_fixture(make_config):
     """``state_of(head, dtype=, width=, conv_impl=, **optimizer)``: a train state with random statistics."""
 
-    def state_of(head, dtype="float32", width=0.125, size=75, conv_impl="matmul", **optimizer):
+    def state_of(head, dtype="float32", width=0.125, size=75, conv_impl="matmul", outputs="auto", **optimizer):
         config = make_config(head=head, width=width, **optimizer)
-        config.model.update(dtype=dtype, conv_impl=conv_impl)
+        config.model.update(dtype=dtype, conv_impl=conv_impl, outputs=outputs)
         return _random_statistics(create_train_state(jax.random.key(0), config, (1, size, size, 3)))
 
     return state_of
@@ -119,6 +119,13 @@ def test_fast_inference_equals_inference_step_in_float32_with_winograd(monkeypat
 def test_fast_inference_equals_inference_step_with_every_kernel_choice(fast_compile, state_of, convolutions):
     state, images = state_of("pooled", conv_impl="xla"), _images()
     fn = inference.make_inference_fn(state, convolutions=convolutions)
+    _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
+
+
+def test_fast_inference_equals_inference_step_for_the_baseline_trunk_with_a_motor_output(fast_compile, state_of):
+    state, images = state_of("baseline", conv_impl="xla", outputs="motor"), _images()
+    assert state.apply_fn.__self__.outputs == "motor"
+    fn = inference.make_inference_fn(state, convolutions="matmul")
     _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
 
 

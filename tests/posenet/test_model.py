@@ -96,6 +96,36 @@ def test_heads_output_motor_or_position_and_quaternion(head, make_config):
         assert variables["params"]["motor"]["kernel"].shape == (256, 8)
 
 
+@pytest.mark.parametrize("head, outputs, motor", [("baseline", "motor", True), ("pooled", "pose", False),
+                                                   ("paper", "pose", False), ("baseline", "auto", False)])
+def test_the_last_layer_is_chosen_apart_from_the_trunk(head, outputs, motor, make_config):
+    """model.outputs: the same trunk (the baseline's Dense(2048) + ReLU) ends in Dense(8) for the motor
+    losses or Dense(3) + Dense(4) for PoseNet's; every other parameter keeps its name and shape."""
+    config = make_config(head=head, width=0.125, num_classes=1000)
+    config.model.outputs = outputs
+    variables, out = _shapes(build_posenet(config.model), (3, 75, 75, 3))
+    params = variables["params"]
+    if motor:
+        assert isinstance(out, cga.Motor) and out.coeffs.shape == (3, 8)
+        assert set(params) - {"backbone"} == {"hidden", "motor"} and params["motor"]["kernel"].shape == (2048, 8)
+    else:
+        t, q = out
+        assert t.shape == (3, 3) and q.shape == (3, 4) and "motor" not in params
+    auto = make_config(head=head, width=0.125, num_classes=1000)
+    trunk = _shapes(build_posenet(auto.model), (3, 75, 75, 3))[0]["params"]
+    shared = set(params) & set(trunk)
+    assert {"backbone"} <= shared and ("hidden" in shared) == (head != "pooled")
+    for name in shared:
+        assert jax.tree.map(lambda a: a.shape, params[name]) == jax.tree.map(lambda a: a.shape, trunk[name])
+
+
+def test_unknown_outputs_are_rejected(make_config):
+    config = make_config(head="baseline")
+    config.model.outputs = "quaternion"
+    with pytest.raises(ValueError, match="outputs must be one of"):
+        _shapes(build_posenet(config.model), (1, 75, 75, 3))
+
+
 def test_unknown_head_is_rejected(make_config):
     with pytest.raises(ValueError, match="config.model.head"):
         build_posenet(make_config(head="mlp").model)
