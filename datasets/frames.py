@@ -85,6 +85,8 @@ def _builder(dataset: str, data_dir: str | None) -> tfds.core.DatasetBuilder:
 
 def _prepared(dataset: str, data_dir: str | None, manual_dir: str | None) -> tfds.core.DatasetBuilder:
     builder = _builder(dataset, data_dir)
+    if hasattr(builder, "check_manual_dir"):  # a builder over a user's directory refuses another one's data
+        builder.check_manual_dir(manual_dir)
     if not builder.is_prepared():
         builder.download_and_prepare(download_config=tfds.download.DownloadConfig(manual_dir=manual_dir or None))
         builder = _builder(dataset, data_dir)

@@ -1,0 +1,32 @@
+"""Your own scene (``experiments.reconstruct``'s scene directory), with the demo's CPU recipe.
+
+``python -m experiments.train --config=configs/own_scene.py:SCENE_DIR --workdir=runs/own``. The dataset is
+``colmap_scene`` with ``manual_dir = SCENE_DIR`` and its own ``data_dir`` (``SCENE_DIR/tfds``, so that two
+scenes are never mixed); ``lam`` is the one ``experiments.lambda_analysis``' rule recommends for the
+scene's registered poses, as ``reconstruct`` wrote it into ``SCENE_DIR/reconstruction_report.json``. For a
+GPU and full-size images, override ``--config.image_size=224 --config.model.width=1.0`` and the like.
+"""
+
+import json
+import os
+
+from configs import synthetic
+
+DEFAULT_LAM = 10.0  # used when the scene directory has no report (a model made elsewhere)
+
+
+def get_config(scene_dir: str = ""):
+    """The demo recipe on ``colmap_scene`` at ``scene_dir`` (set later with ``--config.manual_dir`` when empty)."""
+    config = synthetic.get_config()
+    config.dataset = "colmap_scene"
+    config.validation_fraction = 0.1
+    config.lam = DEFAULT_LAM
+    if scene_dir:
+        config.manual_dir = scene_dir
+        config.data_dir = os.path.join(scene_dir, "tfds")
+        report = os.path.join(scene_dir, "reconstruction_report.json")
+        if os.path.exists(report):
+            with open(report) as f:
+                lam = json.load(f).get("lambda_analysis", {}).get("lam")
+            config.lam = float(lam) if lam else DEFAULT_LAM
+    return config
