@@ -27,8 +27,8 @@ import ml_collections
 
 from configs import synthetic
 
-STEPS = 2000  # training steps of every run trained from scratch (flat validation curves: docs/study.md)
-FINE_TUNE_STEPS = 500  # the reprojection fine-tune's steps, after its start's STEPS
+STEPS = 1600  # training steps of every run trained from scratch (flat validation curves: docs/study.md)
+FINE_TUNE_STEPS = 400  # the reprojection fine-tune's steps, after its start's STEPS
 MONITOR_TRAIN_FRAMES = 300  # the fine-tune also measures its training frames at every validation
 EVAL_EVERY_EPOCHS = 2  # validation (the curves) every this many epochs
 LEARNING_RATES = (1e-3, 3e-3)  # shared by every method trained from scratch (Adam's first rate)
@@ -76,7 +76,7 @@ def base(steps: int = STEPS) -> ml_collections.ConfigDict:
     config.restore_best = False
     config.eval_checkpoint = "latest"
     config.checkpoint_keep = 1
-    config.checkpoint_every_steps = 600
+    config.checkpoint_every_steps = 400
     config.progress_bar = False
     config.log_every_steps = 100
     return config
