@@ -85,6 +85,8 @@ def extract_video_frames(video: str, fps: float, out_dir: str) -> list[str]:
     except Exception as err:
         raise ValueError(f"--video={video}: not a readable video ({type(err).__name__}: {err})") from None
     with container:
+        if not container.streams.video:
+            raise ValueError(f"--video={video}: the file has no video stream")
         for frame in container.decode(video=0):
             if frame.time is None or frame.time + 1e-6 < next_time:
                 continue
@@ -92,6 +94,8 @@ def extract_video_frames(video: str, fps: float, out_dir: str) -> list[str]:
             frame.to_image().save(os.path.join(out_dir, name), quality=95)
             names.append(name)
             next_time += 1.0 / fps
+    if not names:
+        raise ValueError(f"--video={video}: no frames could be decoded")
     logging.info("reconstruct: %d frames from %s at %g a second into %s", len(names), video, fps, out_dir)
     return names
 
@@ -160,10 +164,12 @@ def scale_factor(model, names: list[str], scale_from: tuple[str, str, float] | N
     if not scale_from:
         return None
     a, b, metres = scale_from
-    centres = {}
     for name in (a, b):
         if name not in names:
-            raise ValueError(f"--scale_from: {name!r} is not an image of --images (names as in the folder, e.g. {names[0]!r})")
+            raise ValueError(f"--scale_from: {name!r} is not an image of --images (names as in the folder, e.g. "
+                             f"{names[0]!r})")
+    centres = {}
+    for name in (a, b):
         image = model.find_image_with_name(name)
         if image is None or not image.has_pose:
             raise ValueError(f"--scale_from: {name!r} was not registered by the reconstruction; choose two registered images")
