@@ -30,6 +30,8 @@ _WALKS = flags.DEFINE_integer("walks", 2, "Training walks they come from (1: one
 _DENSITY = flags.DEFINE_float("density", 3.0, "Frames this many times as dense along a walk as the dataset's.")
 _CAMERA = flags.DEFINE_enum("camera_model", "PINHOLE", list(reconstruction.CAMERA_MODELS), "Camera to estimate.")
 _MATCHER = flags.DEFINE_enum("matcher", "auto", list(reconstruction.MATCHERS), "Matcher (see experiments.reconstruct).")
+_METRIC = flags.DEFINE_bool("scale_from_truth", False, "Make the model metric with --scale_from on the first and "
+                             "last photo and their true distance, as a user with one measured distance would.")
 _UPSCALE = flags.DEFINE_integer("upscale", 1, "Render at this multiple of the dataset's 455x256 (photos are larger).")
 
 
@@ -103,15 +105,20 @@ def aligned_errors(scene_dir: str, truth: dict[str, dict]) -> dict:
 
 
 def check(out_dir: str, frames: int, walks: int, density: float, camera_model: str = "PINHOLE",
-          matcher: str = "auto", upscale: int = 1) -> dict:
+          matcher: str = "auto", upscale: int = 1, scale_from_truth: bool = False) -> dict:
     """Renders, reconstructs and aligns (see the module docstring); writes and returns ``check.json``."""
     import time
 
     t0 = time.perf_counter()
     truth = render_walks(os.path.join(out_dir, "photos"), frames, walks, density, upscale)
     rendered = time.perf_counter() - t0
+    scale_from = None
+    if scale_from_truth:
+        first, last = sorted(truth)[0], sorted(truth)[-1]
+        metres = float(np.linalg.norm(np.subtract(truth[first]["position"], truth[last]["position"])))
+        scale_from = (first, last, metres)
     report = reconstruction.reconstruct(os.path.join(out_dir, "photos"), os.path.join(out_dir, "scene"),
-                                        camera_model=camera_model, matcher=matcher)
+                                        camera_model=camera_model, matcher=matcher, scale_from=scale_from)
     result = {"frames": len(truth), "walks": walks, "density": density, "upscale": upscale, "render_seconds": rendered,
               "report": {k: v for k, v in report.items() if k != "image_names"},
               **aligned_errors(os.path.join(out_dir, "scene"), truth)}
@@ -124,7 +131,7 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
     result = check(_OUT.value, _FRAMES.value, _WALKS.value, _DENSITY.value, _CAMERA.value, _MATCHER.value,
-                   _UPSCALE.value)
+                   _UPSCALE.value, _METRIC.value)
     print(reconstruction.describe(result["report"] | {"image_names": []}, os.path.join(_OUT.value, "scene")))
     print(f"aligned to the renderer: {result['registered']} of {result['frames']} frames, median position error "
           f"{result['median_position_error_m']:.3f} m ({100 * result['median_position_error_fraction']:.2f} % of the "
