@@ -21,6 +21,14 @@ def get_config(scene_dir: str = ""):
     config.dataset = "colmap_scene"
     config.validation_fraction = 0.1
     config.lam = DEFAULT_LAM
+    # The budget in steps, not epochs (a scene of 100 photos has 6 steps an epoch): the demo's 2184 steps,
+    # its learning rate decaying smoothly to 0.16 of the start over them.
+    config.num_train_steps = 2000
+    config.num_epochs = 10_000
+    config.optimizer.decay_steps = 2000
+    config.optimizer.decay_rate = 0.16
+    config.eval_every_epochs = 0  # evaluate the last weights (the demo's choice); no per-epoch validation
+    config.checkpoint_every_steps = 500
     if scene_dir:
         config.manual_dir = scene_dir
         config.data_dir = os.path.join(scene_dir, "tfds")

@@ -38,8 +38,9 @@ _UPSCALE = flags.DEFINE_integer("upscale", 1, "Render at this multiple of the da
 def render_walks(out_dir: str, frames: int, walks: int = 2, density: float = 3.0, upscale: int = 1) -> dict[str, dict]:
     """Renders the photos; returns ``{name: {"position", "orientation"}}`` (camera-to-world, wxyz, metres).
 
-    The walks are the courtyard's lane 2 walked one way (``train_02``) and back (``train_12``), their first
-    ``frames / walks`` frames each, at ``density`` times the dataset's frames a metre.
+    The walks are the courtyard's lane 2 walked one way (``train_02``, its first ``frames / walks``
+    frames) and back (``train_12``, as many frames over the same stretch of the lane, walked the other
+    way), at ``density`` times the dataset's frames a metre.
     """
     from datasets.synthetic_scene import synthetic_scene_dataset_builder as ssb
     from datasets.synthetic_scene import trajectories
@@ -50,10 +51,15 @@ def render_walks(out_dir: str, frames: int, walks: int = 2, density: float = 3.0
     sequences = {s.name: s for s in trajectories.make_sequences(denser)["train"]}
     names = ["train_02", "train_12"][:walks]
     per_walk = frames // len(names)
+    stretch = sequences["train_02"].positions[:per_walk]
     truth, positions, rotations, files = {}, [], [], []
     for walk in names:
         seq = sequences[walk]
-        for i in range(min(per_walk, len(seq.positions))):
+        chosen = range(min(per_walk, len(seq.positions)))
+        if walk != "train_02":  # the frames of the way back nearest the stretch walked out, in walk order
+            distance = np.min(np.linalg.norm(seq.positions[:, None, :2] - stretch[None, :, :2], axis=-1), axis=1)
+            chosen = sorted(np.argsort(distance, kind="stable")[:per_walk])
+        for i in chosen:
             name = f"{walk}/frame{i:05d}.jpg"
             truth[name] = {"position": seq.positions[i].tolist(), "orientation": seq.quaternions[i].tolist()}
             positions.append(seq.positions[i])
