@@ -182,7 +182,7 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
     title = title or config.dataset
 
     mesh = sharding.make_mesh()
-    frames.prepare(config)
+    units = str(frames.prepare(config).info.metadata.get("units", "metres"))
     train = frames.select_frames(config, "train")
     norm = targets.PositionNormalization.from_positions(train.position, config.position_normalization)
     rundir.check_normalization(workdir, norm)
@@ -265,7 +265,14 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
         results.update(retrieval_lib.evaluate_retrieval(
             config, state, norm, mesh, {"position": gt_t, "features": np.concatenate(features)},
             retrieval_lib.parse_ks(retrieval), summaries))
+    if units != "metres":  # a user's scene reconstructed without a scale: say so wherever a figure goes
+        results["units"] = units
+        results["standard"]["metric"] = f"POSITIONS IN {units.upper()}; " + results["standard"]["metric"]
+        logging.warning("%s: positions are in %s, not metres: every position error of %s is in those units",
+                        config.dataset, units, out_dir)
     table = reporting.table1_row(title, config.dataset, results)
+    if units != "metres":
+        table += f"\nPosition errors (labelled m) are in {units}: the scene has no metric scale.\n"
     reporting.write_results(out_dir, results)
     reporting.write_predictions(
         out_dir, list(pred["image_path"]), gt_t, gt_q, pred_t, pred_q, pred["pred_motor"],

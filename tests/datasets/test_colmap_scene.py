@@ -68,6 +68,7 @@ def test_the_default_config_splits_every_registered_image_once_by_every_eighth_f
     assert test == {f"walk{w}/img004.jpg" for w in (1, 2)}  # frames k // 2 = 4 of each sequence (8 each)
     assert builder.info.metadata["split"]["rule"] == "every_k" and builder.info.metadata["split"]["k"] == 8
     assert {e["sequence"].decode() for e in ex["train"]} == {"walk1", "walk2"}
+    assert builder.info.metadata["units"].startswith("model units")  # no report with a scale: not metres
 
 
 def test_poses_are_camera_to_world_and_points_project_where_colmap_observed_them(prepared):

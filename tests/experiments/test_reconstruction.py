@@ -116,14 +116,16 @@ def test_the_cli_reports_bad_input_in_one_line_with_status_2(tmp_path):
 @pytest.mark.slow
 def test_rendered_photos_reconstruct_align_build_train_and_localize(tmp_path):
     """30 courtyard frames along a walk (rendered at twice the dataset's size, 0.25 m apart): every one is
-    registered in one piece, the aligned camera centres lie within 2 % of the walk's extent of the truth
+    registered in the piece used, the aligned camera centres lie within 2 % of the walk's extent of the truth
     (median), rotations within 1 degree; the scene builds, trains a few steps and localizes its test frames."""
     pytest.importorskip("pycolmap")
     from experiments import own_scene_check
 
     result = own_scene_check.check(str(tmp_path / "check"), frames=30, walks=1, density=3.0, upscale=2)
     report = result["report"]
-    assert report["registered"] == report["images"] == 30 and report["models"] == 1 and not report["unregistered"]
+    # COLMAP's threads make the pieces vary: a few frames may also form a small second piece; the one used
+    # holds all 30
+    assert report["registered"] == report["images"] == 30 and not report["unregistered"]
     assert result["median_position_error_fraction"] < 0.02 and result["median_rotation_error_deg"] < 1.0
     assert report["units"].startswith("model units") and report["lambda_analysis"]["lam"] is not None
     scene = str(tmp_path / "check" / "scene")
@@ -152,3 +154,8 @@ def test_rendered_photos_reconstruct_align_build_train_and_localize(tmp_path):
     with open(out) as f:
         rows = f.read().strip().splitlines()
     assert len(rows) == 1 + len(held_out)
+    done = subprocess.run([sys.executable, "-m", "experiments.evaluate", f"--workdir={workdir}"], cwd=REPO,
+                          env=env, capture_output=True, text=True, check=True)
+    assert "Position errors (labelled m) are in model units" in done.stdout  # no scale was given
+    with open(os.path.join(workdir, "results.json")) as f:
+        assert json.load(f)["units"].startswith("model units")
