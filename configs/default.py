@@ -109,6 +109,8 @@ def get_config() -> ml_collections.ConfigDict:
     #                                    steps, staircase. Paper text "decay rate 0.99": decay_rate=0.99,
     #                                    decay_steps=0 (per epoch), staircase=True.
     config.optimizer.staircase = True  # Integer (staircase) exponent instead of a smooth decay.
+    config.optimizer.floor_rate = 0.0  # The rate never falls below this fraction of learning_rate; 0 = no
+    #                                    floor (the study: decay to 0.1 at 75 % of the steps, then hold).
     config.optimizer.grad_clip_norm = 0.0  # Clip gradients to this global norm; 0.0 = off.
     config.optimizer.adam_epsilon = 1e-7  # Adam's epsilon (Keras' default, the authors' optimiser).
     config.optimizer.weight_decay = 0.0  # Decoupled weight decay (AdamW) on kernels, per unit of the

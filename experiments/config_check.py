@@ -134,6 +134,7 @@ RULES: dict[str, Rule] = {
     "optimizer.decay_steps": integer(0),
     "optimizer.decay_rate": _POSITIVE,
     "optimizer.staircase": boolean(),
+    "optimizer.floor_rate": _FRACTION,
     "optimizer.grad_clip_norm": _NON_NEGATIVE,
     "optimizer.adam_epsilon": _POSITIVE,
     "optimizer.weight_decay": _NON_NEGATIVE,

@@ -76,7 +76,7 @@ def run_config(study, scene: str, method: str, settings: dict, seed: int, scene_
     config.loss = entry.loss
     config.model.outputs = entry.outputs
     config.num_train_steps = int(entry.steps)
-    config.optimizer.decay_steps = int(entry.steps)
+    config.optimizer.decay_steps = max(1, round(float(study.get("decay_fraction", 1.0)) * int(entry.steps)))
     config.monitor_train_frames = int(entry.get("monitor_train_frames", 0))
     config.eval_every_epochs = int(entry.get("eval_every_epochs", config.eval_every_epochs))
     config.lam = float(scene_lam)
@@ -218,6 +218,8 @@ class Study:
 
         done = self.record(scene, method, name)
         if done is not None:
+            check_record(done, run_config(self.study, scene, method, settings, seed, self.scene_lam(scene)),
+                         self.result_dir(scene, method, name))
             logging.info("study: %s/%s/%s finished earlier: skipped", scene, method, name)
             return done
         directory = self.run_dir(scene, method, name)
@@ -228,6 +230,8 @@ class Study:
         validation = evaluation.evaluate(directory, split="validation")
         record = {"scene": scene, "method": method, "name": name, "kind": "final" if name.startswith("seed_") else "trial",
                   "settings": settings, "seed": int(seed), "lam": float(config.lam), "steps": int(config.num_train_steps),
+                  "decay_steps": int(config.optimizer.decay_steps),
+                  "floor_rate": float(config.optimizer.floor_rate),
                   "init_from": config.init_from_workdir and os.path.relpath(config.init_from_workdir, self.workdir),
                   "train_seconds": trained,
                   "validation": dict(_medians(validation), score=validation_score(validation))}
@@ -264,6 +268,21 @@ class Study:
             for seed in self.study.seeds:
                 self.run(scene, method, f"seed_{int(seed)}", settings, int(seed))
         logging.info("study: %s finished in %.0f s (this invocation)", scene, time.perf_counter() - t0)
+
+
+def _budget(config) -> dict:
+    return {"steps": int(config.num_train_steps), "decay_steps": int(config.optimizer.decay_steps),
+            "floor_rate": float(config.optimizer.get("floor_rate", 0.0)), "lam": float(config.lam)}
+
+
+def check_record(record: dict, config, where: str) -> None:
+    """Raises when a finished run's record was made with another budget, schedule or lam than ``config``
+    (a study config changed after the run): its results must not be mixed into this study."""
+    expected = _budget(config)
+    found = {key: record.get(key) for key in expected}
+    if found != expected:
+        raise ValueError(f"study: {where}/{RUN_FILE} was made with {found}, but the study now asks for {expected}: "
+                         "delete that directory (and the run's workdir) to rerun it, or restore the old config")
 
 
 def read_record(results_dir: str, scene: str, method: str, name: str) -> dict | None:

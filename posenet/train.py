@@ -79,9 +79,12 @@ class TrainState:
 
 
 def make_learning_rate_schedule(config: Any) -> optax.Schedule:
-    """``lr(step) = learning_rate * decay_rate ** (step / decay_steps)`` (``floor`` of it if staircase).
+    """``lr(step) = learning_rate * max(decay_rate ** (step / decay_steps), floor_rate)`` (the exponent's
+    ``floor`` if staircase).
 
-    Reads ``config.optimizer.learning_rate``, ``.decay_steps``, ``.decay_rate``, ``.staircase``; the
+    Reads ``config.optimizer.learning_rate``, ``.decay_steps``, ``.decay_rate``, ``.staircase``,
+    ``.floor_rate`` (0 = none: the rate keeps falling; e.g. 0.1 with decay_rate 0.1 falls to a tenth at
+    ``decay_steps`` and stays there); the
     notebook's schedule is ``(1e-4, 10000, 0.9, True)`` (Keras ExponentialDecay, steps = optimiser
     steps); the paper's "decay rate 0.99" is e.g. ``(1e-4, steps_per_epoch, 0.99, False)``.
     ``decay_steps <= 0`` or ``decay_rate == 1`` gives a constant rate.
@@ -96,8 +99,10 @@ def make_learning_rate_schedule(config: Any) -> optax.Schedule:
         return optax.constant_schedule(lr)
     if not 0 < decay_rate:
         raise ValueError(f"config.optimizer.decay_rate must be > 0, got {decay_rate}")
+    floor_rate = float(opt.get("floor_rate", 0.0))
     return optax.exponential_decay(
-        init_value=lr, transition_steps=decay_steps, decay_rate=decay_rate, staircase=bool(opt.staircase)
+        init_value=lr, transition_steps=decay_steps, decay_rate=decay_rate, staircase=bool(opt.staircase),
+        end_value=lr * floor_rate if floor_rate > 0 else None,
     )
 
 

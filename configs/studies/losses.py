@@ -17,6 +17,7 @@ Fields of ``get_config()`` (a ConfigDict):
     (``config.monitor_train_frames``: training frames also measured at each validation),
     ``eval_every_epochs`` (how often its curve is measured);
   ``order``: the methods in the order they run (a fine-tune after the method it starts from);
+  ``decay_fraction``: each run's rate decays over this share of its steps, then holds at its floor;
   ``tuning_seed``, ``seeds``; ``retrieval_k``; ``statistics`` (bootstrap samples, its seed, alpha).
 
 Compute (2-core CPU, measured 2026-12-18): see ``docs/study.md``. For a GPU and a real scene:
@@ -27,7 +28,10 @@ import ml_collections
 
 from configs import synthetic
 
-STEPS = 1600  # training steps of every run trained from scratch (flat validation curves: docs/study.md)
+STEPS = 2000  # training steps of every run trained from scratch (flat validation curves: docs/study.md)
+DECAY_FRACTION = 0.75  # the rate falls smoothly to FLOOR_RATE of its start over this share of a run's
+#                        steps and holds there, so the last quarter asks whether more steps would help
+FLOOR_RATE = 0.1
 FINE_TUNE_STEPS = 400  # the reprojection fine-tune's steps, after its start's STEPS
 MONITOR_TRAIN_FRAMES = 300  # the fine-tune also measures its training frames at every validation
 EVAL_EVERY_EPOCHS = 2  # validation (the curves) every this many epochs
@@ -67,8 +71,9 @@ def base(steps: int = STEPS) -> ml_collections.ConfigDict:
     config.num_train_steps = steps
     config.num_epochs = 1000  # longer than any run (the stream is cut at num_train_steps)
     config.validation_mode = "sequences"
-    config.optimizer.decay_steps = steps  # smooth decay to decay_rate of the first rate at the last step
-    config.optimizer.decay_rate = 0.1
+    config.optimizer.decay_steps = round(DECAY_FRACTION * steps)  # smooth decay to FLOOR_RATE, then held
+    config.optimizer.decay_rate = FLOOR_RATE
+    config.optimizer.floor_rate = FLOOR_RATE
     config.optimizer.staircase = False
     config.optimizer.ema_decay = 0.99  # evaluated: the parameter average of the last step
     config.eval_every_epochs = EVAL_EVERY_EPOCHS
@@ -115,6 +120,7 @@ def get_config(arg: str = "") -> ml_collections.ConfigDict:
     study.methods = methods()
     study.order = ("motor_mse", "posenet_beta", "homoscedastic", "reprojection")
     study.reference = "motor_mse"
+    study.decay_fraction = DECAY_FRACTION
     study.tuning_seed = TUNING_SEED
     study.seeds = SEEDS
     study.retrieval_k = (1, 5)

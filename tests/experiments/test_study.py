@@ -257,6 +257,15 @@ def test_a_killed_study_resumes_from_its_results_even_on_a_fresh_machine(tmp_pat
                                         "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg")
 
 
+def test_a_finished_run_made_with_another_budget_is_refused_not_mixed_in(tmp_path, monkeypatch):
+    study = _tiny_study(tmp_path)
+    FakeRuns(monkeypatch)
+    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    study.methods.motor_mse.steps = 6  # the budget changed after the runs
+    with pytest.raises(ValueError, match=r"motor_mse/trial_0/study_run.json was made with .*'steps': 5"):
+        study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+
+
 def test_the_summary_has_the_issue_keys_and_holm_over_the_scene(tmp_path, monkeypatch):
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch)

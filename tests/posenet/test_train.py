@@ -33,6 +33,13 @@ def test_smooth_schedule_expresses_the_papers_decay_rate(make_config):
     assert float(constant(10**6)) == pytest.approx(3e-4)
 
 
+def test_floor_rate_holds_the_rate_once_the_decay_reaches_it(make_config):
+    lr = make_learning_rate_schedule(make_config(lr=1e-3, decay_steps=150, decay_rate=0.1, staircase=False,
+                                                 floor_rate=0.1))
+    np.testing.assert_allclose([lr(0), lr(75), lr(150), lr(151), lr(10**5)],
+                               [1e-3, 1e-3 * 0.1**0.5, 1e-4, 1e-4, 1e-4], rtol=1e-5)
+
+
 def test_gradient_clipping_bounds_the_gradient_seen_by_adam(make_config):
     # One huge gradient, then a small opposite one. Without clipping Adam's momentum keeps moving along
     # the huge one; with clipping at norm 1 both have norm 1 and the second step reverses direction.
