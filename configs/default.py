@@ -123,7 +123,8 @@ def get_config() -> ml_collections.ConfigDict:
     config.early_stopping_patience = 20  # Stop after this many evaluations (epochs) without a lower val loss.
     config.restore_best = True  # At the end, return (and evaluate by default) the best-validation weights.
     config.checkpoint_keep = 3  # Latest checkpoints kept (the best-validation one is kept separately).
-    config.checkpoint_every_steps = 0  # Also checkpoint every this many steps; 0 = at evaluations only.
+    config.checkpoint_every_steps = 0  # Checkpoint every this many steps (and after each validation and
+    #                                    the last step); 0 = at every epoch end.
     config.log_every_steps = 50  # Fetch metrics to the host and write them every this many steps.
     config.eval_every_epochs = 1  # Validate (and checkpoint) every this many epochs; 0 = no validation
     #                               (no early stopping, no best checkpoint: evaluation uses the latest).

@@ -99,6 +99,15 @@ class Inputs:
         return self._train_monitor
 
 
+def checkpoint_steps(num_steps: int, steps_per_epoch: int, every_steps: int, validations: set[int]) -> set[int]:
+    """The steps (1-based) after which a run checkpoints: every epoch end when ``every_steps`` is 0; else
+    every ``every_steps`` steps and after each validation (early stopping and the best weights need it),
+    so that a scene of a few steps an epoch is not checkpointed every few steps. Always the last step."""
+    if not every_steps:
+        return set(range(steps_per_epoch, num_steps + 1, steps_per_epoch)) | {num_steps}
+    return set(range(every_steps, num_steps + 1, every_steps)) | set(validations) | {num_steps}
+
+
 def prepare_inputs(config: ml_collections.ConfigDict) -> Inputs:
     """Prepares ``config.dataset`` (process 0 first) and builds this process's streams."""
     sharding.in_process_order(lambda: frames.prepare(config))
@@ -275,7 +284,8 @@ class _Run:
             periodic_actions.PeriodicCallback(every_steps=config.log_every_steps, on_steps=epoch_ends,
                                               callback_fn=lambda step, t: self.log(step)),
             periodic_actions.PeriodicCallback(on_steps=validations, callback_fn=lambda step, t: self.validate(step)),
-            periodic_actions.PeriodicCallback(every_steps=config.checkpoint_every_steps or None, on_steps=epoch_ends,
+            periodic_actions.PeriodicCallback(on_steps=checkpoint_steps(self.num_steps, spe, config.checkpoint_every_steps,
+                                                                        validations),
                                               callback_fn=lambda step, t: self.save(step)),
         ]
 

@@ -127,3 +127,13 @@ def test_command_line_overrides_apply(tmp_path):
     fv(argv)
     assert fv.config.batch_size == 32 and fv.config.optimizer.learning_rate == 0.003
     assert fv.config.data_dir == str(tmp_path) and fv.config.lam == 200.0
+
+
+def test_checkpoints_follow_epochs_by_default_and_steps_when_asked():
+    from experiments import train_lib
+
+    # 10 steps of 3 an epoch: every epoch end and the last step
+    assert train_lib.checkpoint_steps(10, 3, 0, {6}) == {3, 6, 9, 10}
+    # a tiny scene (3 steps an epoch) with checkpoint_every_steps=4: never at mere epoch ends
+    assert train_lib.checkpoint_steps(10, 3, 4, {6}) == {4, 6, 8, 10}
+    assert train_lib.checkpoint_steps(10, 3, 4, set()) == {4, 8, 10}
