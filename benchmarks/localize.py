@@ -1,34 +1,24 @@
 """Inference throughput: ``experiments.inference.Run.predict`` against the authors' Keras model's ``predict``.
 
-Both sides run the paper's network (Inception v3 from scratch, weights=None; the head on the 1000 logits:
-Dense(2048) -> Dense(8)) on the same prepared batch of ``--batch`` float32 images, 224x224. Ours is
-:meth:`experiments.inference.Run.predict`, what ``run.localize`` and ``experiments.localize`` call once
-the images are prepared: :func:`posenet.inference.make_inference_fn` (network with BatchNorm folded,
-float32 convolutions on XLA's Eigen kernels, motor read-out, pose decoding; the values of
-``posenet.train.inference_step``), the fetch to the host and the position normalisation undone. The ``Run`` wraps a state from
-``posenet.train.create_train_state`` with ``configs.default`` and the scene configs' model settings (width
-1.0, the "paper" head, random weights, ``--dtype``). Keras' side is ``model.predict(images,
-batch_size=batch)`` (a ``tf.function`` graph with oneDNN kernels) in a spawned process of its own (default
-malloc settings), driven round by round over a pipe. After compilation and ``--warmup`` untimed batches per
-side, the two are timed in ``--rounds`` interleaved rounds of ``--steps`` batches each (the order alternates
-every round); each figure is the median over rounds of images per second.
+Both sides run the paper's network (Inception v3 from scratch, weights=None; head on the 1000 logits:
+Dense(2048) -> Dense(8)) on one prepared batch of ``--batch`` float32 images of ``--resolution`` (224)
+squared. Ours is :meth:`experiments.inference.Run.predict` (what ``experiments.localize`` calls on prepared
+images: :func:`posenet.inference.make_inference_fn`, the fetch to the host, the position normalisation
+undone) on a random-weight state of ``configs.default`` with the scene configs' model (width 1.0, "paper"
+head, ``--dtype``); Keras' is ``model.predict`` in a spawned process (default malloc settings) driven over
+a pipe. After compilation and ``--warmup`` untimed batches, the sides are timed in ``--rounds`` interleaved
+rounds of ``--steps`` batches (alternating order); each figure is the median over rounds of images per
+second, with the best rounds too (``ratio_best_rounds``: Keras' rounds are bimodal on the 2-core machine).
 
-Flags: ``--convolutions`` (the fast path's kernels, ``posenet.inference.CONVOLUTIONS``; default
-``auto``), ``--compare-convolutions KIND ...`` (more fast-path sides with other kernels, in the same
-rounds; the JSON adds ``<kind>_images_per_s``), ``--path fast|plain|both`` (``fast``: ``Run.predict`` as
-it is, on :func:`posenet.inference.make_inference_fn`; ``plain``: ``Run.predict`` with the jitted reference
-``posenet.train.inference_step`` instead; ``both``: the two as separate sides in the same rounds, the JSON
-then adding ``plain_images_per_s`` and ``fast_over_plain``), ``--dtype float32|bfloat16`` (ours; Keras stays float32 unless ``--keras-policy mixed_bfloat16``),
-``--xla-preset`` (XLA:CPU flag sets of :mod:`benchmarks.train_step`, set before JAX starts),
-``--keep-freed-memory`` (:func:`posenet.host_memory.keep_freed_memory` for our process; default on),
-``--skip-keras`` (ours only).
+Flags: ``--convolutions`` (``posenet.inference.CONVOLUTIONS``), ``--compare-convolutions KIND ...`` (more
+fast-path sides, JSON ``<kind>_images_per_s``), ``--path fast|plain|both`` (``plain``: the jitted
+``posenet.train.inference_step``; ``both`` adds ``plain_images_per_s``, ``fast_over_plain``), ``--dtype``,
+``--keras-policy``, ``--xla-preset`` (:data:`benchmarks.train_step.XLA_PRESETS`), ``--keep-freed-memory``,
+``--skip-keras``. ``--quick``: a smoke run of the same code with :data:`QUICK` (explicit flags win; not
+benchmark figures): batch 2 at 75x75, 2 rounds of 1 batch, Keras kept.
 
-Run: ``python -m benchmarks.localize [--dtype bfloat16]``. Last line of output: one JSON object
-``{"flax_images_per_s", "keras_images_per_s", "ratio", "batch", "dtype", "device", ...}``; it also holds
-each side's best round and their ratio (``ratio_best_rounds``), since Keras' rounds are bimodal (about
-0.8 s or 1.3 s a batch on the 2-core machine, whether or not our side runs) and its median moves with
-the share of slow rounds.
-Results: docs/2026-12-cpu-performance.md.
+``python -m benchmarks.localize [--dtype bfloat16]``. Last line: one JSON object ``{"flax_images_per_s",
+"keras_images_per_s", "ratio", "batch", "dtype", "device", ...}``; results: docs/2026-12-cpu-performance.md.
 """
 
 from __future__ import annotations
@@ -37,17 +27,20 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import time
 
-from benchmarks.train_step import XLA_PRESETS
+from benchmarks.train_step import MIN_RESOLUTION, XLA_PRESETS
 
-RESOLUTION = 224
+RESOLUTION = 224  # default --resolution, the scene configs' image_size
+# --quick (tests/benchmarks/test_quick.py): the same code path at the smallest sizes, Keras kept.
+QUICK = {"batch": 2, "resolution": MIN_RESOLUTION, "steps": 1, "rounds": 2, "warmup": 1}
 
 
-def _parse() -> argparse.Namespace:
+def _parse(argv=None) -> argparse.Namespace:
+    """The command line ``argv`` (default ``sys.argv[1:]``); ``--quick`` changes the defaults to :data:`QUICK`."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--resolution", type=int, default=RESOLUTION, help=f"image side, px (at least {MIN_RESOLUTION})")
     p.add_argument("--steps", type=int, default=1, help="timed batches per side per round")
     p.add_argument("--rounds", type=int, default=8, help="interleaved timing rounds")
     p.add_argument("--warmup", type=int, default=1, help="untimed batches per side after compilation")
@@ -63,16 +56,19 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--keras-policy", default="float32", choices=["float32", "mixed_bfloat16"])
     p.add_argument("--skip-keras", action="store_true", help="time our side only (ratio is null)")
     p.add_argument("--keep-freed-memory", action=argparse.BooleanOptionalAction, default=True,
-                   help="posenet.host_memory.keep_freed_memory() for our process (Keras runs in its own, "
+                   help="posenet.cpu.host_memory.keep_freed_memory() for our process (Keras runs in its own, "
                         "with the default malloc settings); default on")
-    return p.parse_args()
+    p.add_argument("--quick", action="store_true", help=f"smoke-run settings {QUICK} (explicit flags win)")
+    if p.parse_known_args(argv)[0].quick:
+        p.set_defaults(**QUICK)
+    return p.parse_args(argv)
 
 
 ARGS = _parse() if __name__ == "__main__" else None
 if ARGS is not None and XLA_PRESETS[ARGS.xla_preset]:
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + XLA_PRESETS[ARGS.xla_preset]).strip()
 if ARGS is not None and ARGS.keep_freed_memory:  # before JAX starts its threads
-    from posenet.host_memory import keep_freed_memory
+    from posenet.cpu.host_memory import keep_freed_memory
 
     ARGS.keep_freed_memory = keep_freed_memory()
 
@@ -86,16 +82,16 @@ def _config(args):
 
     c = default.get_config()
     c.seed = 0
-    c.image_size = RESOLUTION
+    c.image_size = args.resolution
     c.model.update(width=1.0, head="paper", dropout=0.0, dtype=args.dtype, num_classes=1000,
                    pretrained_weights="")
     return c
 
 
 def _images(args) -> np.ndarray:
-    """A prepared batch: Inception preprocessing's range [-1, 1], float32 (B, 224, 224, 3)."""
+    """A prepared batch: Inception preprocessing's range [-1, 1], float32 (B, S, S, 3), S = ``--resolution``."""
     rng = np.random.default_rng(0)
-    return rng.uniform(-1, 1, (args.batch, RESOLUTION, RESOLUTION, 3)).astype(np.float32)
+    return rng.uniform(-1, 1, (args.batch, args.resolution, args.resolution, 3)).astype(np.float32)
 
 
 class FlaxSide:
@@ -141,7 +137,7 @@ class KerasSide:
         keras.utils.set_random_seed(0)
         keras.mixed_precision.set_global_policy(args.keras_policy)
         base = keras.applications.InceptionV3(
-            weights=None, classifier_activation=None, input_shape=(RESOLUTION, RESOLUTION, 3)
+            weights=None, classifier_activation=None, input_shape=(args.resolution, args.resolution, 3)
         )
         x = keras.layers.Dense(2048)(base.layers[-1].output)
         out = keras.layers.Dense(8, dtype="float32")(x)
@@ -228,7 +224,7 @@ def main(args) -> dict:
         "batch": args.batch,
         "dtype": args.dtype,
         "device": f"{device.platform}:{getattr(device, 'device_kind', '')} ({os.cpu_count()} cpus)",
-        "resolution": RESOLUTION,
+        "resolution": args.resolution,
         "keras_dtype": args.keras_policy,
         "rounds": args.rounds,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),

@@ -8,7 +8,11 @@ Run: ``python -m benchmarks.motor_ops`` (or ``make bench``). Measures, in one ru
 
 Each jitted operation is compiled and warmed up first; the figure is the median over ``--repeats`` timed
 calls (the best is printed too). Results are cross-checked against the einsum before timing. The last
-line of output is one JSON object.
+line of output is one JSON object (``compose_per_s``, ``from_pose_per_s``, ``to_pose_per_s``,
+``clifford_compose_per_s``, ``numpy_compose_per_s``, ``n``, ``device``, ``platform``).
+
+``--quick``: a smoke run of the same code with :data:`QUICK`'s small sizes (explicit flags still win);
+its figures are not benchmarks.
 """
 
 from __future__ import annotations
@@ -23,6 +27,13 @@ import numpy as np
 
 import cga
 from cga import algebra
+
+CHECK_ROWS = 1000  # motors cross-checked against the dense einsum before timing
+CLIFFORD_CHECK_ROWS = 100  # clifford products cross-checked against ours
+NUMPY_REPEATS = 3  # timed einsum calls (the median is reported)
+BYTES_PER_PRODUCT = 3 * 8 * 4  # two float32 motors (8 coefficients) in, one out
+# --quick (tests/benchmarks/test_quick.py): enough rows for both cross-checks, little else.
+QUICK = {"n": 10 * CHECK_ROWS, "repeats": 3, "clifford_n": 2 * CLIFFORD_CHECK_ROWS, "numpy_n": 2 * CHECK_ROWS}
 
 
 def _timed(fn, *args, repeats: int) -> tuple[float, float]:
@@ -42,14 +53,25 @@ def _random_poses(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return (rng.normal(size=(n, 3)) * 20).astype(np.float32), (q / np.linalg.norm(q, axis=-1, keepdims=True)).astype(np.float32)
 
 
-def main(argv=None) -> dict:
+def _parse(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=10**6, help="batch size for the JAX operations")
     parser.add_argument("--repeats", type=int, default=20, help="timed calls per JAX operation")
     parser.add_argument("--clifford-n", type=int, default=20000, help="pairs multiplied one by one with clifford")
     parser.add_argument("--numpy-n", type=int, default=100000, help="pairs multiplied by the dense einsum")
     parser.add_argument("--lam", type=float, default=10.0, help="1D-Up radius for the pose conversions")
+    parser.add_argument("--quick", action="store_true", help=f"smoke-run sizes {QUICK} (explicit flags win)")
+    if parser.parse_known_args(argv)[0].quick:
+        parser.set_defaults(**QUICK)
     args = parser.parse_args(argv)
+    if args.n < CHECK_ROWS or args.clifford_n < CLIFFORD_CHECK_ROWS:
+        parser.error(f"--n needs at least {CHECK_ROWS} and --clifford-n at least {CLIFFORD_CHECK_ROWS} (cross-checks)")
+    return args
+
+
+def main(argv=None) -> dict:
+    """Runs the benchmark with command-line ``argv``; prints and returns the JSON object."""
+    args = _parse(argv)
     n, lam = args.n, args.lam
 
     t1, q1 = _random_poses(n, 0)
@@ -61,7 +83,7 @@ def main(argv=None) -> dict:
 
     # Cross-check before timing: our composition equals the dense einsum over the full table.
     table = algebra.CAYLEY_TABLE.astype(np.float64)
-    check = slice(0, 1000)
+    check = slice(0, CHECK_ROWS)
     a16 = np.asarray(a.to_multivector()[check], np.float64)
     b16 = np.asarray(b.to_multivector()[check], np.float64)
     dense = np.einsum("ni,nj,ijk->nk", a16, b16, table)
@@ -89,8 +111,8 @@ def main(argv=None) -> dict:
     products = [x * y for x, y in zip(mv_a, mv_b)]
     elapsed = time.perf_counter() - start
     results["clifford_compose_per_s"] = k / elapsed
-    got = np.asarray([p.value for p in products[:100]])[:, order]
-    np.testing.assert_allclose(got, np.asarray(compose(a, b).to_multivector()[:100]), atol=1e-5)
+    got = np.asarray([p.value for p in products[:CLIFFORD_CHECK_ROWS]])[:, order]
+    np.testing.assert_allclose(got, np.asarray(compose(a, b).to_multivector()[:CLIFFORD_CHECK_ROWS]), atol=1e-5)
     print(f"  clifford: {k / elapsed:12.4g} products/s (one MultiVector pair at a time, {k} pairs)")
 
     m = args.numpy_n
@@ -99,18 +121,17 @@ def main(argv=None) -> dict:
     table32 = algebra.CAYLEY_TABLE.astype(np.float32)
     np.einsum("ni,nj,ijk->nk", a16[:10], b16[:10], table32)
     times = []
-    for _ in range(3):
+    for _ in range(NUMPY_REPEATS):
         start = time.perf_counter()
         np.einsum("ni,nj,ijk->nk", a16, b16, table32)
         times.append(time.perf_counter() - start)
     results["numpy_compose_per_s"] = m / float(np.median(times))
     print(f"     numpy: {results['numpy_compose_per_s']:12.4g} products/s (einsum over the 16x16x16 table, {m} pairs)")
 
-    bytes_per_product = 3 * 8 * 4  # two float32 motors in, one out
     print(
         f"ratios: compose / clifford = {results['compose_per_s'] / results['clifford_compose_per_s']:.0f}x, "
         f"compose / numpy einsum = {results['compose_per_s'] / results['numpy_compose_per_s']:.0f}x; "
-        f"compose moves {results['compose_per_s'] * bytes_per_product / 1e9:.1f} GB/s ({bytes_per_product} B per product)"
+        f"compose moves {results['compose_per_s'] * BYTES_PER_PRODUCT / 1e9:.1f} GB/s ({BYTES_PER_PRODUCT} B per product)"
     )
     results.update(n=n, device=jax.devices()[0].device_kind, platform=jax.default_backend())
     print(json.dumps(results))

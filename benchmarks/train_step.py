@@ -3,21 +3,21 @@
 Both sides train the paper's network (Inception v3 from scratch, weights=None; head on the 1000 logits:
 Dense(2048) -> Dense(8); MSE on the 8 motor coefficients; Adam with the notebook's exponential decay) on
 the same random batch of ``--batch`` images of ``--resolution`` squared. After ``--warmup`` untimed steps
-(compilation first) the two are timed in ``--rounds`` interleaved rounds of ``--steps`` steps each, so
-that load from other processes hits both alike; each side's figure is the median over rounds of images
-per second. The Keras side is the notebook's model compiled with Keras' defaults (a ``tf.function``
-graph); it runs in a spawned process of its own (default malloc settings), driven round by round over a
-pipe. Ours first applies :func:`posenet.host_memory.keep_freed_memory` (``--no-keep-freed-memory``
-leaves malloc alone).
+(compilation first) the two are timed in ``--rounds`` interleaved rounds of ``--steps`` steps each, so that
+load from other processes hits both alike; each figure is the median over rounds of images per second.
+Keras runs the notebook's model compiled with Keras' defaults (a ``tf.function`` graph) in a spawned
+process (default malloc settings), driven round by round over a pipe; ours first applies
+:func:`posenet.cpu.host_memory.keep_freed_memory` (``--no-keep-freed-memory``: malloc as is).
 
-Flags: ``--dtype float32|bfloat16`` and ``--width`` (ours; Keras has width 1.0 only), ``--conv-impl``
-(``config.model.conv_impl``), ``--keras-policy float32|mixed_bfloat16``, ``--xla-preset`` (XLA:CPU flag
-sets, applied at import time since they must be set before JAX starts), ``--skip-keras`` (ours only).
+Flags: ``--dtype``, ``--width`` (ours; Keras has width 1.0 only), ``--conv-impl``, ``--keras-policy``,
+``--xla-preset`` (:data:`XLA_PRESETS`, set before JAX starts), ``--skip-keras`` (ours only). ``--quick``:
+a smoke run of the same code with :data:`QUICK` (explicit flags win; not benchmark figures): batch 2 at
+75x75, 2 rounds of 1 step and ``--skip-keras`` (``--no-skip-keras`` keeps Keras, whose first step alone,
+tracing the gradient graph, takes over a minute of CPU even at that size).
 
-Run on a CPU: ``python -m benchmarks.train_step [--batch 8] [--resolution 224] [--dtype bfloat16]``; on a
-GPU: ``python -m benchmarks.train_step --batch 64 --dtype bfloat16`` (``--skip-keras`` without
-TensorFlow). Last line of output: one JSON object
-``{"flax_images_per_s", "keras_images_per_s", "ratio", "batch", "resolution", "device", ...}``.
+CPU: ``python -m benchmarks.train_step [--batch 8] [--resolution 224] [--dtype bfloat16]``; GPU: ``--batch
+64 --dtype bfloat16`` (``--skip-keras`` without TensorFlow). Last line: one JSON object ``{"flax_images_per_s",
+"keras_images_per_s", "ratio", "batch", "resolution", "device", ...}`` (Keras' null when skipped).
 Results and what was tried: docs/2026-12-cpu-performance.md.
 """
 
@@ -42,9 +42,13 @@ XLA_PRESETS = {
     "xnnpack": "--xla_cpu_use_xnnpack=true",
     "fast_math": "--xla_cpu_enable_fast_math=true",
 }
+MIN_RESOLUTION = 75  # keras.applications.InceptionV3 (and posenet.inception.MIN_INPUT_SIZE) refuse smaller
+# --quick (tests/benchmarks/test_quick.py): the same code path at the smallest sizes, Flax side only.
+QUICK = {"batch": 2, "resolution": MIN_RESOLUTION, "steps": 1, "rounds": 2, "warmup": 1, "skip_keras": True}
 
 
-def _parse() -> argparse.Namespace:
+def _parse(argv=None) -> argparse.Namespace:
+    """The command line ``argv`` (default ``sys.argv[1:]``); ``--quick`` changes the defaults to :data:`QUICK`."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--resolution", type=int, default=224)
@@ -57,18 +61,22 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--conv-impl", default="auto", choices=["xla", "matmul", "auto"], help="config.model.conv_impl")
     p.add_argument("--keras-policy", default="float32", choices=["float32", "mixed_bfloat16"],
                    help="Keras dtype policy (mixed_bfloat16: bfloat16 compute, float32 variables)")
-    p.add_argument("--skip-keras", action="store_true", help="time the Flax side only (ratio is null)")
+    p.add_argument("--skip-keras", action=argparse.BooleanOptionalAction, default=False,
+                   help="time the Flax side only (ratio is null); --no-skip-keras keeps Keras under --quick")
     p.add_argument("--keep-freed-memory", action=argparse.BooleanOptionalAction, default=True,
-                   help="posenet.host_memory.keep_freed_memory() for our process (Keras runs in its own, "
+                   help="posenet.cpu.host_memory.keep_freed_memory() for our process (Keras runs in its own, "
                         "with the default malloc settings); default on")
-    return p.parse_args()
+    p.add_argument("--quick", action="store_true", help=f"smoke-run settings {QUICK} (explicit flags win)")
+    if p.parse_known_args(argv)[0].quick:
+        p.set_defaults(**QUICK)
+    return p.parse_args(argv)
 
 
 ARGS = _parse() if __name__ == "__main__" else None
 if ARGS is not None and XLA_PRESETS[ARGS.xla_preset]:
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + XLA_PRESETS[ARGS.xla_preset]).strip()
 if ARGS is not None and ARGS.keep_freed_memory:  # before JAX starts its threads
-    from posenet.host_memory import keep_freed_memory
+    from posenet.cpu.host_memory import keep_freed_memory
 
     ARGS.keep_freed_memory = keep_freed_memory()
 

@@ -9,16 +9,8 @@ A multivector is an array ``(*batch, 16)`` of coefficients in the order
 
     1  e12 e13 e14 e23 e24 e34  e1234
 
-The Cayley table is computed once, in NumPy, from the blade bitmaps (bit ``i`` set means ``e_{i+1}``
-is a factor): the product of two blades is the blade of the XOR of their bitmaps, times the sign of
-the reordering (the parity of the transpositions that sort the factors) times the metric of the
-repeated factors (always ``+1`` here). ``CAYLEY_TABLE[i, j, k]`` is the coefficient of blade ``k`` in
-``blade_i * blade_j``.
-
-Products are contractions with a table. Each table holds only signs, and for a fixed left blade it is a
-signed permutation of the right blades (a product of two blades is one blade), so the contraction is
-evaluated as a sum over left blades of ``a_i * (signs_i * b[perm_i])``: constant gathers that XLA fuses
-into one pass over the batch, exactly equal to the dense einsum and an order of magnitude faster.
+Products are contractions with a table of signs (:data:`CAYLEY_TABLE`, computed once in NumPy),
+evaluated as constant signed gathers (:func:`bilinear`) that XLA fuses into one pass over the batch.
 """
 
 from __future__ import annotations
@@ -82,6 +74,12 @@ def _metric_factor(a: int, b: int) -> int:
 
 
 def _cayley_table() -> np.ndarray:
+    """``(16, 16, 16)`` int8, read-only: ``[i, j, k]`` is the coefficient of blade ``k`` in ``blade_i * blade_j``.
+
+    From the blade bitmaps (bit ``i`` set means ``e_{i+1}`` is a factor): the product of two blades is
+    the blade of the XOR of their bitmaps, times the sign of the reordering (the parity of the
+    transpositions that sort the factors) times the metric of the repeated factors (always ``+1`` here).
+    """
     index = {b: k for k, b in enumerate(BLADE_BITMAPS)}
     table = np.zeros((16, 16, 16), dtype=np.int8)
     for i, a in enumerate(BLADE_BITMAPS):
@@ -137,9 +135,11 @@ def bilinear(a: Array, b: Array, table: np.ndarray) -> Array:
     """Contracts ``a (*, n) x b (*, m)`` with a blade sign table ``(n, m, p)`` into ``(*, p)``.
 
     ``out[..., k] = sum_ij table[i, j, k] a[..., i] b[..., j]``; batch axes broadcast; the dtype is that
-    of the inputs. The contraction is evaluated as ``sum_i a[..., i] * (sign_i * b[..., index_i])`` with
-    one constant signed gather per row of the table (see :func:`_signed_permutations`): XLA fuses it into
-    a single pass over the batch that reads each operand once, exactly equal to the dense einsum.
+    of the inputs. A blade table holds only signs, and for a fixed left blade it is a signed permutation
+    of the right blades (a product of two blades is one blade), so the contraction is evaluated as
+    ``sum_i a[..., i] * (sign_i * b[..., index_i])`` with one constant signed gather per row of the table
+    (see :func:`_signed_permutations`): XLA fuses it into a single pass over the batch that reads each
+    operand once, exactly equal to the dense einsum and an order of magnitude faster.
     """
     n, m, p = table.shape
     if a.shape[-1] != n or b.shape[-1] != m:

@@ -80,7 +80,7 @@ def get_config() -> ml_collections.ConfigDict:
     # on CPU with conv_impl "matmul" only the convolutions' products take bfloat16 operands).
     config.model.conv_impl = "auto"  # Convolutions: "xla" (lax.conv), "matmul" (im2col matrix products,
     # forward and backward, faster on XLA:CPU at width >= 0.5 or in bfloat16) or "auto" (matmul on CPU
-    # in bfloat16 or from width 0.5, xla otherwise; see posenet.conv.resolve_conv_impl).
+    # in bfloat16 or from width 0.5, xla otherwise; see posenet.cpu.conv.resolve_conv_impl).
     config.model.num_classes = 1000  # Logits of the backbone's top (the "paper" head sits on them).
     config.model.pretrained_weights = ""  # Keras legacy HDF5 ImageNet weights (KERAS_TOP_WEIGHTS for the
     #                                       "paper" head, KERAS_NOTOP_WEIGHTS otherwise); "" = random init.
@@ -153,7 +153,7 @@ def get_config() -> ml_collections.ConfigDict:
     # ---- compilation (speed of short runs; results unchanged) ----
     config.compilation_cache_dir = ""  # Persistent XLA compilation cache dir; "" = off.
     config.disable_most_optimizations = False  # jax_disable_most_optimizations (faster compile, slower run).
-    config.keep_freed_host_memory = False  # posenet.host_memory.keep_freed_memory(): glibc keeps freed
+    config.keep_freed_host_memory = False  # posenet.cpu.host_memory.keep_freed_memory(): glibc keeps freed
     #                                        memory instead of page-faulting it in again: faster width-1.0
     #                                        XLA:CPU steps, slower narrow ones; the process keeps its peak
     #                                        heap (docs/2026-12-cpu-performance.md). Results unchanged.

@@ -1,45 +1,48 @@
-"""The feature dictionary shared by every pose dataset in this package.
+"""The feature dictionary shared by every pose dataset in this package, and how it is stored.
 
-All builders (``cambridge_landmarks``, ``seven_scenes``, ``synthetic_scene``) store the same features, so
-the input pipeline and the experiments never special-case a dataset:
-
-- ``image``: JPEG-encoded uint8 ``(H, W, 3)``, resized at prepare time so the shorter side is
-  ``short_side`` pixels (256 by default), aspect ratio kept.
-- ``position``: float64 ``(3,)``, the camera centre in world coordinates, metres.
-- ``orientation``: float64 ``(4,)``, unit quaternion ``(w, x, y, z)`` of the camera-to-world rotation
-  (active, scalar first; ``R v R~ == scipy Rotation.from_quat([x, y, z, w]).apply(v)``).
-- ``image_path``: the frame's path relative to the scene root, as written in the official files.
-- ``sequence``: the sequence name (``seq1``, ``seq-03``, ``img_east``, ``train_00``...).
-- ``frame``: the frame number inside its sequence.
-- ``points``: float32 ``(K, 3)``, ``K = POINTS_PER_FRAME``: world coordinates (metres) of 3D points of the
-  scene this frame observes, a deterministic sample (``datasets.points.sample_rows``); rows past the
-  frame's own points are zero padding, never duplicates.
-- ``points_valid``: bool ``(K,)``, False for the padding rows.
-- ``intrinsics``: float32 ``(4,)`` ``fx, fy, cx, cy`` in pixels of the STORED image, for the camera whose
-  pose is the label: pinhole, x right, y down, z forward, the centre of the top-left pixel at ``(0, 0)``;
-  a camera point ``p_cam = R^T (p_world - position)`` projects to ``(fx X/Z + cx, fy Y/Z + cy)``.
-
-The scene's whole cleaned point cloud is a file next to the prepared data (``SCENE_POINTS_FILE``, read by
-``datasets.frames.load_scene_points``).
-
+All builders (``cambridge_landmarks``, ``seven_scenes``, ``synthetic_scene``, ``colmap_scene``) store the
+same features (:func:`pose_features`: image, raw camera-to-world pose, the frame's name, its observed 3D
+points and camera intrinsics), so the input pipeline and the experiments never special-case a dataset.
 Raw poses only: motors depend on ``lam``, a training choice, and are computed by the input pipeline.
+The scene's whole cleaned point cloud is a file next to the prepared data (``SCENE_POINTS_FILE``,
+``datasets.points.load_scene_points``).
 
 Storage: builders mix in :class:`WithArrayRecordCopy`, so a prepared dataset holds its records twice,
 as TFRecord (what ``tfds.load`` / ``as_dataset`` read) and as ArrayRecord (what ``tfds.data_source`` and
-the grain pipeline read: random access, no TensorFlow in the training loop).
+the grain pipeline read: random access, no TensorFlow in the training loop; :func:`undecoded_source`).
 """
 
 from __future__ import annotations
 
+import io
 import os
 
 import numpy as np
+from PIL import Image
 import tensorflow_datasets as tfds
 from tensorflow_datasets.core import file_adapters
 
 
 def pose_features() -> tfds.features.FeaturesDict:
-    """Returns the ``FeaturesDict`` every pose builder declares (see the module docstring)."""
+    """Returns the ``FeaturesDict`` every pose builder declares:
+
+    - ``image``: JPEG-encoded uint8 ``(H, W, 3)``, resized at prepare time so the shorter side is
+      ``short_side`` pixels (``SHORT_SIDE`` by default), aspect ratio kept.
+    - ``position``: float64 ``(3,)``, the camera centre in world coordinates, metres.
+    - ``orientation``: float64 ``(4,)``, unit quaternion ``(w, x, y, z)`` of the camera-to-world rotation
+      (active, scalar first; ``R v R~ == scipy Rotation.from_quat([x, y, z, w]).apply(v)``).
+    - ``image_path``: the frame's path relative to the scene root, as written in the official files.
+    - ``sequence``: the sequence name (``seq1``, ``seq-03``, ``img_east``, ``train_00``...).
+    - ``frame``: the frame number inside its sequence.
+    - ``points``: float32 ``(K, 3)``, ``K = POINTS_PER_FRAME``: world coordinates (metres) of 3D points of
+      the scene this frame observes, a deterministic sample (``datasets.points.sample_rows``); rows past
+      the frame's own points are zero padding, never duplicates.
+    - ``points_valid``: bool ``(K,)``, False for the padding rows.
+    - ``intrinsics``: float32 ``(4,)`` ``fx, fy, cx, cy`` in pixels of the STORED image, for the camera
+      whose pose is the label: pinhole, x right, y down, z forward, the centre of the top-left pixel at
+      ``(0, 0)``; a camera point ``p_cam = R^T (p_world - position)`` projects to
+      ``(fx X/Z + cx, fy Y/Z + cy)``.
+    """
     return tfds.features.FeaturesDict(
         {
             "image": tfds.features.Image(shape=(None, None, 3), dtype=np.uint8, encoding_format="jpeg"),
@@ -121,3 +124,24 @@ class WithArrayRecordCopy:
         if self.info.file_format != ARRAY_RECORD and has_array_record(self.info):
             self.info.set_file_format(ARRAY_RECORD, override=True, override_if_initialized=True)
         return super().as_data_source(*args, **kwargs)
+
+
+def undecoded_source(builder: tfds.core.DatasetBuilder, split: str):
+    """``tfds`` random-access source of ``split`` of a prepared builder, read from its ArrayRecord copy,
+    with undecoded images (``example["image"]`` is JPEG bytes)."""
+    if builder.info.file_format != ARRAY_RECORD:
+        builder.info.set_file_format(ARRAY_RECORD, override=True, override_if_initialized=True)
+    return builder.as_data_source(split=split, decoders={"image": tfds.decode.SkipDecoding()})
+
+
+def stored_image_format(builder: tfds.core.DatasetBuilder) -> dict[str, int]:
+    """How a prepared builder stores its frames: ``{"short_side": px, "jpeg_quality": q}``.
+
+    The short side is read off the first stored test frame (any dataset, also the tests' small ones); the
+    quality is the builder config's ``jpeg_quality`` where it has one, else ``JPEG_QUALITY``. A photo
+    prepared like this (``datasets.transforms.prepare_photo``) is what the network saw in training.
+    """
+    example = undecoded_source(builder, "test")[0]
+    width, height = Image.open(io.BytesIO(example["image"])).size
+    quality = getattr(builder.builder_config, "jpeg_quality", JPEG_QUALITY)
+    return {"short_side": int(min(width, height)), "jpeg_quality": int(quality)}

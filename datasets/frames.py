@@ -12,7 +12,8 @@ Keras' ``validation_split`` takes it; ``"sequences"``, the sequences named in
 spaced frames; the ``test`` split is subsampled the same way to ``config.max_test_frames`` (0 = all).
 Both subsamplings apply to what the builders' cleaning kept (dropped poses are never in a split).
 :func:`select_frames` returns any subset as a :class:`PoseTable` of raw poses, with each frame's 3D
-points and intrinsics; :func:`load_scene_points` gives the scene's whole cleaned point cloud.
+points and intrinsics. A dataset is found by its :class:`DatasetLocation` (name, data dir, manual dir),
+which every reader here also takes in place of a run config.
 """
 
 from __future__ import annotations
@@ -22,13 +23,13 @@ import functools
 import logging
 import math
 import re
+from typing import Any
 
 import numpy as np
 import tensorflow_datasets as tfds
 
 from datasets import features as features_lib
 from datasets import labels as labels_lib
-from datasets import points as points_lib
 
 log = logging.getLogger(__name__)
 
@@ -77,59 +78,92 @@ def text(value) -> str:
     return value.decode("utf-8") if isinstance(value, bytes) else str(value)
 
 
-def _builder(dataset: str, data_dir: str | None) -> tfds.core.DatasetBuilder:
-    import datasets  # noqa: F401  (registers the builders)
+@dataclasses.dataclass(frozen=True)
+class DatasetLocation:
+    """Where a run's TFDS dataset is: what ``tfds.builder`` and its preparation need (hashable, so that
+    what is read from it can be cached per location).
 
-    return tfds.builder(dataset, data_dir=data_dir or None)
+    Attributes:
+      name: TFDS name ``"<builder>/<config>"`` (``config.dataset``; may end in ``:<version>``).
+      data_dir: TFDS data dir; None: TFDS' default.
+      manual_dir: folder of manually downloaded or extracted sources; None: TFDS' default.
+    """
+
+    name: str
+    data_dir: str | None = None
+    manual_dir: str | None = None
+
+    @classmethod
+    def of(cls, where: Any) -> "DatasetLocation":
+        """``where`` itself, or the location a run config names (``dataset``, ``data_dir``, ``manual_dir``;
+        an empty directory counts as None)."""
+        if isinstance(where, cls):
+            return where
+        return cls(where.dataset, where.data_dir or None, where.manual_dir or None)
+
+    def builder(self) -> tfds.core.DatasetBuilder:
+        """The TFDS builder at this location, prepared or not."""
+        import datasets  # noqa: F401  (registers the builders)
+
+        return tfds.builder(self.name, data_dir=self.data_dir)
 
 
-def _prepared(dataset: str, data_dir: str | None, manual_dir: str | None) -> tfds.core.DatasetBuilder:
-    builder = _builder(dataset, data_dir)
+def prepare(where) -> tfds.core.DatasetBuilder:
+    """The prepared builder of ``where`` (a run config or a :class:`DatasetLocation`), with the ArrayRecord
+    copy the streams read; prepares it first (from the manual dir) where needed."""
+    location = DatasetLocation.of(where)
+    builder = location.builder()
     if hasattr(builder, "check_manual_dir"):  # a builder over a user's directory refuses another one's data
-        builder.check_manual_dir(manual_dir)
+        builder.check_manual_dir(location.manual_dir)
     if not builder.is_prepared():
-        builder.download_and_prepare(download_config=tfds.download.DownloadConfig(manual_dir=manual_dir or None))
-        builder = _builder(dataset, data_dir)
+        builder.download_and_prepare(download_config=tfds.download.DownloadConfig(manual_dir=location.manual_dir))
+        builder = location.builder()
     if not features_lib.has_array_record(builder.info):
         features_lib.add_array_record_copy(builder)
-    log.info("dataset %s %s: %s", dataset, builder.version, builder.data_dir)
+    log.info("dataset %s %s: %s", location.name, builder.version, builder.data_dir)
     return builder
 
 
-def prepare(config) -> tfds.core.DatasetBuilder:
-    """Prepares ``config.dataset`` in ``config.data_dir`` if needed (manual dir ``config.manual_dir``).
-
-    Returns the prepared builder, with the ArrayRecord copy the streams read.
-    """
-    return _prepared(config.dataset, config.data_dir, config.manual_dir)
+def data_source(where, split: str):
+    """``tfds`` random-access source of ``split`` of ``where`` (a run config or a :class:`DatasetLocation`)
+    with undecoded images (``example["image"]`` is JPEG bytes)."""
+    return features_lib.undecoded_source(prepare(where), split)
 
 
-def _source(dataset: str, data_dir: str | None, manual_dir: str | None, split: str):
-    builder = _prepared(dataset, data_dir, manual_dir)
-    if builder.info.file_format != features_lib.ARRAY_RECORD:
-        builder.info.set_file_format(features_lib.ARRAY_RECORD, override=True, override_if_initialized=True)
-    return builder.as_data_source(split=split, decoders={"image": tfds.decode.SkipDecoding()})
+def _cached_by_location(read):
+    """``read(location, *args)`` cached per :class:`DatasetLocation` and arguments; the result also takes a
+    run config in place of the location."""
+    cached = functools.lru_cache(maxsize=16)(read)
+
+    @functools.wraps(read)
+    def by_location(where, *args):
+        return cached(DatasetLocation.of(where), *args)
+
+    by_location.cache_clear = cached.cache_clear
+    return by_location
 
 
-def data_source(config, split: str):
-    """``tfds`` random-access source of ``split`` with undecoded images (``example["image"]`` is JPEG bytes)."""
-    return _source(config.dataset, config.data_dir, config.manual_dir, split)
+def _pose_row(index: int, example) -> tuple:
+    """One record of a data source as the row ``(record, position, orientation, image_path, sequence,
+    frame, points, points_valid, intrinsics)`` of a :class:`PoseTable`."""
+    return (index, np.asarray(example["position"], np.float64), np.asarray(example["orientation"], np.float64),
+            text(example["image_path"]), text(example["sequence"]), int(example["frame"]),
+            np.asarray(example["points"], np.float32), np.asarray(example["points_valid"], bool),
+            np.asarray(example["intrinsics"], np.float32))
 
 
-@functools.lru_cache(maxsize=16)
-def _load_poses(dataset: str, data_dir: str | None, manual_dir: str | None, split: str) -> PoseTable:
-    source = _source(dataset, data_dir, manual_dir, split)
+@_cached_by_location
+def load_poses(location: DatasetLocation, split: str) -> PoseTable:
+    """All frames of TFDS split ``split`` (``"train"`` / ``"test"``) of a run config's dataset (or of a
+    :class:`DatasetLocation`), in canonical order. Read once per process and location (cached)."""
+    source = data_source(location, split)
     rows = []
     chunk = 256
     for start in range(0, len(source), chunk):
         indices = list(range(start, min(len(source), start + chunk)))
-        for index, example in zip(indices, source.__getitems__(indices)):
-            rows.append((index, np.asarray(example["position"], np.float64),
-                         np.asarray(example["orientation"], np.float64), text(example["image_path"]),
-                         text(example["sequence"]), int(example["frame"]),
-                         np.asarray(example["points"], np.float32), np.asarray(example["points_valid"], bool),
-                         np.asarray(example["intrinsics"], np.float32)))
+        rows += [_pose_row(index, example) for index, example in zip(indices, source.__getitems__(indices))]
     rows.sort(key=lambda r: (labels_lib.natural_key(r[4]), r[5], r[3]))
+    k = features_lib.POINTS_PER_FRAME
     return PoseTable(
         split=split,
         record=np.array([r[0] for r in rows], np.int64),
@@ -138,36 +172,16 @@ def _load_poses(dataset: str, data_dir: str | None, manual_dir: str | None, spli
         image_path=np.array([r[3] for r in rows], object),
         sequence=np.array([r[4] for r in rows], object),
         frame=np.array([r[5] for r in rows], np.int64),
-        points=np.array([r[6] for r in rows], np.float32).reshape(-1, features_lib.POINTS_PER_FRAME, 3),
-        points_valid=np.array([r[7] for r in rows], bool).reshape(-1, features_lib.POINTS_PER_FRAME),
+        points=np.array([r[6] for r in rows], np.float32).reshape(-1, k, 3),
+        points_valid=np.array([r[7] for r in rows], bool).reshape(-1, k),
         intrinsics=np.array([r[8] for r in rows], np.float32).reshape(-1, 4),
     )
 
 
-def load_poses(config, split: str) -> PoseTable:
-    """All frames of TFDS split ``split`` (``"train"`` / ``"test"``) of ``config.dataset``, canonical order.
-
-    Read once per process and dataset location (cached).
-    """
-    return _load_poses(config.dataset, config.data_dir or None, config.manual_dir or None, split)
-
-
-def stored_image_format(config) -> dict[str, int]:
-    """How ``config.dataset`` stores its frames: ``{"short_side": px, "jpeg_quality": q}``.
-
-    The short side is read off the first stored test frame (any dataset, also the tests' small ones); the
-    quality is the builder config's ``jpeg_quality`` where it has one, else ``features.JPEG_QUALITY``.
-    A photo prepared like this (``datasets.transforms.prepare_photo``) is what the network saw in training.
-    """
-    import io
-
-    from PIL import Image
-
-    example = data_source(config, "test")[0]
-    width, height = Image.open(io.BytesIO(example["image"])).size
-    builder = _builder(config.dataset, config.data_dir)
-    quality = getattr(builder.builder_config, "jpeg_quality", features_lib.JPEG_QUALITY)
-    return {"short_side": int(min(width, height)), "jpeg_quality": int(quality)}
+def stored_image_format(where) -> dict[str, int]:
+    """``features.stored_image_format`` of the prepared dataset of ``where`` (a run config or a
+    :class:`DatasetLocation`); kept here for ``experiments.train_lib``."""
+    return features_lib.stored_image_format(prepare(where))
 
 
 def _sequence_matches(name: str, wanted) -> bool:
@@ -178,24 +192,24 @@ def _sequence_matches(name: str, wanted) -> bool:
     return name == wanted
 
 
-def validation_rows(config, train: PoseTable) -> np.ndarray:
-    """Bool ``(N,)``: which rows of the (canonically ordered) training split form the validation set."""
-    mode = config.validation_mode
+def _last_fraction(config, train: PoseTable) -> np.ndarray:
+    """The last ``floor(N * config.validation_fraction)`` rows, as Keras' ``validation_split`` takes them."""
     mask = np.zeros(len(train), bool)
-    if mode == "last_fraction":
-        fraction = float(config.validation_fraction)
-        if not 0.0 <= fraction < 1.0:
-            raise ValueError(f"config.validation_fraction: expected 0 <= fraction < 1, got {fraction}")
-        count = int(math.floor(len(train) * fraction))
-        if count:
-            mask[len(train) - count :] = True
-        return mask
-    if mode != "sequences":
-        raise ValueError(f"config.validation_mode: expected one of {VALIDATION_MODES}, got {mode!r}")
+    count = int(math.floor(len(train) * float(config.validation_fraction)))
+    if count:
+        mask[len(train) - count :] = True
+    return mask
+
+
+def _named_sequences(config, train: PoseTable) -> np.ndarray:
+    """The rows of the sequences ``config.validation_sequences`` names (names, or numbers of their last number).
+
+    Raises:
+      ValueError: a name that is no training sequence, or sequences that take every training frame.
+    """
     wanted = tuple(config.validation_sequences)
-    if not wanted:
-        raise ValueError("config.validation_sequences: expected at least one sequence for validation_mode 'sequences'")
     names = sorted(set(train.sequence), key=labels_lib.natural_key)
+    mask = np.zeros(len(train), bool)
     for item in wanted:
         hits = np.array([_sequence_matches(s, item) for s in train.sequence], bool)
         if not hits.any():
@@ -207,6 +221,15 @@ def validation_rows(config, train: PoseTable) -> np.ndarray:
     if mask.all():
         raise ValueError(f"config.validation_sequences {wanted!r} take every training frame; none would be left")
     return mask
+
+
+_VALIDATION_ROWS = {"last_fraction": _last_fraction, "sequences": _named_sequences}  # by VALIDATION_MODES
+
+
+def validation_rows(config, train: PoseTable) -> np.ndarray:
+    """Bool ``(N,)``: which rows of the (canonically ordered) training split form the validation set, by
+    ``config.validation_mode`` (checked by ``experiments.config_check``)."""
+    return _VALIDATION_ROWS[config.validation_mode](config, train)
 
 
 def subsample_rows(count: int, maximum: int) -> np.ndarray:
@@ -225,8 +248,8 @@ def select_frames(config, subset: str) -> PoseTable:
     if subset == "test":
         test = load_poses(config, "test")
         if int(config.max_test_frames) > len(test):
-            logging.info("%s: config.max_test_frames = %d, but the test split has %d frames: all are used",
-                         config.dataset, config.max_test_frames, len(test))
+            log.info("%s: config.max_test_frames = %d, but the test split has %d frames: all are used",
+                     config.dataset, config.max_test_frames, len(test))
         return test.take(subsample_rows(len(test), int(config.max_test_frames)))
     train = load_poses(config, "train")
     held_out = validation_rows(config, train)
@@ -235,16 +258,3 @@ def select_frames(config, subset: str) -> PoseTable:
     kept = train.take(np.flatnonzero(~held_out))
     return kept.take(subsample_rows(len(kept), int(config.max_train_frames)))
 
-
-def load_scene_points(config) -> np.ndarray:
-    """The whole cleaned point cloud of ``config.dataset``'s scene: float64 ``(N, 3)``, world metres.
-
-    Read from ``features.SCENE_POINTS_FILE`` next to the prepared data (prepared first if needed):
-    Cambridge, the cleaned ``reconstruction.nvm`` points (their colours: ``datasets.points.read_scene_points``);
-    7-Scenes and the synthetic scenes, the union of the frames' stored samples.
-
-    Raises:
-      FileNotFoundError: the dataset was prepared by a builder version that stored no cloud.
-    """
-    builder = prepare(config)
-    return np.asarray(points_lib.read_scene_points(builder.data_path)["points"], np.float64)

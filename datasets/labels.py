@@ -153,6 +153,32 @@ def _parse_floats(tokens: list[str], *, where: str, expected: str) -> np.ndarray
         raise ValueError(f"{where}: cannot parse numbers {tokens!r} ({err}); expected {expected}") from None
 
 
+def _check_cambridge_header(lines: list[str], file: str) -> None:
+    """Raises ``ValueError`` unless ``lines`` start with the three :data:`CAMBRIDGE_HEADER` lines."""
+    if len(lines) < 3 or [line.strip() for line in lines[:3]] != list(CAMBRIDGE_HEADER):
+        got = [line.strip() for line in lines[:3]]
+        raise ValueError(
+            f"{file}: expected the 3 header lines {list(CAMBRIDGE_HEADER)!r} of a Cambridge Landmarks "
+            f"label file, got {got!r}"
+        )
+
+
+def _cambridge_line(line: str, where: str) -> tuple[str, re.Match, np.ndarray]:
+    """``(image path, its match of the path pattern, float64 (7,) X Y Z W P Q R)`` of one label line.
+
+    Raises:
+      ValueError: naming ``where``, when the line is not an image path and 7 numbers.
+    """
+    tokens = line.split()
+    if len(tokens) != 8:
+        raise ValueError(f"{where}: expected {CAMBRIDGE_LINE_FORMAT}, got {len(tokens)} fields: {line!r}")
+    image_path = tokens[0]
+    match = _CAMBRIDGE_PATH.match(image_path)
+    if match is None:
+        raise ValueError(f"{where}: expected an image path like seq1/frame00001.png, got {image_path!r}")
+    return image_path, match, _parse_floats(tokens[1:], where=where, expected=CAMBRIDGE_LINE_FORMAT)
+
+
 def parse_cambridge_labels(
     text: str,
     *,
@@ -182,12 +208,7 @@ def parse_cambridge_labels(
         image path.
     """
     lines = text.splitlines()
-    if len(lines) < 3 or [line.strip() for line in lines[:3]] != list(CAMBRIDGE_HEADER):
-        got = [line.strip() for line in lines[:3]]
-        raise ValueError(
-            f"{file}: expected the 3 header lines {list(CAMBRIDGE_HEADER)!r} of a Cambridge Landmarks "
-            f"label file, got {got!r}"
-        )
+    _check_cambridge_header(lines, file)
     records = []
     seen: dict[str, int] = {}
     for number, raw in enumerate(lines[3:], start=4):
@@ -195,39 +216,15 @@ def parse_cambridge_labels(
         if not line:
             continue
         where = f"{file} line {number}"
-        tokens = line.split()
-        if len(tokens) != 8:
-            raise ValueError(f"{where}: expected {CAMBRIDGE_LINE_FORMAT}, got {len(tokens)} fields: {line!r}")
-        image_path = tokens[0]
-        match = _CAMBRIDGE_PATH.match(image_path)
-        if match is None:
-            raise ValueError(f"{where}: expected an image path like seq1/frame00001.png, got {image_path!r}")
-        values = _parse_floats(tokens[1:], where=where, expected=CAMBRIDGE_LINE_FORMAT)
+        image_path, match, values = _cambridge_line(line, where)
         if image_path in seen:
             raise ValueError(f"{where}: image {image_path!r} is already labelled on line {seen[image_path]}")
         seen[image_path] = number
-        cleaned = clean_pose(
-            values[:3],
-            conjugate(values[3:]),
-            file=file,
-            line=number,
-            image_path=image_path,
-            drops=drops,
-            max_abs_position=max_abs_position,
-            unit_tolerance=unit_tolerance,
-        )
-        if cleaned is None:
-            continue
-        records.append(
-            PoseRecord(
-                image_path=image_path,
-                sequence=match["sequence"],
-                frame=int(match["frame"]),
-                position=cleaned[0],
-                orientation=cleaned[1],
-                source=f"{file}:{number}",
-            )
-        )
+        cleaned = clean_pose(values[:3], conjugate(values[3:]), file=file, line=number, image_path=image_path,
+                             drops=drops, max_abs_position=max_abs_position, unit_tolerance=unit_tolerance)
+        if cleaned is not None:
+            records.append(PoseRecord(image_path=image_path, sequence=match["sequence"], frame=int(match["frame"]),
+                                      position=cleaned[0], orientation=cleaned[1], source=f"{file}:{number}"))
     return records
 
 
@@ -261,6 +258,38 @@ def parse_split_file(text: str, *, file: str) -> dict[int, int]:
     return numbers
 
 
+def _pose_matrix(text: str, file: str) -> np.ndarray:
+    """The float64 ``(4, 4)`` matrix of a 7-Scenes pose file (4 lines of 4 numbers, row-major).
+
+    Raises:
+      ValueError: not 4 rows of 4 numbers, or a finite matrix whose last row is not ``0 0 0 1``.
+    """
+    rows = [line.split() for line in text.splitlines() if line.strip()]
+    if len(rows) != 4 or any(len(row) != 4 for row in rows):
+        shape = [len(row) for row in rows]
+        raise ValueError(
+            f"{file}: expected a 4x4 camera-to-world matrix (4 lines of 4 numbers), got rows of {shape} numbers"
+        )
+    matrix = np.stack(
+        [_parse_floats(row, where=f"{file} line {i + 1}", expected="4 numbers per line") for i, row in enumerate(rows)]
+    )
+    if np.all(np.isfinite(matrix)) and not np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
+        raise ValueError(f"{file} line 4: expected '0 0 0 1' (a rigid transform), got {matrix[3].tolist()}")
+    return matrix
+
+
+def _nearest_rotation(rotation: np.ndarray, *, file: str, image_path: str, drops: DropLog,
+                      orthogonality_tolerance: float) -> np.ndarray | None:
+    """Unit quaternion ``(w, x, y, z)`` of the rotation nearest (SVD) a finite ``(3, 3)`` block, or ``None``
+    after recording a drop when the block is farther than ``orthogonality_tolerance`` from a rotation."""
+    deviation = float(np.max(np.abs(rotation.T @ rotation - np.eye(3))))
+    if deviation > orthogonality_tolerance or np.linalg.det(rotation) <= 0:
+        drops.drop(file, 0, image_path, f"rotation block is not a rotation (max |R^T R - I| = {deviation:.3g})")
+        return None
+    u, _, vt = np.linalg.svd(rotation)
+    return rotations.quaternion_from_matrix(u @ vt)
+
+
 def parse_seven_scenes_pose(
     text: str,
     *,
@@ -291,38 +320,16 @@ def parse_seven_scenes_pose(
     Raises:
       ValueError: not 4 rows of 4 numbers, or a last row other than ``0 0 0 1``.
     """
-    rows = [line.split() for line in text.splitlines() if line.strip()]
-    if len(rows) != 4 or any(len(row) != 4 for row in rows):
-        shape = [len(row) for row in rows]
-        raise ValueError(
-            f"{file}: expected a 4x4 camera-to-world matrix (4 lines of 4 numbers), got rows of {shape} numbers"
-        )
-    matrix = np.stack(
-        [_parse_floats(row, where=f"{file} line {i + 1}", expected="4 numbers per line") for i, row in enumerate(rows)]
-    )
-    if np.all(np.isfinite(matrix)) and not np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
-        raise ValueError(f"{file} line 4: expected '0 0 0 1' (a rigid transform), got {matrix[3].tolist()}")
-    rotation = matrix[:3, :3]
-    position = matrix[:3, 3]
+    matrix = _pose_matrix(text, file)
     if np.all(np.isfinite(matrix)):
-        deviation = float(np.max(np.abs(rotation.T @ rotation - np.eye(3))))
-        if deviation > orthogonality_tolerance or np.linalg.det(rotation) <= 0:
-            drops.drop(file, 0, image_path, f"rotation block is not a rotation (max |R^T R - I| = {deviation:.3g})")
+        quaternion = _nearest_rotation(matrix[:3, :3], file=file, image_path=image_path, drops=drops,
+                                       orthogonality_tolerance=orthogonality_tolerance)
+        if quaternion is None:
             return None
-        u, _, vt = np.linalg.svd(rotation)
-        quaternion = rotations.quaternion_from_matrix(u @ vt)
     else:
-        quaternion = np.full(4, np.nan)
-    return clean_pose(
-        position,
-        quaternion,
-        file=file,
-        line=0,
-        image_path=image_path,
-        drops=drops,
-        max_abs_position=max_abs_position,
-        unit_tolerance=np.inf,
-    )
+        quaternion = np.full(4, np.nan)  # clean_pose drops the pose, naming its values
+    return clean_pose(matrix[:3, 3], quaternion, file=file, line=0, image_path=image_path, drops=drops,
+                      max_abs_position=max_abs_position, unit_tolerance=np.inf)
 
 
 def natural_key(name: str) -> tuple:

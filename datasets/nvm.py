@@ -113,6 +113,85 @@ def _floats(tokens: list[str], where: str, expected: str) -> np.ndarray:
         raise ValueError(f"{where}: cannot parse numbers {tokens!r}; expected {expected}") from None
 
 
+def _read_camera(lines: _Lines, what: str, drops: labels_lib.DropLog, max_abs_position: float,
+                 unit_tolerance: float) -> NvmCamera | None:
+    """The next camera line, cleaned (``labels.clean_pose`` on the conjugate of its world-to-camera
+    quaternion), or ``None`` after recording its drop (also for a focal length that is not positive).
+
+    Raises:
+      ValueError: the line is not a camera line (:data:`CAMERA_FORMAT`).
+    """
+    line, tokens = lines.next(what)
+    where = f"{lines.file} line {line}"
+    if len(tokens) < 10:
+        raise ValueError(f"{where}: expected a camera line '{CAMERA_FORMAT}', got {' '.join(tokens)!r}")
+    values = _floats(tokens[1:10], where, CAMERA_FORMAT)
+    cleaned = labels_lib.clean_pose(
+        values[5:8], labels_lib.conjugate(values[1:5]), file=lines.file, line=line, image_path=tokens[0],
+        drops=drops, max_abs_position=max_abs_position, unit_tolerance=unit_tolerance,
+    )
+    if cleaned is not None and not (np.isfinite(values[0]) and values[0] > 0):
+        drops.drop(lines.file, line, tokens[0], f"focal length {values[0]} is not a positive number")
+        return None
+    return None if cleaned is None else NvmCamera(tokens[0], float(values[0]), cleaned[0], cleaned[1], line)
+
+
+def _read_point(lines: _Lines, what: str, num_cameras: int) -> tuple[int, np.ndarray, np.ndarray, set[int]]:
+    """``(line, xyz float64 (3,), rgb float64 (3,), indices of the cameras that measure it)`` of the next
+    point line.
+
+    Raises:
+      ValueError: the line is not a point line (:data:`POINT_FORMAT`) or names a camera that is not there.
+    """
+    line, tokens = lines.next(what)
+    where = f"{lines.file} line {line}"
+    if len(tokens) < 7 or not tokens[6].isdigit() or len(tokens) != 7 + 4 * int(tokens[6]):
+        raise ValueError(f"{where}: expected a point line '{POINT_FORMAT}', got {len(tokens)} fields")
+    xyz = _floats(tokens[:3], where, POINT_FORMAT)
+    rgb = _floats(tokens[3:6], where, POINT_FORMAT)
+    measurement_cameras = tokens[7::4]
+    if not all(c.isdigit() and int(c) < num_cameras for c in measurement_cameras):
+        raise ValueError(f"{where}: expected camera indices in 0..{num_cameras - 1}, got {measurement_cameras}")
+    return line, xyz, rgb, {int(c) for c in measurement_cameras}
+
+
+def _point_drop_reason(xyz: np.ndarray, max_abs_position: float) -> str | None:
+    """Why a point is dropped (a non-finite coordinate, farther than ``max_abs_position`` metres), or None."""
+    if not np.all(np.isfinite(xyz)):
+        return f"non-finite point {xyz.tolist()}"
+    distance = float(np.linalg.norm(xyz))
+    return f"|X| = {distance:.6g} m > {max_abs_position:g} m" if distance > max_abs_position else None
+
+
+def _read_points(lines: _Lines, num_cameras: int, cameras: dict[int, NvmCamera],
+                 max_abs_position: float) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray], dict]:
+    """The point section, cleaned: ``(points float64 (N, 3), colors uint8 (N, 3), {kept camera: sorted
+    int64 indices of the kept points it observes}, {"num_points", "num_points_dropped", "points_dropped"})``;
+    the first ``_LOGGED_POINT_DROPS`` drops are logged and listed, the rest counted."""
+    num_points = lines.count("the point count")
+    points, colors, observers = [], [], {index: [] for index in cameras}
+    dropped, num_dropped = [], 0
+    for index in range(num_points):
+        line, xyz, rgb, seen_by = _read_point(lines, f"point {index} of {num_points}", num_cameras)
+        reason = _point_drop_reason(xyz, max_abs_position)
+        if reason is not None:
+            num_dropped += 1
+            if len(dropped) < _LOGGED_POINT_DROPS:
+                log.warning("Dropping point of %s line %s: %s", lines.file, line, reason)
+                dropped.append({"file": lines.file, "line": int(line), "reason": reason})
+            continue
+        for camera in seen_by & observers.keys():
+            observers[camera].append(len(points))
+        points.append(xyz)
+        colors.append(np.clip(np.nan_to_num(rgb), 0, 255))
+    if num_dropped > len(dropped):
+        log.warning("%s: %d points dropped in all (the first %d logged)", lines.file, num_dropped, len(dropped))
+    return (np.array(points, np.float64).reshape(-1, 3),
+            np.array(colors, np.float64).reshape(-1, 3).round().astype(np.uint8),
+            {c: np.array(sorted(v), np.int64) for c, v in observers.items()},
+            {"num_points": int(num_points), "num_points_dropped": int(num_dropped), "points_dropped": dropped})
+
+
 def parse_nvm(text: str, *, file: str, max_abs_position: float = 1e4, unit_tolerance: float = 1e-3) -> NvmModel:
     """Parses and cleans the first model of an ``NVM_V3`` file (see the module docstring).
 
@@ -126,64 +205,10 @@ def parse_nvm(text: str, *, file: str, max_abs_position: float = 1e4, unit_toler
     if not tokens[0].startswith("NVM_V3"):
         raise ValueError(f"{file} line {line}: expected the header 'NVM_V3', got {' '.join(tokens)!r}")
     camera_drops = labels_lib.DropLog()
-    cameras: dict[int, NvmCamera] = {}
     num_cameras = lines.count("the camera count")
-    for index in range(num_cameras):
-        line, tokens = lines.next(f"camera {index} of {num_cameras}")
-        where = f"{file} line {line}"
-        if len(tokens) < 10:
-            raise ValueError(f"{where}: expected a camera line '{CAMERA_FORMAT}', got {' '.join(tokens)!r}")
-        values = _floats(tokens[1:10], where, CAMERA_FORMAT)
-        cleaned = labels_lib.clean_pose(
-            values[5:8], labels_lib.conjugate(values[1:5]), file=file, line=line, image_path=tokens[0],
-            drops=camera_drops, max_abs_position=max_abs_position, unit_tolerance=unit_tolerance,
-        )
-        if cleaned is not None and not (np.isfinite(values[0]) and values[0] > 0):
-            camera_drops.drop(file, line, tokens[0], f"focal length {values[0]} is not a positive number")
-            cleaned = None
-        if cleaned is not None:
-            cameras[index] = NvmCamera(tokens[0], float(values[0]), cleaned[0], cleaned[1], line)
-    num_points = lines.count("the point count")
-    points, colors, observers = [], [], {index: [] for index in cameras}
-    dropped, num_dropped = [], 0
-    for index in range(num_points):
-        line, tokens = lines.next(f"point {index} of {num_points}")
-        where = f"{file} line {line}"
-        if len(tokens) < 7 or not tokens[6].isdigit() or len(tokens) != 7 + 4 * int(tokens[6]):
-            raise ValueError(f"{where}: expected a point line '{POINT_FORMAT}', got {len(tokens)} fields")
-        xyz = _floats(tokens[:3], where, POINT_FORMAT)
-        rgb = _floats(tokens[3:6], where, POINT_FORMAT)
-        measurement_cameras = tokens[7::4]
-        if not all(c.isdigit() and int(c) < num_cameras for c in measurement_cameras):
-            raise ValueError(f"{where}: expected camera indices in 0..{num_cameras - 1}, got {measurement_cameras}")
-        distance = float(np.linalg.norm(xyz))
-        reason = (f"non-finite point {xyz.tolist()}" if not np.all(np.isfinite(xyz))
-                  else f"|X| = {distance:.6g} m > {max_abs_position:g} m" if distance > max_abs_position else None)
-        if reason is not None:
-            num_dropped += 1
-            if len(dropped) < _LOGGED_POINT_DROPS:
-                log.warning("Dropping point of %s: %s", where, reason)
-                dropped.append({"file": file, "line": int(line), "reason": reason})
-            continue
-        kept = len(points)
-        points.append(xyz)
-        colors.append(np.clip(np.nan_to_num(rgb), 0, 255))
-        for camera in {int(c) for c in measurement_cameras}:
-            if camera in observers:
-                observers[camera].append(kept)
-    if num_dropped > len(dropped):
-        log.warning("%s: %d points dropped in all (the first %d logged)", file, num_dropped, len(dropped))
-    cleaning = {
-        "num_points": int(num_points),
-        "num_points_dropped": int(num_dropped),
-        "points_dropped": dropped,
-        "num_cameras": int(num_cameras),
-        "cameras": camera_drops.to_dict(),
-    }
-    return NvmModel(
-        cameras=cameras,
-        points=np.array(points, np.float64).reshape(-1, 3),
-        colors=np.array(colors, np.float64).reshape(-1, 3).round().astype(np.uint8),
-        observed={c: np.array(sorted(v), np.int64) for c, v in observers.items()},
-        cleaning=cleaning,
-    )
+    read = [_read_camera(lines, f"camera {index} of {num_cameras}", camera_drops, max_abs_position, unit_tolerance)
+            for index in range(num_cameras)]
+    cameras = {index: camera for index, camera in enumerate(read) if camera is not None}
+    points, colors, observed, point_cleaning = _read_points(lines, num_cameras, cameras, max_abs_position)
+    cleaning = {**point_cleaning, "num_cameras": int(num_cameras), "cameras": camera_drops.to_dict()}
+    return NvmModel(cameras=cameras, points=points, colors=colors, observed=observed, cleaning=cleaning)

@@ -25,6 +25,8 @@ from PIL import Image
 from datasets import features as features_lib
 from datasets import rotations
 
+#: ``info.metadata["points"]`` of a dataset built without 3D points (elsewhere: where its points come from).
+NO_POINTS = "none"
 #: 7-Scenes depth maps: millimetres; 0 and 65535 mark pixels without a measurement.
 DEPTH_INVALID = (0, 65535)
 #: 7-Scenes depth camera (Kinect v1): focal 585 px, principal point at the centre, for 640x480 maps.
@@ -172,3 +174,40 @@ def read_scene_points(data_path: epath.PathLike) -> dict[str, np.ndarray]:
         raise FileNotFoundError(f"{os.fspath(path)}: no scene point cloud (prepared by a builder version without one?)")
     with np.load(io.BytesIO(path.read_bytes())) as data:
         return {name: data[name] for name in data.files}
+
+
+def require_points(info, purpose: str) -> None:
+    """Refuses a prepared dataset without 3D points (``info.metadata["points"] == NO_POINTS``) for ``purpose``.
+
+    Args:
+      info: the prepared builder's ``tfds.core.DatasetInfo``.
+      purpose: what needs the points, for the message (``"config.loss = 'reprojection'"``).
+
+    Raises:
+      ValueError: naming the dataset, its metadata, what to add (``metadata["points_missing"]``, the
+        builder's words) and how to rebuild.
+    """
+    metadata = info.metadata or {}
+    if metadata.get("points") != NO_POINTS:
+        return
+    name = f"{info.name}/{info.config_name}" if info.config_name else info.name
+    missing = metadata.get("points_missing", "the builder found no source of 3D points: give it one")
+    raise ValueError(
+        f"{name}: {purpose} needs the scene's 3D points, but its metadata says points {NO_POINTS!r}: {missing}; "
+        f"then rebuild the dataset (delete {info.data_dir} and prepare it again)."
+    )
+
+
+def load_scene_points(builder) -> np.ndarray:
+    """The whole cleaned point cloud of a prepared builder's scene: float64 ``(N, 3)``, world metres.
+
+    Read from ``features.SCENE_POINTS_FILE`` next to the prepared data: Cambridge, the cleaned
+    ``reconstruction.nvm`` points (their colours: :func:`read_scene_points`); 7-Scenes and the synthetic
+    scenes, the union of the frames' stored samples; colmap_scene, the model's points.
+
+    Raises:
+      ValueError: the dataset has no 3D points (:func:`require_points`).
+      FileNotFoundError: the dataset was prepared by a builder version that stored no cloud.
+    """
+    require_points(builder.info, "the scene's point cloud")
+    return np.asarray(read_scene_points(builder.data_path)["points"], np.float64)

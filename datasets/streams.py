@@ -1,34 +1,22 @@
 """The grain streams of a run: shuffled, augmented training batches and padded evaluation batches.
 
 No TensorFlow runs while training: records are read from the ArrayRecord copy of a prepared TFDS dataset
-(``datasets.frames``), images go through ``datasets.transforms`` and labels come from
-``datasets.targets``, in ``config.num_workers`` grain worker processes (0: in the main process, on
-``read_threads`` threads).
+(``datasets.frames``), images go through ``datasets.transforms`` and labels come from ``datasets.targets``,
+in ``config.num_workers`` grain worker processes (0: in the main process, on ``read_threads`` threads).
+A training stream is a pure function of the config, so it resumes exactly (:func:`make_train_dataset`).
 
-Batches (dicts of NumPy arrays; ``B`` is the per-process batch, ``S = config.image_size``):
+Batches: dicts of NumPy arrays; ``B`` is the per-process batch, ``S = config.image_size``,
+``K = datasets.features.POINTS_PER_FRAME``:
 
 - ``image`` float32 ``(B, S, S, 3)``: preprocessed (``datasets.transforms.ImageTransform``);
 - ``motor`` float32 ``(B, 8)``: ``cga.motor_from_pose(target_position, orientation, config.lam).coeffs``;
 - ``target_position`` float32 ``(B, 3)``: ``normalization.encode(position)``, what the network regresses;
 - ``position`` float32 ``(B, 3)``: raw camera centre, world frame, metres;
 - ``orientation`` float32 ``(B, 4)``: raw unit quaternion ``(w, x, y, z)``, camera-to-world, ``w >= 0``;
-- ``points`` float32 ``(B, K, 3)``: the frame's observed 3D points in the target space,
-  ``normalization.encode(p)`` (``K = datasets.features.POINTS_PER_FRAME``), ``points_valid`` float32
-  ``(B, K)`` (1 = a real point, 0 = padding) and ``intrinsics`` float32 ``(B, 4)`` ``fx, fy, cx, cy`` in
-  pixels of the stored frame (``datasets.features``);
+- ``points`` float32 ``(B, K, 3)``: the frame's observed 3D points, ``normalization.encode(p)``, with
+  ``points_valid`` float32 ``(B, K)`` (1 real, 0 padding) and ``intrinsics`` float32 ``(B, 4)`` (pixels);
 - evaluation batches also ``image_path`` object ``(B,)`` (``""`` for padding) and ``mask`` float32
   ``(B,)`` (1 = real frame, 0 = padding, so that the last batch keeps its static shape; no frame is dropped).
-
-Training order, built from grain's own operations: the training rows are shuffled by grain's
-``MapDataset.shuffle`` (a new permutation every epoch), each epoch keeps its first
-``steps_per_epoch * batch_size`` rows (the remainder of every epoch is dropped, or with
-``config.keep_partial_batch`` is the epoch's last, partial batch), and crops and colour
-jitter come from ``MapDataset.random_map``, whose generator depends only on the seed and the frame's
-position in the global stream. Process ``p`` of ``P`` receives rows ``[p*B, (p+1)*B)`` of every global
-batch of ``P*B`` frames, so the global batches do not depend on the number of processes or workers, and
-a stream is a pure function of the config: ``grain.DatasetIterator.get_state`` / ``set_state`` resume it
-exactly. Both seeds are derived from ``config.seed`` by ``numpy.random.SeedSequence`` (grain's shuffle
-seeds epoch ``e`` with ``seed + e``, so raw neighbouring seeds would share permutations).
 """
 
 from __future__ import annotations
@@ -41,6 +29,7 @@ import grain
 import numpy as np
 
 from datasets import frames as frames_lib
+from datasets import points as points_lib
 from datasets import targets, transforms
 
 _SHUFFLE, _AUGMENT = 0, 1  # purposes of the seeds derived from config.seed
@@ -124,19 +113,14 @@ class _TrainFrames(_FrameReader):
 
     With ``cache_images`` the preprocessed image of each row is kept after its first use (in the process
     that computes it: the main process, or each grain worker), so later epochs skip decoding and resizing;
-    only allowed for a deterministic transform, so the stream is the same bit for bit. (Read threads
+    meant for a deterministic transform (``ImageTransform.deterministic``, what ``experiments.config_check``
+    requires of ``config.cache_train_images``), so the stream is the same bit for bit. (Read threads
     working on two batches at once may both miss the cache for one frame and decode it twice, with the
     same result.)
     """
 
     def __init__(self, source, table, labels, transform, cache_images: bool):
         super().__init__(source, table, labels, transform)
-        if cache_images and not transform.deterministic:
-            raise ValueError(
-                "config.cache_train_images needs a deterministic training transform (preprocessing 'paper' "
-                f"and color_jitter 0), got preprocessing={transform.preprocessing!r}, "
-                f"color_jitter={transform.color_jitter}"
-            )
         self.cache_images = bool(cache_images)
         self._cache: dict[int, np.ndarray] = {}
 
@@ -183,6 +167,30 @@ def _to_iter(dataset: grain.MapDataset, num_workers: int, read_threads: int, pre
     if num_workers > 0:
         dataset = dataset.mp_prefetch(grain.MultiprocessingOptions(num_workers=num_workers))
     return dataset
+
+
+def training_normalization(config: Any, train: Any = None) -> targets.PositionNormalization:
+    """A run's position normalisation: the ``config.position_normalization`` statistics of its training
+    frames (``train``, the ``PoseTable`` of ``frames.select_frames(config, "train")``, when already read)."""
+    if train is None:
+        train = frames_lib.select_frames(config, "train")
+    return targets.PositionNormalization.from_positions(train.position, config.position_normalization)
+
+
+def training_epoch(config: Any) -> tuple[Any, int]:
+    """``(train, steps_per_epoch)``: the training ``PoseTable`` and the global batches an epoch.
+
+    Raises:
+      ValueError: fewer training frames than one batch of ``config.batch_size``, or ``config.loss =
+        'reprojection'`` on a dataset without 3D points (``datasets.points.require_points``).
+    """
+    if config.loss == "reprojection":
+        points_lib.require_points(frames_lib.prepare(config).info, "config.loss = 'reprojection'")
+    train = frames_lib.select_frames(config, "train")
+    if len(train) < int(config.batch_size):
+        raise ValueError(f"{config.dataset}: {len(train)} training frames, fewer than one batch of "
+                         f"config.batch_size={config.batch_size}")
+    return train, steps_in_epoch(len(train), int(config.batch_size), config.keep_partial_batch)
 
 
 def steps_in_epoch(num_frames: int, global_batch: int, keep_partial_batch: bool) -> int:
@@ -248,24 +256,25 @@ def make_train_dataset(
       read_threads: batches computed concurrently per worker (or in the main process).
       prefetch_batches: batches buffered ahead per worker (each is ``B * S * S * 3 * 4`` bytes).
 
-    Each grain element is a whole batch (batched before ``to_iter_dataset``), so workers split the stream
-    batch by batch and the batches do not depend on ``num_workers``. Every epoch is a new permutation of
-    the frames. ``config.keep_partial_batch`` False: ``N // B`` full batches an epoch, the permutation's last
-    ``N % B`` frames left out of that epoch; True (Keras' ``fit``): ``ceil(N / B)`` batches, the last of
-    each epoch holding the ``N % B`` left (each process its ``1/P`` share, so ``N % B`` must divide by
-    the process count).
+    Training order, built from grain's own operations: the training rows are shuffled by grain's
+    ``MapDataset.shuffle`` (a new permutation every epoch), and crops and colour jitter come from
+    ``MapDataset.random_map``, whose generator depends only on the seed and the frame's position in the
+    global stream. Both seeds are derived from ``config.seed`` by ``numpy.random.SeedSequence``
+    (:func:`stream_seed`: grain's shuffle seeds epoch ``e`` with ``seed + e``, so raw neighbouring seeds
+    would share permutations). Process ``p`` of ``P`` receives rows ``[p*B, (p+1)*B)`` of every global
+    batch of ``P*B`` frames, so the global batches do not depend on the number of processes; each grain
+    element is a whole batch (batched before ``to_iter_dataset``), so workers split the stream batch by
+    batch and the batches do not depend on ``num_workers`` either. ``config.keep_partial_batch`` False:
+    ``N // B`` full batches an epoch, the permutation's last ``N % B`` frames left out of that epoch; True
+    (Keras' ``fit``): ``ceil(N / B)`` batches, the last of each epoch holding the ``N % B`` left (each
+    process its ``1/P`` share, so ``N % B`` must divide by the process count).
     """
     process_index, process_count = _process(process_index, process_count)
-    train = frames_lib.select_frames(config, "train")
+    train, steps_per_epoch = training_epoch(config)
     if normalization is None:
-        normalization = targets.PositionNormalization.from_positions(train.position, config.position_normalization)
+        normalization = training_normalization(config, train)
     global_batch = int(config.batch_size)
     local_batch = _local_batch(global_batch, process_count, "batch_size")
-    if len(train) < global_batch:
-        raise ValueError(
-            f"{config.dataset}: {len(train)} training frames, fewer than one batch of config.batch_size={global_batch}"
-        )
-    steps_per_epoch = steps_in_epoch(len(train), global_batch, config.keep_partial_batch)
     remainder = len(train) % global_batch
     if config.keep_partial_batch and remainder % process_count:
         raise ValueError(f"{config.dataset}: the last partial batch of {remainder} frames (config.keep_partial_batch) "
@@ -278,17 +287,26 @@ def make_train_dataset(
         transforms.train_transform(config),
         cache_images=config.cache_train_images,
     )
-    rows = grain.MapDataset.range(len(train)).shuffle(seed=stream_seed(config.seed, _SHUFFLE))
-    if config.keep_partial_batch:
-        stream = rows.repeat(epochs).random_map(reader, seed=stream_seed(config.seed, _AUGMENT))
-        batches = _EpochBatches(stream, len(train), global_batch, process_index, process_count)
-        local = grain.MapDataset.range(epochs * steps_per_epoch).map(batches)
-    else:
-        stream = rows[: steps_per_epoch * global_batch].repeat(epochs)
-        stream = stream.random_map(reader, seed=stream_seed(config.seed, _AUGMENT))
-        local = stream.batch(local_batch, drop_remainder=True, batch_fn=_stack)[process_index::process_count]
+    local = _local_batches(config, reader, len(train), steps_per_epoch, epochs, process_index, process_count)
     dataset = _to_iter(local, int(config.num_workers), read_threads, prefetch_batches)
     return dataset, TrainInfo(len(train), steps_per_epoch, epochs, local_batch, normalization)
+
+
+def _local_batches(config, reader: _TrainFrames, num_frames: int, steps_per_epoch: int, epochs: int,
+                   process_index: int, process_count: int) -> grain.MapDataset:
+    """This process's share of ``epochs * steps_per_epoch`` global batches of ``config.batch_size`` over
+    ``num_frames`` rows, each epoch a new permutation, frames read by ``reader`` (see
+    :func:`make_train_dataset`)."""
+    global_batch = int(config.batch_size)
+    rows = grain.MapDataset.range(num_frames).shuffle(seed=stream_seed(config.seed, _SHUFFLE))
+    if config.keep_partial_batch:
+        stream = rows.repeat(epochs).random_map(reader, seed=stream_seed(config.seed, _AUGMENT))
+        batches = _EpochBatches(stream, num_frames, global_batch, process_index, process_count)
+        return grain.MapDataset.range(epochs * steps_per_epoch).map(batches)
+    stream = rows[: steps_per_epoch * global_batch].repeat(epochs)
+    stream = stream.random_map(reader, seed=stream_seed(config.seed, _AUGMENT))
+    local_batch = global_batch // process_count
+    return stream.batch(local_batch, drop_remainder=True, batch_fn=_stack)[process_index::process_count]
 
 
 def make_eval_dataset(
@@ -322,8 +340,7 @@ def make_eval_dataset(
     if len(table) == 0:
         raise ValueError(f"{config.dataset}: the {subset!r} subset is empty (see config.validation_*)")
     if normalization is None:
-        train = frames_lib.select_frames(config, "train")
-        normalization = targets.PositionNormalization.from_positions(train.position, config.position_normalization)
+        normalization = training_normalization(config)
     local_batch = _local_batch(int(config.eval_batch_size), process_count, "eval_batch_size")
     chunks = np.array_split(np.arange(len(table)), process_count)
     rows = chunks[process_index]

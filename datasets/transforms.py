@@ -32,14 +32,17 @@ class ImageTransform:
 
     Attributes:
       image_size: output side ``S`` (pixels).
-      preprocessing: ``"inception"``: random ``S x S`` crop (training) / centre crop (evaluation) of the
-        stored image, values to ``[-1, 1]`` (what the ImageNet weights expect); ``"paper"``: the authors'
-        notebook, the whole image squashed to ``S x S`` (aspect not kept, no crop), per-image min-max to
-        ``[0, 1]``.
-      color_jitter: strength ``s`` of random brightness, contrast and saturation factors in ``[1-s, 1+s]``
-        (training only; 0 = off).
+      preprocessing: one of :data:`PREPROCESSING_MODES`. ``"inception"``: random ``S x S`` crop (training)
+        / centre crop (evaluation) of the stored image, values to ``[-1, 1]`` (what the ImageNet weights
+        expect); ``"paper"``: the authors' notebook, the whole image squashed to ``S x S`` (aspect not kept,
+        no crop), per-image min-max to ``[0, 1]``.
+      color_jitter: strength ``s`` in ``[0, 1)`` of random brightness, contrast and saturation factors in
+        ``[1-s, 1+s]`` (training only; 0 = off).
       train: random crop + jitter if True, deterministic centre crop otherwise.
-      channel_order: ``"rgb"`` or ``"bgr"`` (the channels reversed last, as the notebook's ``cv2.imread``).
+      channel_order: one of :data:`CHANNEL_ORDERS`, ``"rgb"`` or ``"bgr"`` (the channels reversed last, as
+        the notebook's ``cv2.imread``).
+
+    The values come from a run config, which ``experiments.config_check`` has validated.
     """
 
     image_size: int
@@ -53,14 +56,6 @@ class ImageTransform:
         """True when the output depends on the image alone (no random crop, no jitter), so it can be cached:
         evaluation, or training with ``"paper"`` preprocessing and no colour jitter."""
         return not self.train or (self.preprocessing == "paper" and self.color_jitter == 0)
-
-    def __post_init__(self):
-        if self.preprocessing not in PREPROCESSING_MODES:
-            raise ValueError(f"config.preprocessing: expected one of {PREPROCESSING_MODES}, got {self.preprocessing!r}")
-        if not 0.0 <= self.color_jitter < 1.0:
-            raise ValueError(f"config.color_jitter: expected 0 <= s < 1, got {self.color_jitter}")
-        if self.channel_order not in CHANNEL_ORDERS:
-            raise ValueError(f"config.channel_order: expected one of {CHANNEL_ORDERS}, got {self.channel_order!r}")
 
     def __call__(self, jpeg: bytes, rng: np.random.Generator | None, where: str = "") -> np.ndarray:
         """Encoded image bytes -> float32 ``(S, S, 3)``; ``rng`` is needed when ``train``; ``where`` names

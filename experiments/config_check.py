@@ -17,7 +17,8 @@ from typing import Any, Callable, Sequence
 from flax import traverse_util
 
 from datasets import frames, targets, transforms
-from posenet import conv, inception, losses, model
+from posenet import inception, losses, model
+from posenet.cpu import conv
 
 
 @dataclasses.dataclass(frozen=True)

@@ -15,11 +15,10 @@ import time
 
 import ml_collections
 from absl import app, flags, logging
-from ml_collections import config_flags
 
-from experiments import evaluation, train_lib
+from experiments import cli, evaluation, train_lib
 
-_CONFIG = config_flags.DEFINE_config_file(
+_CONFIG = cli.define_config_file(
     "config", os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "synthetic.py"),
     "Demo config.", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", "runs/demo", "Directory for the demo's run and results.")

@@ -4,14 +4,17 @@
 batches, padding masked out, nothing dropped), decodes positions to world metres, and writes
 ``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/``; for datasets with observed points
 also the paper's point-cloud error (``experiments.point_cloud``) and its Figure 8. Single process
-(multi-host training runs are evaluated afterwards by one process).
+(multi-host training runs are evaluated afterwards by one process). Its steps: :func:`restore_run`,
+:func:`predict`, :func:`frame_errors`, :func:`results_of` (and :func:`retrieval_results`),
+:func:`write_reports`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
-from typing import Sequence
+from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -25,7 +28,7 @@ from experiments import retrieval as retrieval_lib
 from experiments import sharding
 from posenet import metrics, train as posenet_train
 
-FIGURES_DIR = "figures"
+FIGURES_DIR = plots.FIGURES_DIR
 
 
 def standard_summary(position_err: np.ndarray, rotation_err: np.ndarray) -> dict:
@@ -86,62 +89,222 @@ def _averaged_predictions(config, split, norm, tta, window, table, motors, predi
     return {"pred_motor": smoothed, "pred_position": np.asarray(position), "pred_orientation": np.asarray(orientation)}
 
 
-def point_cloud_report(pred: dict, norm, lam: float, averaged: bool, title: str) -> tuple[dict | None, dict | None]:
-    """The ``results.json`` ``"point_cloud"`` block and Figure 8's arguments, from :func:`predict_split`'s
-    arrays (``pred_motor`` possibly replaced by averaged motors: ``averaged``); ``(None, None)`` when the
-    outputs have neither ``point_sq_error`` nor points.
-
-    Per-frame errors come from ``eval_step``, except that they are recomputed on the host
-    (:func:`experiments.point_cloud.point_sq_errors`) from the averaged motors (``averaged``) or when
-    ``eval_step`` gave none; with averaged motors but no points to recompute them, the block is omitted
-    and a warning logged. Figure 8 shows the frame at the median (:func:`point_cloud.median_frame`): its
-    valid points moved by ``M`` and ``M^``, decoded to world metres, with both camera centres. The block's
-    ``figure8`` entry names that frame, its reported error and the error of the drawn points (m^2).
-    """
-    has_points = "points" in pred and "points_valid" in pred
-    if "point_sq_error" not in pred and not has_points:
-        return None, None
-    args = (pred["target_position"], pred["orientation"], pred["pred_motor"])
-    if has_points and (averaged or "point_sq_error" not in pred):
-        err = point_cloud.point_sq_errors(pred["points"], pred["points_valid"], *args, lam)
-        source = ("recomputed on the host from the averaged motors (tta / sequence_smoothing)" if averaged
-                  else "computed on the host (eval_step gave no point_sq_error)")
-    elif averaged:
-        logging.warning("point-cloud error omitted: the motors were averaged (tta / sequence_smoothing) and the "
-                        "batches have no points to recompute it from")
-        return None, None
-    else:
-        err, source = pred["point_sq_error"], "eval_step"
-    num_valid = (np.asarray(pred["points_valid"]) > 0).sum(axis=-1) if has_points else None
-    block = point_cloud.summary(err, norm.scale, num_valid, source)
-    i = point_cloud.median_frame(err)
-    if i is None or not has_points:
-        logging.warning("no Figure 8: %s", "no frame has a point-cloud error" if i is None else "no points")
-        return block, None
-    valid = np.asarray(pred["points_valid"][i]) > 0
-    by_gt, by_pred = point_cloud.moved_points(pred["points"][i][valid], *(a[i] for a in args), lam)
-    by_gt, by_pred = norm.decode(by_gt), norm.decode(by_pred)
-    error = block["per_frame_m2"][i]
-    block["figure8"] = {
-        "file": os.path.join(FIGURES_DIR, plots.POINT_CLOUD_FIGURE),
-        "frame_index": i,
-        "image_path": str(pred["image_path"][i]),
-        "error_m2": error,
-        "drawn_error_m2": float(np.mean(np.sum((by_gt - by_pred) ** 2, axis=-1))),
-        "num_points": int(valid.sum()),
-    }
-    cameras = (norm.decode(np.asarray(pred["target_position"][i], np.float64)),
-               norm.decode(np.asarray(pred["pred_position"][i], np.float64)))
-    figure = {"by_gt": by_gt, "by_pred": by_pred, "cameras": cameras,
-              "title": f"{title}: {pred['image_path'][i]}\npoint-cloud error {error:.3g} m² "
-                       f"(RMS {np.sqrt(error):.3g} m), the median frame"}
-    return block, figure
-
-
 def default_output_dir(workdir: str, split: str) -> str:
     """Where :func:`evaluate` writes without ``output_dir``: the workdir itself for the test split, and
     ``<workdir>/eval_<split>`` for ``train``/``validation``, so that they never overwrite the test reports."""
     return workdir if split == "test" else os.path.join(workdir, f"eval_{split}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RestoredRun:
+    """A restored run, as :func:`evaluate` uses it.
+
+    Attributes:
+      workdir: the run directory (absolute). config: its validated config.
+      units: the scene's position units (``"metres"`` unless a user's scene has no metric scale).
+      train: the ``datasets.frames.PoseTable`` of its training frames (world positions (N, 3), quaternions
+        (N, 4) ``(w, x, y, z)``): the normalisation statistics and the mean-pose baseline.
+      norm: the run's position normalisation (``datasets.streams.training_normalization``).
+      mesh, state: the device mesh and the restored train state, replicated on it.
+      step, checkpoint: the restored step and which checkpoint it is (``"latest"`` after a "best" fallback).
+    """
+
+    workdir: str
+    config: Any
+    units: str
+    train: Any
+    norm: targets.PositionNormalization
+    mesh: Any
+    state: Any
+    step: int
+    checkpoint: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Poses:
+    """The evaluated frames' poses, float64: positions (N, 3) in world metres (the scene's units) and unit
+    quaternions (N, 4) ``(w, x, y, z)``, ground truth (``gt_*``) and predicted."""
+
+    gt_position: np.ndarray
+    gt_orientation: np.ndarray
+    position: np.ndarray
+    orientation: np.ndarray
+
+    @classmethod
+    def of(cls, pred: dict, norm) -> "Poses":
+        """From :func:`predict_split`'s arrays; predicted positions decoded from the target space."""
+        return cls(pred["position"].astype(np.float64), pred["orientation"].astype(np.float64),
+                   norm.decode(pred["pred_position"].astype(np.float64)),
+                   pred["pred_orientation"].astype(np.float64))
+
+
+def restore_run(workdir: str, config, checkpoint: str | int | None) -> RestoredRun:
+    """Restores ``checkpoint`` (default ``config.eval_checkpoint``) of ``workdir`` (absolute), whose
+    validated ``config`` it is, on this process's devices.
+
+    Raises:
+      ValueError: no such checkpoint, or the dataset's training statistics no longer match the run's
+        ``position_normalization.json``.
+    """
+    mesh = sharding.make_mesh()
+    units = str(frames.prepare(config).info.metadata.get("units", "metres"))
+    train = frames.select_frames(config, "train")
+    norm = streams.training_normalization(config, train)
+    rundir.check_normalization(workdir, norm)
+    template = jax.device_put(rundir.template_state(config), sharding.replicated(mesh))
+    which = checkpoint if checkpoint is not None else config.eval_checkpoint
+    state, _, step, which = rundir.restore(workdir, template, which, config.checkpoint_keep)
+    return RestoredRun(workdir, config, units, train, norm, mesh, state, int(step), str(which))
+
+
+def predict(run: RestoredRun, split: str, tta: int, sequence_smoothing: int) -> tuple[dict, Any, float]:
+    """``(pred, batches, seconds)``: :func:`predict_split`'s arrays of every frame of ``split``, their motors
+    averaged over ``tta`` views and smoothed over ``sequence_smoothing`` frames of each sequence when
+    either is > 1; the split's padded batches; the seconds the predictions took."""
+    batches, table = streams.make_eval_dataset(run.config, split, run.norm, num_workers=0)
+    repl = sharding.replicated(run.mesh)
+    p_eval = jax.jit(posenet_train.eval_step, in_shardings=(repl, sharding.batch_sharded(run.mesh)))
+
+    def run_network(view_batches):
+        return predict_split(p_eval, run.state, view_batches, run.mesh)
+
+    t0 = time.perf_counter()
+    pred = run_network(batches)
+    if tta > 1 or sequence_smoothing > 1:
+        pred.update(_averaged_predictions(run.config, split, run.norm, tta, sequence_smoothing, table,
+                                          pred["pred_motor"], run_network))
+    return pred, batches, time.perf_counter() - t0
+
+
+def _paper_decode(config) -> str:
+    """The ``decode`` of ``posenet.metrics.paper_compatible_errors`` that ``config`` asks for."""
+    return "ground_truth_norm" if config.paper_decode_with_gt_norm else "exact"
+
+
+def frame_errors(run: RestoredRun, pred: dict, motors, position, orientation) -> dict[str, np.ndarray]:
+    """Per-frame errors (N,) float64 of predictions of the evaluated frames (``pred``: their labels):
+    ``motors`` (N, 8) in the target space, ``position`` (N, 3) world metres, ``orientation`` (N, 4).
+
+    Keys (the ``predictions.csv`` columns): ``position_error_m``, ``rotation_error_deg`` (standard) and
+    ``paper_position_error_m``, ``paper_rotation_error_deg`` (paper-compatible).
+    """
+    paper = metrics.paper_compatible_errors(motors, pred["target_position"], pred["orientation"],
+                                            float(run.config.lam), decode=_paper_decode(run.config))
+    return {
+        "position_error_m": np.asarray(metrics.position_error(position, pred["position"].astype(np.float64)),
+                                       np.float64),
+        "rotation_error_deg": np.asarray(metrics.rotation_error(orientation, pred["orientation"].astype(np.float64)),
+                                         np.float64),
+        "paper_position_error_m": np.asarray(paper["position"], np.float64) * run.norm.scale,  # target units -> m
+        "paper_rotation_error_deg": np.asarray(paper["rotation"], np.float64),
+    }
+
+
+def _summaries(errors: dict[str, np.ndarray]) -> dict:
+    """``{"standard": ..., "paper": ...}``: :func:`standard_summary` of :func:`frame_errors`' two metrics."""
+    return {"standard": standard_summary(errors["position_error_m"], errors["rotation_error_deg"]),
+            "paper": standard_summary(errors["paper_position_error_m"], errors["paper_rotation_error_deg"])}
+
+
+def results_of(run: RestoredRun, split: str, pred: dict, poses: Poses, errors: dict, *, tta: int,
+               sequence_smoothing: int, seconds: float) -> dict:
+    """The ``results.json`` entries of the network's predictions (``errors``: :func:`frame_errors`) and of
+    the mean-pose baseline (errors m and deg; summaries as :func:`standard_summary`)."""
+    config = run.config
+    base_pos, base_rot, base_t, base_q = mean_pose_errors(run.train.position, run.train.orientation,
+                                                          poses.gt_position, poses.gt_orientation)
+    summaries = _summaries(errors)
+    return {
+        "dataset": config.dataset,
+        "split": split,
+        "checkpoint": run.checkpoint,
+        "checkpoint_step": run.step,
+        "num_test_frames": int(len(pred["image_path"])),
+        "lam": float(config.lam),
+        "loss": config.loss,
+        "tta": int(tta),
+        "sequence_smoothing": int(sequence_smoothing),
+        "mean_eval_loss": float(np.mean(pred["loss"])),
+        "standard": {
+            "metric": "position ||t^ - t||_2 (m); rotation 2 arccos|<q^, q>| (deg), geodesic",
+            **summaries["standard"],
+        },
+        "paper": {
+            "metric": "paper-compatible (authors' notebook): position mean over axes |t^ - t| (m); rotation "
+                      f"arccos(<R R^~>_0) (deg, half angle); decode={_paper_decode(config)}. Comparison with "
+                      "the paper only.",
+            **summaries["paper"],
+        },
+        "mean_pose_baseline": {
+            "metric": "standard; constant prediction = training mean position and chordal mean rotation",
+            "position": base_t.tolist(),
+            "orientation": base_q.tolist(),
+            **standard_summary(base_pos, base_rot),
+        },
+        "paper_table1": dict(zip(("median_position_m", "median_rotation_deg"), reporting.PAPER_TABLE1[config.dataset]))
+        if config.dataset in reporting.PAPER_TABLE1 else None,
+        "eval_seconds": seconds,
+    }
+
+
+def retrieval_results(run: RestoredRun, pred: dict, batches,
+                      ks: Sequence[int]) -> tuple[dict, dict[str, np.ndarray]]:
+    """``(entries, columns)``: the ``results.json`` entries of retrieval with ``ks`` neighbours and of the
+    nearest-training-pose oracle (``experiments.retrieval.evaluate_retrieval``) for the evaluated frames
+    (``pred``, ``batches``: :func:`predict`'s), and their per-frame standard errors (N,) as
+    ``predictions.csv`` columns ``<name>_position_error_m`` (m) and ``<name>_rotation_error_deg``."""
+    columns = {}
+
+    def summaries(name, motors, position, orientation):
+        errors = frame_errors(run, pred, motors, position, orientation)
+        columns[f"{name}_position_error_m"] = errors["position_error_m"]
+        columns[f"{name}_rotation_error_deg"] = errors["rotation_error_deg"]
+        return _summaries(errors)
+
+    features_fn = retrieval_lib.make_feature_fn(run.state)
+    features = [np.asarray(sharding.to_host(features_fn(sharding.global_batch({"image": b["image"]}, run.mesh)
+                                                        ["image"])))[np.asarray(b["mask"]) > 0] for b in batches]
+    test = {"position": pred["position"].astype(np.float64), "features": np.concatenate(features)}
+    entries = retrieval_lib.evaluate_retrieval(run.config, run.state, run.norm, run.mesh, test,
+                                               retrieval_lib.parse_ks(ks), summaries)
+    return entries, columns
+
+
+def mark_units(results: dict, units: str, out_dir: str) -> None:
+    """For a scene whose positions are not in metres (a user's scene reconstructed without a scale): says
+    so in ``results`` (``"units"`` and the standard metric's words) and in the log."""
+    results["units"] = units
+    results["standard"]["metric"] = f"POSITIONS IN {units.upper()}; " + results["standard"]["metric"]
+    logging.warning("%s: positions are in %s, not metres: every position error of %s is in those units",
+                    results["dataset"], units, out_dir)
+
+
+def write_reports(out_dir: str, title: str, run: RestoredRun, results: dict, pred: dict, poses: Poses,
+                  columns: dict[str, np.ndarray], cloud_figure: dict | None) -> str:
+    """Writes ``results.json``, ``predictions.csv`` (the per-frame error ``columns``), ``table1_row.md`` and
+    the figures into ``out_dir``; returns the table's Markdown."""
+    table = reporting.table1_row(title, run.config.dataset, results)
+    if run.units != "metres":
+        table += f"\nPosition errors (labelled m) are in {run.units}: the scene has no metric scale.\n"
+    reporting.write_results(out_dir, results)
+    reporting.write_predictions(out_dir, list(pred["image_path"]), poses.gt_position, poses.gt_orientation,
+                                poses.position, poses.orientation, pred["pred_motor"], columns)
+    reporting.write_table_row(out_dir, table)
+    write_figures(os.path.join(out_dir, FIGURES_DIR), title, run.config, poses, columns, cloud_figure)
+    return table
+
+
+def write_figures(figures_dir: str, title: str, config, poses: Poses, errors: dict[str, np.ndarray],
+                  cloud_figure: dict | None) -> None:
+    """``plots.write_all`` of the trajectories, the rotors (the notebook's quaternion -> rotor map, its
+    Fig. 4, with ``config.figure_rotor_convention = "notebook"``), the standard ``errors`` and Figure 8."""
+    quaternions = (poses.gt_orientation.astype(np.float32), poses.orientation.astype(np.float32))
+    if config.figure_rotor_convention == "notebook":
+        gt_rotor, pred_rotor = (np.asarray(metrics.notebook_rotor_from_quaternion(q)) for q in quaternions)
+    else:
+        gt_rotor, pred_rotor = (np.asarray(cga.rotor_from_quaternion(q).coeffs) for q in quaternions)
+    plots.write_all(figures_dir, title, poses.gt_position, poses.position, gt_rotor, pred_rotor,
+                    errors["position_error_m"], errors["rotation_error_deg"], cloud_figure)
 
 
 def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "test",
@@ -178,123 +341,27 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
     runtime.configure(config)
     out_dir = os.path.abspath(output_dir) if output_dir else default_output_dir(workdir, split)
     os.makedirs(out_dir, exist_ok=True)
-    which = checkpoint if checkpoint is not None else config.eval_checkpoint
     title = title or config.dataset
+    run = restore_run(workdir, config, checkpoint)
 
-    mesh = sharding.make_mesh()
-    units = str(frames.prepare(config).info.metadata.get("units", "metres"))
-    train = frames.select_frames(config, "train")
-    norm = targets.PositionNormalization.from_positions(train.position, config.position_normalization)
-    rundir.check_normalization(workdir, norm)
-    repl = sharding.replicated(mesh)
-    template = jax.device_put(rundir.template_state(config), repl)
-    state, _, step, which = rundir.restore(workdir, template, which, config.checkpoint_keep)
-    batches, table = streams.make_eval_dataset(config, split, norm, num_workers=0)
-
-    p_eval = jax.jit(posenet_train.eval_step, in_shardings=(repl, sharding.batch_sharded(mesh)))
-    t0 = time.perf_counter()
-    pred = predict_split(p_eval, state, batches, mesh)
-    if tta > 1 or sequence_smoothing > 1:
-        pred.update(_averaged_predictions(config, split, norm, tta, sequence_smoothing, table, pred["pred_motor"],
-                                          lambda view_batches: predict_split(p_eval, state, view_batches, mesh)))
-    elapsed = time.perf_counter() - t0
-    n = len(pred["image_path"])
-    gt_t, gt_q = pred["position"].astype(np.float64), pred["orientation"].astype(np.float64)
-    pred_t = norm.decode(pred["pred_position"].astype(np.float64))
-    pred_q = pred["pred_orientation"].astype(np.float64)
-
-    decode = "ground_truth_norm" if config.paper_decode_with_gt_norm else "exact"
-
-    def errors(motors, t, q):
-        """Standard and paper-compatible per-frame errors of predictions (motors in the target space,
-        positions in world metres, quaternions) of the evaluated frames."""
-        paper = metrics.paper_compatible_errors(motors, pred["target_position"], pred["orientation"],
-                                                float(config.lam), decode=decode)
-        return (np.asarray(metrics.position_error(t, gt_t), np.float64),
-                np.asarray(metrics.rotation_error(q, gt_q), np.float64),
-                np.asarray(paper["position"], np.float64) * norm.scale,  # target units -> metres
-                np.asarray(paper["rotation"], np.float64))
-
-    reference_errors = {}  # per-frame standard errors of retrieval and the oracle, for predictions.csv
-
-    def summaries(name, motors, t, q):
-        pos, rot, ppos, prot = errors(motors, t, q)
-        reference_errors[f"{name}_position_error_m"], reference_errors[f"{name}_rotation_error_deg"] = pos, rot
-        return {"standard": standard_summary(pos, rot), "paper": standard_summary(ppos, prot)}
-
-    pos_err, rot_err, paper_pos, paper_rot = errors(pred["pred_motor"], pred_t, pred_q)
-
-    cloud, cloud_figure = point_cloud_report(pred, norm, float(config.lam), tta > 1 or sequence_smoothing > 1, title)
-    base_pos, base_rot, base_t, base_q = mean_pose_errors(train.position, train.orientation, gt_t, gt_q)
-    results = {
-        "dataset": config.dataset,
-        "split": split,
-        "checkpoint": str(which),
-        "checkpoint_step": int(step),
-        "num_test_frames": int(n),
-        "lam": float(config.lam),
-        "loss": config.loss,
-        "tta": int(tta),
-        "sequence_smoothing": int(sequence_smoothing),
-        "mean_eval_loss": float(np.mean(pred["loss"])),
-        "standard": {
-            "metric": "position ||t^ - t||_2 (m); rotation 2 arccos|<q^, q>| (deg), geodesic",
-            **standard_summary(pos_err, rot_err),
-        },
-        "paper": {
-            "metric": "paper-compatible (authors' notebook): position mean over axes |t^ - t| (m); rotation "
-                      f"arccos(<R R^~>_0) (deg, half angle); decode={decode}. Comparison with the paper only.",
-            **standard_summary(paper_pos, paper_rot),
-        },
-        "mean_pose_baseline": {
-            "metric": "standard; constant prediction = training mean position and chordal mean rotation",
-            "position": base_t.tolist(),
-            "orientation": base_q.tolist(),
-            **standard_summary(base_pos, base_rot),
-        },
-        "paper_table1": dict(zip(("median_position_m", "median_rotation_deg"), reporting.PAPER_TABLE1[config.dataset]))
-        if config.dataset in reporting.PAPER_TABLE1 else None,
-        "eval_seconds": elapsed,
-    }
+    pred, batches, seconds = predict(run, split, tta, sequence_smoothing)
+    poses = Poses.of(pred, run.norm)
+    columns = frame_errors(run, pred, pred["pred_motor"], poses.position, poses.orientation)
+    cloud, cloud_figure = point_cloud.report(pred, run.norm, float(config.lam), tta > 1 or sequence_smoothing > 1,
+                                             title)
+    results = results_of(run, split, pred, poses, columns, tta=tta, sequence_smoothing=sequence_smoothing,
+                         seconds=seconds)
     if cloud is not None:
         results["point_cloud"] = cloud
+        columns["point_sq_error_m2"] = np.array([np.nan if v is None else v for v in cloud["per_frame_m2"]])
     if retrieval:
-        features_fn = retrieval_lib.make_feature_fn(state)
-        features = [np.asarray(sharding.to_host(features_fn(sharding.global_batch({"image": b["image"]}, mesh)["image"])))
-                    [np.asarray(b["mask"]) > 0] for b in batches]
-        results.update(retrieval_lib.evaluate_retrieval(
-            config, state, norm, mesh, {"position": gt_t, "features": np.concatenate(features)},
-            retrieval_lib.parse_ks(retrieval), summaries))
-    if units != "metres":  # a user's scene reconstructed without a scale: say so wherever a figure goes
-        results["units"] = units
-        results["standard"]["metric"] = f"POSITIONS IN {units.upper()}; " + results["standard"]["metric"]
-        logging.warning("%s: positions are in %s, not metres: every position error of %s is in those units",
-                        config.dataset, units, out_dir)
-    table = reporting.table1_row(title, config.dataset, results)
-    if units != "metres":
-        table += f"\nPosition errors (labelled m) are in {units}: the scene has no metric scale.\n"
-    reporting.write_results(out_dir, results)
-    reporting.write_predictions(
-        out_dir, list(pred["image_path"]), gt_t, gt_q, pred_t, pred_q, pred["pred_motor"],
-        {
-            "position_error_m": pos_err,
-            "rotation_error_deg": rot_err,
-            "paper_position_error_m": paper_pos,
-            "paper_rotation_error_deg": paper_rot,
-            **({"point_sq_error_m2": np.array([np.nan if v is None else v for v in cloud["per_frame_m2"]])}
-               if cloud is not None else {}),
-            **reference_errors,
-        },
-    )
-    reporting.write_table_row(out_dir, table)
-    if config.figure_rotor_convention == "notebook":  # the notebook's quaternion -> rotor map (its Fig. 4)
-        gt_rotor, pred_rotor = (np.asarray(metrics.notebook_rotor_from_quaternion(q.astype(np.float32)))
-                                for q in (gt_q, pred_q))
-    else:
-        gt_rotor, pred_rotor = (np.asarray(cga.rotor_from_quaternion(q.astype(np.float32)).coeffs)
-                                for q in (gt_q, pred_q))
-    plots.write_all(os.path.join(out_dir, FIGURES_DIR), title, gt_t, pred_t, gt_rotor, pred_rotor, pos_err, rot_err,
-                    cloud_figure)
-    logging.info("evaluated %s step %d on %d %s frames in %.1f s", workdir, step, n, split, elapsed)
+        entries, reference_columns = retrieval_results(run, pred, batches, retrieval)
+        results.update(entries)
+        columns.update(reference_columns)
+    if run.units != "metres":
+        mark_units(results, run.units, out_dir)
+    table = write_reports(out_dir, title, run, results, pred, poses, columns, cloud_figure)
+    logging.info("evaluated %s step %d on %d %s frames in %.1f s", workdir, run.step, len(pred["image_path"]),
+                 split, seconds)
     results["table_markdown"] = table
     return results

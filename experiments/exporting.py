@@ -1,41 +1,21 @@
-"""Exporting a trained run (the library behind ``python -m experiments.export``).
+"""Exporting a trained run as one file that runs without this project (``python -m experiments.export``).
 
-A trained run's inference function, weights included, as one file that runs without this project:
-``jax.export`` serialises the jitted function (StableHLO, the parameters as constants) with a symbolic
-batch size, so a program that has only ``jax`` and ``numpy`` can load it and predict poses::
+``jax.export`` serialises the run's jitted inference (StableHLO, the parameters as constants) with a
+symbolic batch size, so that a program with only ``jax`` and ``numpy`` can load it and predict poses::
 
     exported = jax.export.deserialize(bytearray(open("model.jaxexport", "rb").read()))
     out = exported.call(images)   # images float32 (B, S, S, 3), prepared; any B >= 1
 
-``out`` is a dict: ``motor`` ``(B, 8)`` (the network's raw motor, in the target space, motor order
-``[1, e12, e13, e14, e23, e24, e34, e1234]``), ``position`` ``(B, 3)`` (camera centre, world metres: the
-run's normalisation ``position * scale + mean`` is undone inside the function) and ``quaternion``
-``(B, 4)`` (camera-to-world ``(w, x, y, z)``, unit, ``w >= 0``), all float32. The function is
-``posenet.train.inference_step`` on the restored state (EMA parameters when the run kept them), the same
-that ``experiments.inference.Run.predict`` jits; only the decoding of positions runs in float32 here
-(``Run.predict`` decodes in float64 on the host: the two agree to float32 rounding of the coordinates,
-about 1e-7 of their size: fine for local scene frames, centimetres for UTM-sized ones of ~1e5 m).
-Library: :func:`export_workdir` (what the command does; ``--checkpoint`` defaults to the run's
-``config.eval_checkpoint``) and :func:`write_export` (an already loaded ``Run``).
+``out`` is a dict of float32 arrays (:func:`inference_function`): ``motor`` ``(B, 8)`` (the network's raw
+motor, target space, order ``[1, e12, e13, e14, e23, e24, e34, e1234]``), ``position`` ``(B, 3)`` (camera
+centre, world metres: the normalisation is undone inside) and ``quaternion`` ``(B, 4)`` (camera-to-world
+``(w, x, y, z)``, unit, ``w >= 0``). ``<out>.json`` beside the file says what the function expects and
+returns and how to prepare an image (:func:`describe`). ``--platforms=cpu,cuda`` lowers for several
+backends at once (:func:`export_run`); ``--saved_model=DIR`` also writes a TensorFlow SavedModel
+(:func:`write_saved_model`).
 
-``<out>.json`` (next to the file) says what the function expects and returns: image size, how to prepare
-an image (:func:`preparation_steps`), lam, the normalisation, conventions, output shapes, checkpoint,
-dataset, and the jax version and platforms it was exported for. Newer jax versions load files of older
-ones for a while (jax's export compatibility window), not the other way round.
-
-Platforms: by default the function is lowered for the current backend only (what it was traced and
-checked on). ``--platforms=cpu,cuda`` lowers it for several at once (that needs no such device here) and
-the file then runs on any of them, but the network is traced once, here: ``config.model.conv_impl="auto"``
-picks the convolutions from the current backend at trace time (``posenet.conv.resolve_conv_impl``:
-im2col matrix products on XLA:CPU for wide or bfloat16 networks, ``lax.conv`` elsewhere), and that choice
-holds on every platform of the file: same results up to rounding, but not the fastest form off the
-exporting backend. A warning says when that happens; export on each target's backend for the best speed.
-
-``--saved_model=DIR`` also writes a TensorFlow SavedModel of the exported function (``jax2tf``, native
-serialisation: one ``XlaCallModule`` op holding the same StableHLO), signature ``serving_default``: input
-``images`` float32 ``(None, S, S, 3)``, outputs ``motor``, ``position``, ``quaternion``; for TF Serving
-and TensorFlow programs. Not for TFLite: its converter does not in general take ``XlaCallModule`` ops
-(not tried here).
+Library: :func:`export_workdir` (what the command does) and :func:`write_export` (an already loaded
+``experiments.inference.Run``).
 """
 
 from __future__ import annotations
@@ -50,7 +30,7 @@ from absl import logging
 
 import cga
 from experiments import inference
-from posenet import conv as posenet_conv
+from posenet.cpu import conv as posenet_conv
 from posenet import inception as posenet_inception
 from posenet import train as posenet_train
 
@@ -64,7 +44,14 @@ SAVED_MODEL_SIGNATURE = "serving_default"
 def inference_function(run: inference.Run) -> Callable[[jax.Array], dict[str, jax.Array]]:
     """The run's inference as a pure function of the images, the restored state and the normalisation
     closed over (so that tracing makes them constants): float32 ``(B, S, S, 3)`` prepared images ->
-    ``{"motor": (B, 8), "position": (B, 3) world metres, "quaternion": (B, 4) camera-to-world}``."""
+    ``{"motor": (B, 8), "position": (B, 3) world metres, "quaternion": (B, 4) camera-to-world}``.
+
+    It is ``posenet.train.inference_step`` on the restored state (EMA parameters when the run kept them),
+    the same that ``experiments.inference.Run.predict`` jits; only the decoding of positions
+    (``position * scale + mean``) runs in float32 here, where ``Run.predict`` decodes in float64 on the
+    host: the two agree to float32 rounding of the coordinates, about 1e-7 of their size (fine for local
+    scene frames, centimetres for UTM-sized ones of ~1e5 m).
+    """
     state = run.state
     mean = jnp.asarray(run.normalization.mean, jnp.float32)
     scale = jnp.float32(run.normalization.scale)
@@ -107,8 +94,15 @@ def conv_impls(run: inference.Run, platforms: Sequence[str]) -> dict[str, Any]:
 
 def export_run(run: inference.Run, platforms: Sequence[str] | None = None) -> jax.export.Exported:
     """:func:`inference_function` exported with a symbolic batch size ``b`` (``b >= 1``) for ``platforms``
-    (None: the current backend). Logs a warning when a platform's ``"auto"`` convolutions differ from the
-    ones traced here (see the module docstring)."""
+    (None: the current backend, what it is traced and checked on).
+
+    Several platforms need no such device here, and the file then runs on any of them, but the network
+    is traced once, here: ``config.model.conv_impl="auto"`` picks the convolutions from the current
+    backend at trace time (:func:`conv_impls`: im2col matrix products on XLA:CPU for wide or bfloat16
+    networks, ``lax.conv`` elsewhere), and that choice holds on every platform of the file: same results
+    up to rounding, but not the fastest form off the exporting backend. A warning is logged when a
+    platform's ``"auto"`` would pick otherwise; export on each target's backend for the best speed.
+    """
     size = run.image_size
     batch = jax.export.symbolic_shape("b")[0]
     spec = jax.ShapeDtypeStruct((batch, size, size, 3), jnp.float32)
@@ -145,7 +139,13 @@ def preparation_steps(run: inference.Run) -> list[str]:
 
 def describe(run: inference.Run, exported: jax.export.Exported, file_name: str,
              saved_model: str | None = None) -> dict[str, Any]:
-    """The JSON-serialisable description written next to the exported file (see the module docstring)."""
+    """The JSON-serialisable description written next to the exported file ``file_name``.
+
+    It says what the function expects and returns: image size, how to prepare an image
+    (:func:`preparation_steps`), lam, the normalisation, conventions, output shapes, checkpoint, dataset,
+    and the jax version and platforms it was exported for. Newer jax versions load files of older ones
+    for a while (jax's export compatibility window), not the other way round.
+    """
     size = run.image_size
     outputs = {
         "motor": "the network's raw motor (target space: normalised positions), motor order as in conventions",
@@ -192,7 +192,10 @@ def describe(run: inference.Run, exported: jax.export.Exported, file_name: str,
 
 def write_saved_model(exported: jax.export.Exported, directory: str) -> None:
     """A TensorFlow SavedModel of ``exported`` in ``directory`` (signature :data:`SAVED_MODEL_SIGNATURE`,
-    input ``images`` float32 ``(None, S, S, 3)``, the outputs by name). Imports TensorFlow.
+    input ``images`` float32 ``(None, S, S, 3)``, outputs ``motor``, ``position``, ``quaternion``), for TF
+    Serving and TensorFlow programs. Imports TensorFlow. ``jax2tf`` with native serialisation: one
+    ``XlaCallModule`` op holding the same StableHLO. Not for TFLite: its converter does not in general take
+    ``XlaCallModule`` ops (not tried here).
 
     Raises:
       ValueError: ``directory`` exists, is not empty and holds no SavedModel (nothing is overwritten then).

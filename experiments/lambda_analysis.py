@@ -2,28 +2,13 @@ r"""How to choose lam: motor coefficient magnitudes and 1D-Up point distortion o
 
 ``python -m experiments.lambda_analysis --config=configs/kings.py [--poses_file=dataset_train.txt]``
 
-For every lam of ``config.lambda_analysis.lams`` and every training pose (position t, normalised as
-``config.position_normalization`` as in training, camera-to-world rotation R) this measures
-
-* the magnitudes of the motor's 8 coefficients ``M = T_t R`` (median |coefficient| over frames): the
-  translation enters through ``t / lam``-sized bivectors ``e14, e24, e34`` and the ``e1234`` part, so a
-  lam much larger than the scene makes positions a tiny share of the motor MSE;
-* the distortion of scene points moved through spherical space instead of Euclidean space: a point at
-  depth d in front of the camera (camera frame ``d * e_forward``) is moved by ``down(M up(p) M~)`` and
-  compared with its Euclidean image ``R p + t``; the median (and 90th percentile) distance in metres.
-
-Recommended lam (rule, stated in the output): the smallest lam of the grid whose median distortion at the
-largest analysed depth is at most ``tolerance * depth``. Writes ``lambda_analysis.json`` and
-``lambda_analysis.png`` into ``--output_dir`` and prints a table.
-
-The paper's Figure 2 (``lambda_figure2.png``, :func:`figure2`): the training camera centres, normalised as
-the motors see them, beside their 1D-Up images ``cga.up(t, lam)`` on the unit sphere of ``e1..e4`` for the
-grid lams nearest to the recommended lam (the config's lam when none is recommended), 10x smaller and 10x
-larger, and the config's lam when it is in the grid (:func:`figure2_lams`). A point of ``S^3`` is drawn
-by its coordinates ``(X.u1, X.u2, X.e4)``, with ``u1, u2`` the trace's two principal directions: the
-e1..e3 part of ``up(t)`` is parallel to ``t``, so a planar trace lands exactly on this 2-sphere through
-``e4`` (the origin's image, the top pole), a non-planar one inside it by its dropped ``u3`` part. Small lam
-wraps the trace far round the sphere, large lam keeps it near ``e4``.
+lam sets how positions enter the motor ``M = T_t R``: through ``t / lam``-sized parts, so a lam much
+larger than the scene makes positions a tiny share of the motor MSE, while a small one moves points far
+through spherical space instead of Euclidean space. For every lam of ``config.lambda_analysis.lams`` and
+every training pose (positions (N, 3) normalised as in training, camera-to-world quaternions (N, 4)) this
+measures both (:func:`distortion_and_coefficients`), recommends a lam (:func:`recommend`, the rule stated
+in the output), writes ``lambda_analysis.json``, ``lambda_analysis.png`` and the paper's Figure 2
+(``lambda_figure2.png``, :func:`figure2`) into ``--output_dir`` and prints a table.
 """
 
 from __future__ import annotations
@@ -45,6 +30,13 @@ def distortion_and_coefficients(
     forward_axis: int = 2,
 ) -> dict:
     """Computes the analysis for poses ``position`` (N, 3) m and ``orientation`` (N, 4) wxyz (cam-to-world).
+
+    For each lam: the magnitudes of the motor's 8 coefficients ``M = T_t R`` (median |coefficient| over
+    frames; the translation enters through ``t / lam``-sized bivectors ``e14, e24, e34`` and the ``e1234``
+    part), and the distortion of scene points moved through spherical space: a point at depth d in front
+    of the camera (camera frame ``d * e_forward``, ``forward_axis`` its axis) is moved by
+    ``down(M up(p) M~)`` and compared with its Euclidean image ``R p + t``; the median and 90th
+    percentile distance in metres.
 
     Returns a dict with ``lams`` (L,), ``depths`` (D,), ``coefficient_median_abs`` (L, 8) in motor order,
     ``distortion_median_m`` and ``distortion_p90_m`` (L, D), ``scene_radius_m`` (median |t - mean t|).
@@ -86,7 +78,9 @@ def distortion_and_coefficients(
 
 
 def recommend(result: dict, tolerance: float) -> dict:
-    """Applies the rule: smallest lam whose median distortion at the largest depth <= tolerance * depth."""
+    """Applies the rule: the smallest lam of the grid whose median distortion at the largest analysed depth
+    is <= ``tolerance * depth``; returns ``{"lam", "rule", "distortion_m"}`` (``lam`` None when no lam of
+    the grid meets it)."""
     depths = result["depths"]
     j = int(np.argmax(depths))
     limit = tolerance * depths[j]
@@ -142,7 +136,8 @@ FIGURE2_FILE = "lambda_figure2.png"
 
 def figure2_lams(grid: Sequence[float], centre: float, extra: float | None = None) -> list[float]:
     """The lams of Figure 2: the values of ``grid`` nearest (in log) to ``centre / 10``, ``centre`` and
-    ``10 * centre``, plus ``extra`` when it is a grid value; sorted, without repeats."""
+    ``10 * centre``, plus ``extra`` when it is a grid value; sorted, without repeats. :func:`run` centres
+    them on the recommended lam (the config's lam when none is recommended), ``extra`` the config's."""
     grid = np.asarray(grid, np.float64)
     chosen = {float(grid[np.argmin(np.abs(np.log(grid / (centre * f))))]) for f in (0.1, 1.0, 10.0)}
     if extra is not None and np.any(np.isclose(grid, extra)):
@@ -160,10 +155,18 @@ def up_images(position: np.ndarray, lams: Sequence[float]) -> np.ndarray:
 
 
 def figure2(position: np.ndarray, lams: Sequence[float], path: str, title: str) -> dict:
-    """Draws Figure 2 (module docstring) for camera centres ``position`` (N, 3) in target units, in their
-    order (colour = frame index); returns its data for the JSON: ``file``, ``lams``, ``projection``,
-    ``view_axes`` (u1, u2), per lam ``median_angle_from_e4_deg`` and ``max_angle_from_e4_deg`` (the angle
-    on ``S^3`` between ``up(t)`` and ``e4``) and ``max_off_sphere`` (1 - drawn radius, 0 for a planar trace)."""
+    """Draws the paper's Figure 2 to ``path``: camera centres ``position`` (N, 3) in target units (normalised
+    as the motors see them), in their order (colour = frame index), beside their 1D-Up images
+    ``cga.up(t, lam)`` on the unit sphere of ``e1..e4`` for each of ``lams`` (:func:`figure2_lams`).
+
+    A point X of ``S^3`` is drawn by ``(X.u1, X.u2, X.e4)``, with ``u1, u2`` the trace's two principal
+    directions: the e1..e3 part of ``up(t)`` is parallel to ``t``, so a planar trace lands exactly on this
+    2-sphere through ``e4`` (the origin's image, the top pole), a non-planar one inside it by its dropped
+    ``u3`` part. Small lam wraps the trace far round the sphere, large lam keeps it near ``e4``.
+
+    Returns its data for the JSON: ``file``, ``lams``, ``projection``, ``view_axes`` (u1, u2), per lam
+    ``median_angle_from_e4_deg`` and ``max_angle_from_e4_deg`` (the angle on ``S^3`` between ``up(t)``
+    and ``e4``) and ``max_off_sphere`` (1 - drawn radius, 0 for a planar trace)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -281,9 +284,9 @@ def main(argv):
 
 if __name__ == "__main__":
     from absl import app, flags
-    from ml_collections import config_flags
+    from experiments import cli
 
-    config_flags.DEFINE_config_file("config", None, "Config file (e.g. configs/kings.py).", lock_config=True)
+    cli.define_config_file("config", None, "Config file (e.g. configs/kings.py).", lock_config=True)
     flags.DEFINE_string("output_dir", None, "Where to write the JSON and PNG (default lambda_analysis/<dataset>).")
     flags.DEFINE_string("poses_file", None, "Optional Cambridge label file (dataset_train.txt) to analyse instead.")
     flags.mark_flags_as_required(["config"])

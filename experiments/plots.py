@@ -16,6 +16,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+FIGURES_DIR = "figures"  # an evaluation's figures, under its output directory
+
 
 def _save(fig, path: str) -> None:
     fig.tight_layout()

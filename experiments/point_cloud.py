@@ -17,12 +17,15 @@ Host-side, float64.
 
 from __future__ import annotations
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from absl import logging
 
 import cga
+from experiments import plots
 from posenet import metrics, reprojection
 
 METRIC = ("paper's point-cloud error: the frame's observed points in the ground-truth camera frame, up, "
@@ -116,3 +119,55 @@ def summary(point_sq_error, scale: float, num_valid_points=None, source: str = "
         "frames_nonfinite": int(other.sum()),
         "per_frame_m2": [float(v) if ok else None for v, ok in zip(m2, finite)],
     }
+
+
+def report(pred: dict, norm, lam: float, averaged: bool, title: str) -> tuple[dict | None, dict | None]:
+    """The ``results.json`` ``"point_cloud"`` block and Figure 8's arguments, from :func:`predict_split`'s
+    arrays (``pred_motor`` possibly replaced by averaged motors: ``averaged``); ``(None, None)`` when the
+    outputs have neither ``point_sq_error`` nor points.
+
+    Per-frame errors come from ``eval_step``, except that they are recomputed on the host
+    (:func:`experiments.point_sq_errors`) from the averaged motors (``averaged``) or when
+    ``eval_step`` gave none; with averaged motors but no points to recompute them, the block is omitted
+    and a warning logged. Figure 8 shows the frame at the median (:func:`median_frame`): its
+    valid points moved by ``M`` and ``M^``, decoded to world metres, with both camera centres. The block's
+    ``figure8`` entry names that frame, its reported error and the error of the drawn points (m^2).
+    """
+    has_points = "points" in pred and "points_valid" in pred
+    if "point_sq_error" not in pred and not has_points:
+        return None, None
+    args = (pred["target_position"], pred["orientation"], pred["pred_motor"])
+    if has_points and (averaged or "point_sq_error" not in pred):
+        err = point_sq_errors(pred["points"], pred["points_valid"], *args, lam)
+        source = ("recomputed on the host from the averaged motors (tta / sequence_smoothing)" if averaged
+                  else "computed on the host (eval_step gave no point_sq_error)")
+    elif averaged:
+        logging.warning("point-cloud error omitted: the motors were averaged (tta / sequence_smoothing) and the "
+                        "batches have no points to recompute it from")
+        return None, None
+    else:
+        err, source = pred["point_sq_error"], "eval_step"
+    num_valid = (np.asarray(pred["points_valid"]) > 0).sum(axis=-1) if has_points else None
+    block = summary(err, norm.scale, num_valid, source)
+    i = median_frame(err)
+    if i is None or not has_points:
+        logging.warning("no Figure 8: %s", "no frame has a point-cloud error" if i is None else "no points")
+        return block, None
+    valid = np.asarray(pred["points_valid"][i]) > 0
+    by_gt, by_pred = moved_points(pred["points"][i][valid], *(a[i] for a in args), lam)
+    by_gt, by_pred = norm.decode(by_gt), norm.decode(by_pred)
+    error = block["per_frame_m2"][i]
+    block["figure8"] = {
+        "file": os.path.join(plots.FIGURES_DIR, plots.POINT_CLOUD_FIGURE),
+        "frame_index": i,
+        "image_path": str(pred["image_path"][i]),
+        "error_m2": error,
+        "drawn_error_m2": float(np.mean(np.sum((by_gt - by_pred) ** 2, axis=-1))),
+        "num_points": int(valid.sum()),
+    }
+    cameras = (norm.decode(np.asarray(pred["target_position"][i], np.float64)),
+               norm.decode(np.asarray(pred["pred_position"][i], np.float64)))
+    figure = {"by_gt": by_gt, "by_pred": by_pred, "cameras": cameras,
+              "title": f"{title}: {pred['image_path'][i]}\npoint-cloud error {error:.3g} m² "
+                       f"(RMS {np.sqrt(error):.3g} m), the median frame"}
+    return block, figure

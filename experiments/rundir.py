@@ -1,4 +1,5 @@
-"""A run directory's own files, shared by training and evaluation: config, normalisation, checkpoints.
+"""A run directory's own files, shared by training and evaluation: config, normalisation, checkpoints,
+and the weights another run starts from (:func:`initial_weights`, the warm start).
 
 Layout of ``workdir`` (besides TensorBoard events and the evaluation reports)::
 
@@ -17,6 +18,7 @@ from typing import Any
 
 import jax
 import ml_collections
+import numpy as np
 from absl import logging
 
 from datasets import targets
@@ -178,3 +180,34 @@ def restore(workdir: str, template: Any, which: str | int, keep: int) -> tuple[A
     state, meta, step = restored
     logging.info("restored the %s checkpoint (step %d) of %s", which, step, workdir)
     return state, meta, step, str(which)
+
+
+def initial_weights(state, source: str):
+    """``state`` starting from the weights the run in ``source`` evaluates (its ``config.eval_checkpoint``;
+    the EMA parameters when it kept them) and its BatchNorm statistics; this run's EMA (if on) starts there
+    too. Optimiser state, step, RNG and loss parameters stay ``state``'s.
+
+    Raises:
+      ValueError: ``source`` is not a run directory, has no such checkpoint, or its network differs
+        (names the run, its model config and the first parameter that differs).
+    """
+    source = os.path.abspath(os.fspath(source))
+    if not os.path.isdir(source):
+        raise ValueError(f"config.init_from_workdir = {source!r}: no such run directory")
+    other = read_config(source)
+    restored, _, step, kind = restore(source, template_state(other), other.eval_checkpoint, other.checkpoint_keep)
+    weights = restored.eval_variables
+    ours = {"params": state.params, "batch_stats": state.batch_stats}
+    mine = jax.tree_util.tree_flatten_with_path(ours)[0]
+    found = jax.tree_util.tree_flatten_with_path(dict(weights))[0]
+    if len(mine) != len(found) or any(pa != pb or a.shape != b.shape for (pa, a), (pb, b) in zip(mine, found)):
+        where = next((f"{jax.tree_util.keystr(pa)} {tuple(a.shape)} here, {jax.tree_util.keystr(pb)} "
+                      f"{tuple(b.shape)} there" for (pa, a), (pb, b) in zip(mine, found)
+                      if pa != pb or a.shape != b.shape), f"{len(mine)} arrays here, {len(found)} there")
+        raise ValueError(f"config.init_from_workdir = {source!r}: its network (model {other.model.to_dict()}) does "
+                         f"not fit this run's: {where}")
+    params = jax.tree.map(lambda a, b: np.asarray(b, a.dtype), state.params, weights["params"])
+    batch_stats = jax.tree.map(lambda a, b: np.asarray(b, a.dtype), state.batch_stats, weights["batch_stats"])
+    logging.info("initialised the weights from the %s checkpoint (step %d) of %s", kind, step, source)
+    return state.replace(params=params, batch_stats=batch_stats,
+                         ema_params=params if state.ema_decay > 0 else state.ema_params)

@@ -2,7 +2,7 @@
 
 ``configure(config)``: the persistent compilation cache (``config.compilation_cache_dir``), fewer XLA
 optimisations for short runs (``config.disable_most_optimizations``), glibc keeping freed memory
-(``config.keep_freed_host_memory``, :func:`posenet.host_memory.keep_freed_memory`), and orbax's per-save
+(``config.keep_freed_host_memory``, :func:`posenet.cpu.host_memory.keep_freed_memory`), and orbax's per-save
 INFO messages kept out of the run's log. Idempotent.
 """
 
@@ -14,7 +14,7 @@ import os
 import jax
 import ml_collections
 
-from posenet import host_memory
+from posenet.cpu import host_memory
 
 
 class _DropOrbaxInfo(pylogging.Filter):

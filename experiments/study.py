@@ -10,11 +10,10 @@ workdir outside the work tree, and commit ``--results_dir`` as runs finish.
 from __future__ import annotations
 
 from absl import app, flags
-from ml_collections import config_flags
 
-from experiments import study_lib, study_report
+from experiments import cli, study_lib, study_report
 
-_STUDY = config_flags.DEFINE_config_file("study", None, "Study config file (configs/studies/*.py).")
+_STUDY = cli.define_config_file("study", None, "Study config file (configs/studies/*.py).", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory of the study's runs (checkpoints, reports).")
 _RESULTS = flags.DEFINE_string("results_dir", "docs/study/runs", "Where each finished run's small outputs go.")
 _REPORT = flags.DEFINE_string("report_dir", "docs/study", "Where summary.json, tables.md and the curves go.")

@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import jax
 from absl import app, flags, logging
-from ml_collections import config_flags
 
 from configs import scenes
-from experiments import evaluation, sharding, train_lib
+from experiments import cli, evaluation, sharding, train_lib
 
-_CONFIG = config_flags.DEFINE_config_file("config", None, "Training config file.", lock_config=True)
+_CONFIG = cli.define_config_file("config", None, "Training config file.", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and results.")
 _EVALUATE = flags.DEFINE_bool("evaluate", False, "Evaluate config.eval_checkpoint on the test split afterwards.")
 _COORDINATOR = flags.DEFINE_string("coordinator_address", None,

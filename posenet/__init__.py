@@ -2,20 +2,19 @@
 
 Modules (imported explicitly, so that ``import posenet`` stays light):
 
-- :mod:`posenet.inception`: Inception v3, layer for layer ``keras.applications.InceptionV3``;
-- :mod:`posenet.conv`: the CPU convolution policy (``conv_impl``) and convolution as matrix products;
-- :mod:`posenet.pooling`: Inception's max and average pools as slices, with hand-written gradients;
-- :mod:`posenet.weights`: Keras' ImageNet weight files (legacy HDF5) -> Flax variables, h5py only;
-- :mod:`posenet.keras_layout`: Inception v3 as Keras layers, in the order Keras' weight files list them;
-- :mod:`posenet.model`: ``PoseNet(backbone, head)`` with the "paper", "pooled" and "baseline" heads;
-- :mod:`posenet.losses`: motor MSE (plain and sign-invariant), PoseNet's beta loss, learned homoscedastic,
-  reprojection;
-- :mod:`posenet.reprojection`: the reprojection loss (camera points, pinhole projection, clipped L1 pixels);
-- :mod:`posenet.metrics`: standard and paper-compatible per-frame errors, the paper's point-cloud error, and
-  their summaries;
+- :mod:`posenet.inception`: Inception v3, layer for layer ``keras.applications.InceptionV3``, written
+  against a typed ``ops`` protocol;
+- :mod:`posenet.compute`: ``make_compute``, the one choice of convolution layers and dtypes;
+- :mod:`posenet.cpu`: the XLA:CPU implementations (matrix-product convolutions, slice pools, Winograd,
+  folded-BatchNorm inference kernels, host memory);
+- :mod:`posenet.heads`: the pose heads (``PoseHead``) and the read-out of their outputs;
+- :mod:`posenet.model`: ``PoseNet(backbone, head)``, ``build_posenet``, ``fast_init``;
+- :mod:`posenet.inference`: a faster inference-only forward pass of a trained PoseNet;
+- :mod:`posenet.weights`, :mod:`posenet.keras_layout`: Keras' ImageNet weight files -> Flax variables;
+- :mod:`posenet.losses`, :mod:`posenet.reprojection`: the pose losses;
+- :mod:`posenet.metrics`, :mod:`posenet.uncertainty`: per-frame errors, their summaries, uncertainties;
 - :mod:`posenet.train`: ``TrainState``, ``make_optimizer``, ``create_train_state``, ``train_step``,
-  ``eval_step``;
-- :mod:`posenet.host_memory`: an opt-in glibc malloc setting that saves XLA:CPU steps their page faults.
+  ``eval_step``.
 
 posenet imports :mod:`cga`, never ``datasets`` or ``experiments``.
 """

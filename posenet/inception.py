@@ -1,9 +1,9 @@
 """Inception v3 in Flax linen, layer for layer the network of ``keras.applications.InceptionV3``.
 
-The architecture is written once, in :func:`inception_v3_body`, against a small "ops" interface
-(``conv``, ``max_pool``, ``pooled_conv``, ``concat``). :class:`InceptionV3` runs it on arrays;
-:mod:`posenet.keras_layout` records it as a graph of Keras layers to derive the order of the layers in
-Keras' weight files. One description therefore drives both the computation and the weight mapping.
+The architecture is written once, in :func:`inception_v3_body`, against the :class:`InceptionOps`
+protocol. :class:`InceptionV3` runs it on arrays, with the layers :func:`posenet.compute.make_compute`
+chose; :mod:`posenet.keras_layout` records it as Keras layers (the order of Keras' weight files) and
+:mod:`posenet.cpu.folded` runs it with BatchNorm folded (inference). One description drives them all.
 
 Faithful to Keras: every convolution is ``Conv2D(use_bias=False)`` followed by
 ``BatchNormalization(scale=False, epsilon=1e-3, momentum=0.99)`` and ReLU; "same" average pooling excludes
@@ -19,13 +19,16 @@ Flax parameter names: the ``i``-th convolution in creation order (``i = 0 .. 93`
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Optional
+from typing import Any, Optional, Protocol, Sequence, TypeVar, runtime_checkable
 
 import flax.linen as nn
 import jax.numpy as jnp
 
-from posenet.conv import KERNEL_INIT, MatmulConv, resolve_conv_impl
-from posenet.pooling import avg_pool_3x3_same, max_pool_3x3_s2
+from posenet.compute import KERNEL_INIT, Compute, make_compute, resolve_dtype
+
+__all__ = ["BN_EPSILON", "BN_MOMENTUM", "FEATURE_CHANNELS", "MIN_INPUT_SIZE", "ConvBN", "InceptionOps",
+           "InceptionV3", "classifier", "global_average_pool", "inception_v3_body", "resolve_dtype",
+           "scaled_filters"]
 
 # Keras defaults that the pretrained weights were trained with.
 BN_EPSILON = 1e-3
@@ -33,16 +36,38 @@ BN_MOMENTUM = 0.99
 MIN_INPUT_SIZE = 75  # keras.applications.InceptionV3 refuses smaller inputs
 FEATURE_CHANNELS = 2048  # channels of mixed10 at width 1.0
 
-_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+T = TypeVar("T")
 
 
-def resolve_dtype(dtype: Any) -> Any:
-    """``"float32"`` / ``"bfloat16"`` (or a jnp dtype) -> jnp dtype; ValueError otherwise."""
-    if isinstance(dtype, str):
-        if dtype not in _DTYPES:
-            raise ValueError(f"model dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
-        return _DTYPES[dtype]
-    return dtype
+@runtime_checkable
+class InceptionOps(Protocol[T]):
+    """The operations :func:`inception_v3_body` is written against, on values of type ``T``.
+
+    ``T`` is whatever the implementer computes on: arrays ``(B, H, W, C)`` NHWC (training, and inference
+    with folded weights), graph node indices (:mod:`posenet.keras_layout`) or nothing (a recorder of the
+    layers). ``filters`` are the width-1.0 channel counts; the implementer scales them by its width
+    multiplier (:func:`scaled_filters`). The shapes below are those of the array implementers.
+    """
+
+    def conv(self, x: T, filters: int, kh: int, kw: int, strides: tuple[int, int] = (1, 1),
+             padding: str = "SAME") -> T:
+        """The next convolution (``ConvBN_{i}``, counted in call order): ``Conv2D(use_bias=False)`` ->
+        ``BatchNormalization(scale=False)`` -> ReLU, ``(B, H, W, C_in)`` -> ``(B, H', W', filters')``,
+        TensorFlow padding (``"SAME"`` only with stride 1)."""
+        ...
+
+    def max_pool(self, x: T) -> T:
+        """3x3 stride-2 "valid" max pool: ``(B, H, W, C)`` -> ``(B, (H - 3) // 2 + 1, (W - 3) // 2 + 1, C)``."""
+        ...
+
+    def pooled_conv(self, x: T, filters: int) -> T:
+        """The mixed blocks' pool branch: 3x3 stride-1 "same" average pool (padding excluded from the
+        mean), then the next 1x1 :meth:`conv`: ``(B, H, W, C_in)`` -> ``(B, H, W, filters')``."""
+        ...
+
+    def concat(self, xs: Sequence[T]) -> T:
+        """Concatenation on the channel axis, in the given order: ``(B, H, W, C_k)`` -> ``(B, H, W, sum C_k)``."""
+        ...
 
 
 def scaled_filters(filters: int, width: float) -> int:
@@ -50,86 +75,104 @@ def scaled_filters(filters: int, width: float) -> int:
     return max(1, int(round(filters * width)))
 
 
-def inception_v3_body(ops: Any, x: Any) -> Any:
-    """The convolutional part of Inception v3 (Keras' ``InceptionV3`` up to ``mixed10``).
+def inception_v3_body(ops: InceptionOps[T], x: T) -> T:
+    """The convolutional part of Inception v3 (Keras' ``InceptionV3`` up to ``mixed10``), on ``ops``.
 
-    ``ops`` provides ``conv(x, filters, kh, kw, strides=(1, 1), padding="SAME")`` (conv + BN + ReLU),
-    ``max_pool(x)`` (3x3, stride 2, valid), ``pooled_conv(x, filters)`` (the pool branch of the mixed
-    blocks: 3x3 stride-1 "same" average pooling, padding excluded, then a 1x1 conv + BN + ReLU) and
-    ``concat(list)`` (channel axis). ``filters`` are the width-1.0 channel counts; ``ops`` scales them.
     For an input ``(B, H, W, 3)`` the result has ``2048 * width`` channels and spatial size
-    ``((H - 75) // 32 + 1)``-ish (8x8 at 299, 5x5 at 224, 1x1 at 75).
+    ``((H - 75) // 32 + 1)``-ish (8x8 at 299, 5x5 at 224, 1x1 at 75). The stages below call ``ops`` in
+    Keras' creation order, which names the convolutions (``ConvBN_{i}``) and orders the Keras graph;
+    their channel counts are at width 1.0, their spatial sizes at 299x299.
     """
-    conv = ops.conv
-    x = conv(x, 32, 3, 3, strides=(2, 2), padding="VALID")
-    x = conv(x, 32, 3, 3, padding="VALID")
-    x = conv(x, 64, 3, 3)
-    x = ops.max_pool(x)
-    x = conv(x, 80, 1, 1, padding="VALID")
-    x = conv(x, 192, 3, 3, padding="VALID")
-    x = ops.max_pool(x)
-
-    # mixed0, mixed1, mixed2 (35x35 at 299): pool branch has 32, 64, 64 channels.
-    for pool_filters in (32, 64, 64):
-        b1 = conv(x, 64, 1, 1)
-        b5 = conv(x, 48, 1, 1)
-        b5 = conv(b5, 64, 5, 5)
-        b3 = conv(x, 64, 1, 1)
-        b3 = conv(b3, 96, 3, 3)
-        b3 = conv(b3, 96, 3, 3)
-        bp = ops.pooled_conv(x, pool_filters)
-        x = ops.concat([b1, b5, b3, bp])
-
-    # mixed3: grid reduction to 17x17.
-    b3 = conv(x, 384, 3, 3, strides=(2, 2), padding="VALID")
-    bd = conv(x, 64, 1, 1)
-    bd = conv(bd, 96, 3, 3)
-    bd = conv(bd, 96, 3, 3, strides=(2, 2), padding="VALID")
-    bp = ops.max_pool(x)
-    x = ops.concat([b3, bd, bp])
-
-    # mixed4 .. mixed7: factorised 7x7 blocks with 128, 160, 160, 192 inner channels.
-    for inner in (128, 160, 160, 192):
-        b1 = conv(x, 192, 1, 1)
-        b7 = conv(x, inner, 1, 1)
-        b7 = conv(b7, inner, 1, 7)
-        b7 = conv(b7, 192, 7, 1)
-        bd = conv(x, inner, 1, 1)
-        bd = conv(bd, inner, 7, 1)
-        bd = conv(bd, inner, 1, 7)
-        bd = conv(bd, inner, 7, 1)
-        bd = conv(bd, 192, 1, 7)
-        bp = ops.pooled_conv(x, 192)
-        x = ops.concat([b1, b7, bd, bp])
-
-    # mixed8: grid reduction to 8x8.
-    b3 = conv(x, 192, 1, 1)
-    b3 = conv(b3, 320, 3, 3, strides=(2, 2), padding="VALID")
-    b7 = conv(x, 192, 1, 1)
-    b7 = conv(b7, 192, 1, 7)
-    b7 = conv(b7, 192, 7, 1)
-    b7 = conv(b7, 192, 3, 3, strides=(2, 2), padding="VALID")
-    bp = ops.max_pool(x)
-    x = ops.concat([b3, b7, bp])
-
-    # mixed9, mixed10: expanded filter banks.
-    for _ in range(2):
-        b1 = conv(x, 320, 1, 1)
-        b3 = conv(x, 384, 1, 1)
-        b3 = ops.concat([conv(b3, 384, 1, 3), conv(b3, 384, 3, 1)])
-        bd = conv(x, 448, 1, 1)
-        bd = conv(bd, 384, 3, 3)
-        bd = ops.concat([conv(bd, 384, 1, 3), conv(bd, 384, 3, 1)])
-        bp = ops.pooled_conv(x, 192)
-        x = ops.concat([b1, b3, bd, bp])
+    x = _stem(ops, x)
+    for pool_filters in (32, 64, 64):  # mixed0, mixed1, mixed2 (35x35 at 299)
+        x = _block_35(ops, x, pool_filters)
+    x = _reduction_17(ops, x)  # mixed3
+    for inner in (128, 160, 160, 192):  # mixed4 .. mixed7 (17x17)
+        x = _block_17(ops, x, inner)
+    x = _reduction_8(ops, x)  # mixed8
+    for _ in range(2):  # mixed9, mixed10 (8x8)
+        x = _block_8(ops, x)
     return x
+
+
+def _stem(ops: InceptionOps[T], x: T) -> T:
+    """Five convolutions and two max pools: ``(B, 299, 299, 3)`` -> ``(B, 35, 35, 192)``."""
+    x = ops.conv(x, 32, 3, 3, strides=(2, 2), padding="VALID")
+    x = ops.conv(x, 32, 3, 3, padding="VALID")
+    x = ops.conv(x, 64, 3, 3)
+    x = ops.max_pool(x)
+    x = ops.conv(x, 80, 1, 1, padding="VALID")
+    x = ops.conv(x, 192, 3, 3, padding="VALID")
+    return ops.max_pool(x)
+
+
+def _block_35(ops: InceptionOps[T], x: T, pool_filters: int) -> T:
+    """mixed0 .. mixed2: 1x1, 5x5, double 3x3 and pool branches; ``64 + 64 + 96 + pool_filters`` channels."""
+    b1 = ops.conv(x, 64, 1, 1)
+    b5 = ops.conv(x, 48, 1, 1)
+    b5 = ops.conv(b5, 64, 5, 5)
+    b3 = ops.conv(x, 64, 1, 1)
+    b3 = ops.conv(b3, 96, 3, 3)
+    b3 = ops.conv(b3, 96, 3, 3)
+    bp = ops.pooled_conv(x, pool_filters)
+    return ops.concat([b1, b5, b3, bp])
+
+
+def _reduction_17(ops: InceptionOps[T], x: T) -> T:
+    """mixed3: grid reduction 35x35 -> 17x17, ``384 + 96 + C_in`` channels."""
+    b3 = ops.conv(x, 384, 3, 3, strides=(2, 2), padding="VALID")
+    bd = ops.conv(x, 64, 1, 1)
+    bd = ops.conv(bd, 96, 3, 3)
+    bd = ops.conv(bd, 96, 3, 3, strides=(2, 2), padding="VALID")
+    bp = ops.max_pool(x)
+    return ops.concat([b3, bd, bp])
+
+
+def _block_17(ops: InceptionOps[T], x: T, inner: int) -> T:
+    """mixed4 .. mixed7: factorised 7x7 blocks with ``inner`` inner channels; 768 channels."""
+    b1 = ops.conv(x, 192, 1, 1)
+    b7 = ops.conv(x, inner, 1, 1)
+    b7 = ops.conv(b7, inner, 1, 7)
+    b7 = ops.conv(b7, 192, 7, 1)
+    bd = ops.conv(x, inner, 1, 1)
+    bd = ops.conv(bd, inner, 7, 1)
+    bd = ops.conv(bd, inner, 1, 7)
+    bd = ops.conv(bd, inner, 7, 1)
+    bd = ops.conv(bd, 192, 1, 7)
+    bp = ops.pooled_conv(x, 192)
+    return ops.concat([b1, b7, bd, bp])
+
+
+def _reduction_8(ops: InceptionOps[T], x: T) -> T:
+    """mixed8: grid reduction 17x17 -> 8x8, ``320 + 192 + C_in`` channels."""
+    b3 = ops.conv(x, 192, 1, 1)
+    b3 = ops.conv(b3, 320, 3, 3, strides=(2, 2), padding="VALID")
+    b7 = ops.conv(x, 192, 1, 1)
+    b7 = ops.conv(b7, 192, 1, 7)
+    b7 = ops.conv(b7, 192, 7, 1)
+    b7 = ops.conv(b7, 192, 3, 3, strides=(2, 2), padding="VALID")
+    bp = ops.max_pool(x)
+    return ops.concat([b3, b7, bp])
+
+
+def _block_8(ops: InceptionOps[T], x: T) -> T:
+    """mixed9, mixed10: expanded filter banks; ``320 + 768 + 768 + 192 = 2048`` channels."""
+    b1 = ops.conv(x, 320, 1, 1)
+    b3 = ops.conv(x, 384, 1, 1)
+    b3 = ops.concat([ops.conv(b3, 384, 1, 3), ops.conv(b3, 384, 3, 1)])
+    bd = ops.conv(x, 448, 1, 1)
+    bd = ops.conv(bd, 384, 3, 3)
+    bd = ops.concat([ops.conv(bd, 384, 1, 3), ops.conv(bd, 384, 3, 1)])
+    bp = ops.pooled_conv(x, 192)
+    return ops.concat([b1, b3, bd, bp])
 
 
 class ConvBN(nn.Module):
     """``Conv2D(use_bias=False)`` -> ``BatchNormalization(scale=False)`` -> ReLU, as Keras' ``conv2d_bn``.
 
-    Input ``(B, H, W, C_in)`` in ``dtype``; output ``(B, H', W', filters)`` in ``dtype``. Parameters and
-    batch statistics are float32; BatchNorm statistics are computed in float32 even for bfloat16.
+    Input ``(B, H, W, C_in)``; output ``(B, H', W', filters)`` in ``compute.act_dtype``. The convolution is
+    ``compute``'s (:func:`posenet.compute.make_compute`); parameters and batch statistics are float32, and
+    BatchNorm statistics are computed in float32 even for bfloat16.
 
     ``pooled=True`` (1x1 stride-1 only) applies the layer to the 3x3 "same" average pool of the input
     (Keras' ``AveragePooling2D`` -> ``conv2d_bn``, the mixed blocks' pool branch), computed as the pool of
@@ -143,40 +186,22 @@ class ConvBN(nn.Module):
     kernel_size: tuple[int, int]
     strides: tuple[int, int] = (1, 1)
     padding: str = "SAME"
-    dtype: Any = jnp.float32
-    conv_impl: str = "xla"
+    compute: Compute = make_compute("xla")
     pooled: bool = False
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, train: bool) -> jnp.ndarray:
         if self.pooled and (tuple(self.kernel_size), tuple(self.strides)) != ((1, 1), (1, 1)):
             raise ValueError("pooled=True needs a 1x1 stride-1 convolution")
-        act_dtype = self.dtype
-        if self.conv_impl == "matmul":
-            # Products in ``dtype`` accumulated in float32; BatchNorm and ReLU then run in float32, which
-            # XLA:CPU executes natively (it emulates bfloat16 elementwise arithmetic with converts).
-            x = MatmulConv(self.filters, self.kernel_size, self.strides, self.padding, self.dtype, name="conv")(x)
-            act_dtype = jnp.float32
-        else:
-            x = nn.Conv(
-                self.filters,
-                self.kernel_size,
-                strides=self.strides,
-                padding=self.padding,
-                use_bias=False,
-                dtype=self.dtype,
-                param_dtype=jnp.float32,
-                kernel_init=KERNEL_INIT,
-                name="conv",
-            )(x)
+        x = self.compute.conv(self.filters, self.kernel_size, self.strides, self.padding)(x)
         if self.pooled:
-            x = avg_pool_3x3_same(x)
+            x = self.compute.avg_pool(x)
         x = nn.BatchNorm(
             use_running_average=not train,
             momentum=BN_MOMENTUM,
             epsilon=BN_EPSILON,
             use_scale=False,
-            dtype=act_dtype,
+            dtype=self.compute.act_dtype,
             param_dtype=jnp.float32,
             name="bn",
         )(x)
@@ -185,29 +210,39 @@ class ConvBN(nn.Module):
 
 @dataclasses.dataclass
 class _FlaxOps:
-    """Runs :func:`inception_v3_body` on arrays, creating ``ConvBN_{i}`` submodules of the caller."""
+    """:class:`InceptionOps` on arrays, creating ``ConvBN_{i}`` submodules of the calling module."""
 
     width: float
-    dtype: Any
+    compute: Compute
     train: bool
-    conv_impl: str = "xla"
     count: int = 0
 
     def conv(self, x, filters, kh, kw, strides=(1, 1), padding="SAME", pooled=False):
         name = f"ConvBN_{self.count}"
         self.count += 1
         filters = scaled_filters(filters, self.width)
-        layer = ConvBN(filters, (kh, kw), strides, padding, self.dtype, self.conv_impl, pooled, name=name)
-        return layer(x, self.train)
+        return ConvBN(filters, (kh, kw), strides, padding, self.compute, pooled, name=name)(x, self.train)
 
     def max_pool(self, x):
-        return max_pool_3x3_s2(x)
+        return self.compute.max_pool(x)
 
     def pooled_conv(self, x, filters):
         return self.conv(x, filters, 1, 1, pooled=True)
 
     def concat(self, xs):
         return jnp.concatenate(xs, axis=-1)
+
+
+def global_average_pool(x: jnp.ndarray) -> jnp.ndarray:
+    """``(B, h, w, C)`` -> ``(B, C)`` float32: the mean over the feature map (Keras' ``avg`` pooling)."""
+    return jnp.mean(x.astype(jnp.float32), axis=(1, 2))
+
+
+def classifier(num_classes: int, compute: Compute) -> nn.Dense:
+    """Keras' ``predictions`` layer: ``Dense(num_classes)`` computing in ``compute.act_dtype`` (logits,
+    no softmax), to be called on ``(B, 2048 * width)`` features in ``compute.dtype``."""
+    return nn.Dense(num_classes, dtype=compute.act_dtype, param_dtype=jnp.float32, kernel_init=KERNEL_INIT,
+                    name="predictions")
 
 
 class InceptionV3(nn.Module):
@@ -221,15 +256,10 @@ class InceptionV3(nn.Module):
       num_classes: classifier outputs with the top.
       width: channel multiplier; 1.0 is Inception v3 (and the only width pretrained weights exist for).
       dtype: compute dtype, ``"float32"``/``"bfloat16"`` or a jnp dtype; parameters stay float32 and the
-        returned array is float32. With ``conv_impl="xla"`` every layer computes in ``dtype``; with
-        ``"matmul"`` only the convolutions' matrix products take ``dtype`` operands (accumulated in
-        float32) and BatchNorm, ReLU, pooling and the classifier run in float32 (bfloat16 mixed
-        precision as XLA:CPU runs it natively: it would compute a bfloat16 Dense layer in float32
-        anyway, after rounding its weights to bfloat16 on every call).
-      conv_impl: ``"xla"`` (``lax.conv``), ``"matmul"`` (:class:`posenet.conv.MatmulConv`: im2col and
-        matrix products forward and backward; same parameters and results) or ``"auto"`` (the default:
-        ``"matmul"`` on CPU in bfloat16 or from width 0.5 up, ``"xla"`` otherwise, see
-        :func:`posenet.conv.resolve_conv_impl`). A performance option only.
+        returned array is float32. Which layers compute in it is the :class:`posenet.compute.Compute`'s
+        choice (``dtype`` and ``act_dtype``).
+      conv_impl: ``"xla"``, ``"matmul"`` or ``"auto"`` (the default), resolved when the network is
+        traced (:func:`posenet.compute.make_compute`). A performance option only.
 
     ``__call__(images, train)``: ``images`` ``(B, H, W, 3)`` float, H, W >= 75, preprocessed as the weights
     expect (Keras' Inception preprocessing: RGB in ``[-1, 1]``); ``train`` selects batch statistics (and
@@ -255,22 +285,12 @@ class InceptionV3(nn.Module):
             )
         if self.pooling not in (None, "avg", "max"):
             raise ValueError(f"pooling must be None, 'avg' or 'max', got {self.pooling!r}")
-        dtype = resolve_dtype(self.dtype)
-        conv_impl = resolve_conv_impl(self.conv_impl, self.width, dtype=dtype)
-        ops = _FlaxOps(self.width, dtype, train, conv_impl)
-        act_dtype = jnp.float32 if conv_impl == "matmul" else dtype  # see ConvBN
-        x = inception_v3_body(ops, images.astype(act_dtype))
+        compute = make_compute(self.conv_impl, self.width, self.dtype)
+        x = inception_v3_body(_FlaxOps(self.width, compute, train), images.astype(compute.act_dtype))
         if self.include_top:
-            x = jnp.mean(x.astype(jnp.float32), axis=(1, 2))
-            x = nn.Dense(
-                self.num_classes,
-                dtype=act_dtype,
-                param_dtype=jnp.float32,
-                kernel_init=KERNEL_INIT,
-                name="predictions",
-            )(x.astype(dtype))
+            x = classifier(self.num_classes, compute)(global_average_pool(x).astype(compute.dtype))
         elif self.pooling == "avg":
-            x = jnp.mean(x.astype(jnp.float32), axis=(1, 2))
+            x = global_average_pool(x)
         elif self.pooling == "max":
             x = jnp.max(x, axis=(1, 2))
         return x.astype(jnp.float32)

@@ -35,7 +35,8 @@ class GraphNode:
 
 @dataclasses.dataclass
 class _GraphOps:
-    """Records :func:`inception_v3_body` as :class:`GraphNode` s: each conv is Conv2D, BN and ReLU nodes."""
+    """:class:`posenet.inception.InceptionOps` on node indices: records :func:`inception_v3_body` as
+    :class:`GraphNode` s, each conv as Conv2D, BN and ReLU nodes."""
 
     width: float
     nodes: list = dataclasses.field(default_factory=list)

@@ -20,7 +20,6 @@ head trained with a motor loss is encoded with :func:`cga.motor_from_pose` (with
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, Mapping
 
 import jax.numpy as jnp
@@ -86,6 +85,8 @@ class PoseLoss:
       reprojection_clip_px: per-point clip of ``reprojection``'s L1 pixel error (pixels, > 0).
       reprojection_min_depth: ``reprojection``'s minimum depth (target-space units, > 0).
 
+    The values come from a run config, which ``experiments.config_check`` has validated.
+
     ``loss(loss_params, outputs, batch)`` -> ``(per_example (B,), parts)``: ``parts`` maps names to
     per-example ``(B,)`` terms (``"position"``, ``"orientation"`` for pose losses, ``"motor_mse"`` for motor
     losses; ``"reprojection"`` (pixels), ``"reprojection_points"`` (points used) and ``"position"``,
@@ -102,14 +103,6 @@ class PoseLoss:
     init_s_q: float
     reprojection_clip_px: float
     reprojection_min_depth: float
-
-    def __post_init__(self):
-        if self.name not in LOSSES:
-            raise ValueError(f"config.loss must be one of {LOSSES}, got {self.name!r}")
-        for field in ("reprojection_clip_px", "reprojection_min_depth"):
-            value = getattr(self, field)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"config.{field} = {value!r}: expected a finite number > 0")
 
     @property
     def uses_motor(self) -> bool:

@@ -7,22 +7,9 @@ Standard (what to report and compare with other methods):
   ``-q`` (computed as ``2 atan2(|v|, |w|)`` of the relative quaternion, accurate for small angles).
 
 Paper-compatible (for comparison with the CGA-PoseNet paper's tables ONLY; always label them so): a
-re-implementation of the evaluation in the authors' notebook, step for step, in G(4,0):
-
-1. the ground-truth motor ``M = T_t R(q)`` with ``R(q)`` built from the quaternion *as stored* (not
-   normalised), either with this project's rotor map (default; the one our labels use) or with the
-   notebook's map ``w + x e13 + y e23 + z e12`` (``rotor_convention="notebook"``, for networks trained on
-   the notebook's labels); the predicted motor normalised as ``M^ / sqrt(<M^ M^~>_0)`` (ignores the
-   ``e1234`` part of ``M^ M^~``);
-2. ``S = M^ e4 M^~``, ``T = M e4 M~`` decoded to points, by default as the notebook's ``down1D(S, x)`` does,
-   with the *ground-truth* ``|x|^2``: ``s = S[e1..e3] (lam^2 + |x|^2) / (2 lam)``; or exactly
-   (``decode="exact"``: ``s = lam S[e1..e3] / (1 + S[e4])``);
-3. position error: the *mean over the three axes* of ``|t - s|`` (not the L2 norm, not the L1 sum);
-4. rotors ``R^ = T_s~ M^``, ``R = T_t~ M`` and the rotation error ``arccos(<R R^~>_0)`` in degrees, the
-   argument clipped to ``[-1, 1]``, without absolute value: half the geodesic angle for nearby rotations,
-   and up to 180 degrees for the double cover's other sign.
-
-So a 10 degree rotation error is 10 degrees standard and 5 degrees paper-compatible.
+re-implementation of the evaluation in the authors' notebook, step for step, in G(4,0)
+(:func:`paper_compatible_errors`). A 10 degree rotation error is 10 degrees standard and 5 degrees
+paper-compatible.
 
 Point-cloud error (the paper's check at the end of its section 5, Figure 8): :func:`point_cloud_error`.
 
@@ -119,7 +106,20 @@ def paper_compatible_errors(
     decode: str = "ground_truth_norm",
     rotor_convention: str = "cga",
 ) -> dict[str, jnp.ndarray]:
-    """The authors' notebook evaluation (see the module docstring). FOR COMPARISON WITH THE PAPER ONLY.
+    """The authors' notebook evaluation, step for step. FOR COMPARISON WITH THE PAPER ONLY.
+
+    1. the ground-truth motor ``M = T_t R(q)`` with ``R(q)`` built from the quaternion *as stored* (not
+       normalised), either with this project's rotor map (default; the one our labels use) or with the
+       notebook's map ``w + x e13 + y e23 + z e12`` (``rotor_convention="notebook"``, for networks trained
+       on the notebook's labels); the predicted motor normalised as ``M^ / sqrt(<M^ M^~>_0)`` (ignores
+       the ``e1234`` part of ``M^ M^~``);
+    2. ``S = M^ e4 M^~``, ``T = M e4 M~`` decoded to points, by default as the notebook's ``down1D(S, x)``
+       does, with the *ground-truth* ``|x|^2``: ``s = S[e1..e3] (lam^2 + |x|^2) / (2 lam)``; or exactly
+       (``decode="exact"``: ``s = lam S[e1..e3] / (1 + S[e4])``);
+    3. position error: the *mean over the three axes* of ``|t - s|`` (not the L2 norm, not the L1 sum);
+    4. rotors ``R^ = T_s~ M^``, ``R = T_t~ M`` and the rotation error ``arccos(<R R^~>_0)`` in degrees,
+       the argument clipped to ``[-1, 1]``, without absolute value: half the geodesic angle for nearby
+       rotations, and up to 180 degrees for the double cover's other sign.
 
     Args:
       pred_motor: ``(B, 8)`` raw network motors (or :class:`cga.Motor`), motor order, in the coordinates

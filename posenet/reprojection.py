@@ -9,22 +9,10 @@ the stored image):
     e_k = min(|pi(c^_k)_u - pi(c_k)_u| + |pi(c^_k)_v - pi(c_k)_v|, clip_px)
     loss = sum_k w_k e_k / sum_k w_k,    w_k = v_k [Z(c_k) > min_depth]
 
-- **L1**: ``e_k`` is the L1 norm of the pixel difference, as Kendall & Cipolla use. Its kink at a perfect
-  prediction has the subgradient 0 (``jnp.abs``), so gradients stay finite at the ground truth.
-- **Minimum depth** (``min_depth``, target-space units): points the ground-truth camera sees at depth
-  ``<= min_depth`` (behind it or at its centre) are left out (``w_k = 0``); the predicted depth is clamped
-  below at ``min_depth`` (``max(Z^, min_depth)``), so the projection stays finite and its gradient bounded
-  when the predicted camera has a point behind it (no gradient flows through a clamped depth).
-- **Clip** (``clip_px``): a point's error is at most ``clip_px`` pixels, so points projected far off the
-  image (or behind the predicted camera) cannot dominate; a clipped point adds ``clip_px`` and carries
-  **no gradient**. Starting from a poor pose (random initialisation), most points may be clipped: as
-  Kendall & Cipolla, fine-tune from a model trained with another loss (``config.init_from_workdir``).
-- A frame without a used point contributes ``0`` (its count, reported by :class:`posenet.losses.PoseLoss`
-  as ``"reprojection_points"``, is 0).
-
-Units: pixels whatever ``config.position_normalization``: points and positions share the normalisation
-``(p - mean) / scale``, and the projection is invariant under a common shift and uniform scale (only
-``min_depth`` is in target-space units). The principal point cancels in the difference.
+The L1 norm, the minimum depth and the clip: :func:`reprojection_error`. Units: pixels whatever
+``config.position_normalization``: points and positions share the normalisation ``(p - mean) / scale``,
+and the projection is invariant under a common shift and uniform scale (only ``min_depth`` is in
+target-space units). The principal point cancels in the difference.
 """
 
 from __future__ import annotations
@@ -93,6 +81,20 @@ def reprojection_error(
     pred_position, pred_quaternion, position, quaternion, points, points_valid, intrinsics, clip_px, min_depth
 ) -> tuple[jnp.ndarray, jnp.ndarray]:
     """The per-frame reprojection loss of the module docstring.
+
+    - **L1**: ``e_k`` is the L1 norm of the pixel difference, as Kendall & Cipolla use. Its kink at a
+      perfect prediction has the subgradient 0 (``jnp.abs``), so gradients stay finite at the ground truth.
+    - **Minimum depth** (``min_depth``, target-space units): points the ground-truth camera sees at depth
+      ``<= min_depth`` (behind it or at its centre) are left out (``w_k = 0``); the predicted depth is
+      clamped below at ``min_depth`` (``max(Z^, min_depth)``), so the projection stays finite and its
+      gradient bounded when the predicted camera has a point behind it (no gradient flows through a
+      clamped depth).
+    - **Clip** (``clip_px``): a point's error is at most ``clip_px`` pixels, so points projected far off the
+      image (or behind the predicted camera) cannot dominate; a clipped point adds ``clip_px`` and carries
+      **no gradient**. Starting from a poor pose (random initialisation), most points may be clipped: as
+      Kendall & Cipolla, fine-tune from a model trained with another loss (``config.init_from_workdir``).
+    - A frame without a used point contributes ``0`` (its count, reported by
+      :class:`posenet.losses.PoseLoss` as ``"reprojection_points"``, is 0).
 
     Args:
       pred_position, position: ``(*B, 3)`` predicted and ground-truth camera centres (target space).

@@ -10,9 +10,7 @@ Batches are dicts of arrays (built by ``datasets.streams``):
 - optionally ``"points"`` float32 ``(B, K, 3)`` (world points the frame observes, target space),
   ``"points_valid"`` ``(B, K)`` and ``"intrinsics"`` ``(B, 4)``: read by ``config.loss = "reprojection"``,
   and by :func:`eval_step` for the point-cloud error.
-  Other keys (``"position"``, ``"image_path"``) are ignored here; pass only arrays into jit.
-
-Usage::
+  Other keys (``"position"``, ``"image_path"``) are ignored here; pass only arrays into jit. Usage::
 
     state = create_train_state(jax.random.key(config.seed), config, (config.batch_size, S, S, 3))
     step = jax.jit(train_step, donate_argnums=0)
@@ -29,9 +27,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from posenet import heads
 from posenet.losses import PoseLoss, make_loss
 from posenet.metrics import point_cloud_error
-from posenet.model import build_posenet, fast_init, outputs_to_motor, outputs_to_pose
+from posenet.model import build_posenet, fast_init
 from posenet.reprojection import batch_points
 from posenet.weights import check_same_structure, load_keras_inception_v3
 
@@ -93,12 +92,8 @@ def make_learning_rate_schedule(config: Any) -> optax.Schedule:
     lr = float(opt.learning_rate)
     decay_steps = int(opt.decay_steps)
     decay_rate = float(opt.decay_rate)
-    if lr <= 0:
-        raise ValueError(f"config.optimizer.learning_rate must be > 0, got {lr}")
     if decay_steps <= 0 or decay_rate == 1.0:
         return optax.constant_schedule(lr)
-    if not 0 < decay_rate:
-        raise ValueError(f"config.optimizer.decay_rate must be > 0, got {decay_rate}")
     floor_rate = float(opt.get("floor_rate", 0.0))
     return optax.exponential_decay(
         init_value=lr, transition_steps=decay_steps, decay_rate=decay_rate, staircase=bool(opt.staircase),
@@ -125,8 +120,6 @@ def make_optimizer(config: Any) -> optax.GradientTransformation:
     clip = float(opt.grad_clip_norm)
     eps = float(opt.adam_epsilon)
     wd = float(opt.weight_decay)
-    if wd < 0:
-        raise ValueError(f"config.optimizer.weight_decay must be >= 0 (0 = off), got {wd}")
     schedule = make_learning_rate_schedule(config)
     if wd > 0:
         mask = lambda tree: jax.tree_util.tree_map_with_path(decays_weight, tree)  # noqa: E731
@@ -136,14 +129,6 @@ def make_optimizer(config: Any) -> optax.GradientTransformation:
     if clip > 0:
         return optax.chain(optax.clip_by_global_norm(clip), adam)
     return adam
-
-
-def ema_decay_from_config(config: Any) -> float:
-    """``config.optimizer.ema_decay`` (0 = no EMA), checked to lie in ``[0, 1)``."""
-    decay = float(config.optimizer.ema_decay)
-    if not 0.0 <= decay < 1.0:
-        raise ValueError(f"config.optimizer.ema_decay must be in [0, 1) (0 = off), got {decay}")
-    return decay
 
 
 def ema_update(ema_params: Any, params: Any, step: jnp.ndarray, decay: float) -> Any:
@@ -168,11 +153,10 @@ def load_pretrained_backbone(config: Any, variables: dict) -> dict:
     """``variables`` with the backbone replaced by the Keras ImageNet weights of
     ``config.model.pretrained_weights`` (a path, a directory, or ``"imagenet"`` for ``~/.keras/models``).
 
-    The paper head uses the file with the classifier, the others the ``_notop`` file. Needs width 1.0.
+    The paper head uses the file with the classifier, the others the ``_notop`` file. Needs width 1.0
+    (``experiments.config_check`` refuses pretrained weights with another width).
     """
     model_cfg = config.model
-    if float(model_cfg.width) != 1.0:
-        raise ValueError(f"pretrained Inception v3 weights exist for width 1.0 only, config.model.width={model_cfg.width}")
     include_top = model_cfg.head == "paper"
     loaded = load_keras_inception_v3(
         model_cfg.pretrained_weights, include_top=include_top, num_classes=int(model_cfg.num_classes)
@@ -206,7 +190,7 @@ def create_train_state(rng: jax.Array, config: Any, image_shape, model: Any = No
     tx = make_optimizer(config)
     params = variables["params"]
     opt_state = tx.init({"model": params, "loss": loss_params})
-    ema_decay = ema_decay_from_config(config)
+    ema_decay = float(config.optimizer.ema_decay)  # in [0, 1); 0 = no EMA
     return TrainState(
         step=jnp.zeros((), jnp.int32),
         params=params,
@@ -290,18 +274,11 @@ def predict(state: TrainState, images: jnp.ndarray):
     return state.apply_fn(state.eval_variables, images, train=False)
 
 
-def _read_out(state: TrainState, outputs) -> dict[str, jnp.ndarray]:
-    lam = state.loss_fn.lam
-    position, orientation = outputs_to_pose(outputs, lam)
-    return {"pred_motor": outputs_to_motor(outputs, lam).coeffs, "pred_position": position,
-            "pred_orientation": orientation}
-
-
 def inference_step(state: TrainState, images: jnp.ndarray) -> dict[str, jnp.ndarray]:
     """Predictions for images ``(B, S, S, 3)`` in inference mode (jit-able): ``pred_motor`` ``(B, 8)``, the
     raw network motor (a ``(t, q)`` head's output encoded with ``config.lam``); ``pred_position`` ``(B, 3)``
     and ``pred_orientation`` ``(B, 4)`` (unit, ``w >= 0``), in the target (normalised) space."""
-    return _read_out(state, predict(state, images))
+    return heads.read_out(predict(state, images), state.loss_fn.lam)
 
 
 def eval_step(state: TrainState, batch: Mapping[str, Any]) -> dict[str, jnp.ndarray]:
@@ -311,7 +288,7 @@ def eval_step(state: TrainState, batch: Mapping[str, Any]) -> dict[str, jnp.ndar
     for a frame without valid points, padded frames included)."""
     outputs = predict(state, batch["image"])
     per_example, _ = state.loss_fn(state.loss_params, outputs, batch)
-    out = {**_read_out(state, outputs), "loss": per_example}
+    out = {**heads.read_out(outputs, state.loss_fn.lam), "loss": per_example}
     if "points" in batch:
         points, valid = batch_points(batch, "eval_step's point_sq_error", intrinsics=False)
         out["point_sq_error"] = point_cloud_error(

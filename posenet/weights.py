@@ -19,7 +19,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from posenet.keras_layout import inception_v3_graph, keras_layer_order
+from posenet.keras_layout import GraphNode, inception_v3_graph, keras_layer_order
 
 WEIGHTS_URL = (
     "https://storage.googleapis.com/tensorflow/keras-applications/inception_v3/"
@@ -118,62 +118,89 @@ def load_keras_inception_v3(
     file = resolve_weights_path(path, include_top)
     nodes, output = inception_v3_graph(include_top=include_top, num_classes=num_classes)
     expected = [nodes[i] for i in keras_layer_order(nodes, output) if nodes[i].flax_path]
-
-    params: dict = {}
-    batch_stats: dict = {}
+    variables: dict[str, dict] = {"params": {}, "batch_stats": {}}
     with h5py.File(file, "r") as f:
-        root = f
-        if not _read_list_attr(f, "layer_names") and "model_weights" in f:
-            root = f["model_weights"]  # a whole model saved with model.save(..h5)
-        layer_names = _read_list_attr(root, "layer_names")
-        if not layer_names:
-            raise ValueError(
-                f"{file}: not a legacy Keras HDF5 weight file (no 'layer_names' attribute at the root); "
-                "expected a file written by Keras' legacy HDF5 format, such as the official "
-                f"{WEIGHTS_FILE if include_top else WEIGHTS_FILE_NO_TOP}"
-            )
-        stored = []
-        for name in layer_names:
-            if name not in root:
-                raise ValueError(f"{file}: layer '{name}' is listed in 'layer_names' but has no group")
-            weight_names = _read_list_attr(root[name], "weight_names")
-            if weight_names:
-                stored.append((name, [np.asarray(root[name][w]) for w in weight_names]))
-
-        if len(stored) != len(expected):
-            hint = ""
-            if len(stored) == len(expected) + 1 and not include_top:
-                hint = f" (the file seems to include the classifier: use include_top=True or {WEIGHTS_FILE_NO_TOP})"
-            elif len(stored) + 1 == len(expected) and include_top:
-                hint = f" (the file seems to lack the classifier: use include_top=False or {WEIGHTS_FILE})"
-            raise ValueError(
-                f"{file}: holds {len(stored)} layers with weights, but Inception v3 with "
-                f"include_top={include_top} has {len(expected)}{hint}"
-            )
+        stored = _stored_layers(_weights_root(f, file, include_top), file)
+        _check_layer_count(stored, expected, file, include_top)
         for k, ((name, values), node) in enumerate(zip(stored, expected)):
-            shapes = tuple(tuple(v.shape) for v in values)
-            if shapes != node.shapes:
-                raise ValueError(
-                    f"{file}: layer #{k} '{name}' holds arrays of shapes {list(shapes)}, but in Keras' "
-                    f"layer order Inception v3 (include_top={include_top}) has there a {node.kind} layer "
-                    f"({'/'.join(node.flax_path)}) with shapes {list(node.shapes)}"
-                )
             values = [np.asarray(v, np.float32) for v in values]
-            if not all(np.all(np.isfinite(v)) for v in values):
-                raise ValueError(f"{file}: layer #{k} '{name}' holds non-finite values")
-            if node.kind == "conv":
-                _set(params, node.flax_path + ("kernel",), values[0])
-            elif node.kind == "bn":
-                beta, mean, var = values
-                _set(params, node.flax_path + ("bias",), beta)
-                _set(batch_stats, node.flax_path + ("mean",), mean)
-                _set(batch_stats, node.flax_path + ("var",), var)
-            elif node.kind == "dense":
-                _set(params, node.flax_path + ("kernel",), values[0])
-                _set(params, node.flax_path + ("bias",), values[1])
-            else:  # pragma: no cover - the graph only gives weights to these three kinds
-                raise AssertionError(node.kind)
-    return {"params": params, "batch_stats": batch_stats}
+            _check_layer(k, name, values, node, file, include_top)
+            _assign(variables, node, values)
+    return variables
+
+
+def _weights_root(f: Any, file: Path, include_top: bool) -> Any:
+    """The HDF5 group that lists the layers: the file's root, or ``model_weights`` in a whole saved model."""
+    root = f
+    if not _read_list_attr(f, "layer_names") and "model_weights" in f:
+        root = f["model_weights"]  # a whole model saved with model.save(..h5)
+    if not _read_list_attr(root, "layer_names"):
+        raise ValueError(
+            f"{file}: not a legacy Keras HDF5 weight file (no 'layer_names' attribute at the root); "
+            "expected a file written by Keras' legacy HDF5 format, such as the official "
+            f"{WEIGHTS_FILE if include_top else WEIGHTS_FILE_NO_TOP}"
+        )
+    return root
+
+
+def _stored_layers(root: Any, file: Path) -> list[tuple[str, list[np.ndarray]]]:
+    """``(name, arrays)`` of the layers that hold weights, in the file's order (Keras' ``model.layers``)."""
+    stored = []
+    for name in _read_list_attr(root, "layer_names"):
+        if name not in root:
+            raise ValueError(f"{file}: layer '{name}' is listed in 'layer_names' but has no group")
+        weight_names = _read_list_attr(root[name], "weight_names")
+        if weight_names:
+            stored.append((name, [np.asarray(root[name][w]) for w in weight_names]))
+    return stored
+
+
+def _check_layer_count(stored: list, expected: list, file: Path, include_top: bool) -> None:
+    """ValueError unless the file holds as many weighted layers as the network, with a hint when the
+    file seems to be the other one of the pair (with or without the classifier)."""
+    if len(stored) == len(expected):
+        return
+    hint = ""
+    if len(stored) == len(expected) + 1 and not include_top:
+        hint = f" (the file seems to include the classifier: use include_top=True or {WEIGHTS_FILE_NO_TOP})"
+    elif len(stored) + 1 == len(expected) and include_top:
+        hint = f" (the file seems to lack the classifier: use include_top=False or {WEIGHTS_FILE})"
+    raise ValueError(
+        f"{file}: holds {len(stored)} layers with weights, but Inception v3 with "
+        f"include_top={include_top} has {len(expected)}{hint}"
+    )
+
+
+def _check_layer(k: int, name: str, values: list[np.ndarray], node: GraphNode, file: Path,
+                 include_top: bool) -> None:
+    """ValueError unless the file's ``k``-th weighted layer (float32 ``values``) has ``node``'s shapes and
+    finite values."""
+    shapes = tuple(tuple(v.shape) for v in values)
+    if shapes != node.shapes:
+        raise ValueError(
+            f"{file}: layer #{k} '{name}' holds arrays of shapes {list(shapes)}, but in Keras' "
+            f"layer order Inception v3 (include_top={include_top}) has there a {node.kind} layer "
+            f"({'/'.join(node.flax_path)}) with shapes {list(node.shapes)}"
+        )
+    if not all(np.all(np.isfinite(v)) for v in values):
+        raise ValueError(f"{file}: layer #{k} '{name}' holds non-finite values")
+
+
+def _assign(variables: dict[str, dict], node: GraphNode, values: list[np.ndarray]) -> None:
+    """Put one Keras layer's float32 arrays where the Flax variables of ``node`` live."""
+    params, batch_stats = variables["params"], variables["batch_stats"]
+    if node.kind == "conv":
+        _set(params, node.flax_path + ("kernel",), values[0])
+    elif node.kind == "bn":
+        beta, mean, var = values
+        _set(params, node.flax_path + ("bias",), beta)
+        _set(batch_stats, node.flax_path + ("mean",), mean)
+        _set(batch_stats, node.flax_path + ("var",), var)
+    elif node.kind == "dense":
+        _set(params, node.flax_path + ("kernel",), values[0])
+        _set(params, node.flax_path + ("bias",), values[1])
+    else:  # pragma: no cover - the graph only gives weights to these three kinds
+        raise AssertionError(node.kind)
 
 
 def check_same_structure(loaded: dict, reference: dict, where: str = "pretrained weights") -> None:

@@ -1,29 +1,22 @@
 """TFDS builder for Cambridge Landmarks (Kendall, Grimes & Cipolla, ICCV 2015): six outdoor scenes.
 
 ``tfds.builder("cambridge_landmarks/kings_college")`` (after ``import datasets``). Each config is one scene;
-splits ``train`` / ``test`` come from the scene's ``dataset_train.txt`` / ``dataset_test.txt``.
+splits ``train`` / ``test`` come from the scene's ``dataset_train.txt`` / ``dataset_test.txt``, read from
+``<manual_dir>/<Scene>.zip``, else the extracted ``<manual_dir>/<Scene>/`` (also ``<Scene>/<Scene>/``), else
+the official download (``scene_builder.locate_scene``).
 
-Source, first found wins:
-1. ``<manual_dir>/<Scene>.zip`` (the official archive, read without extracting), or
-2. ``<manual_dir>/<Scene>/`` (the extracted folder, also ``<Scene>/<Scene>/`` from a double unzip),
-3. otherwise the official zip is downloaded from the University of Cambridge repository.
+Labels (``labels.parse_cambridge_labels``): ``X Y Z`` is the camera centre (world metres), ``W P Q R`` the
+world-to-camera quaternion, stored as its conjugate (camera-to-world), normalised, ``w >= 0``. Poses that
+are non-finite or farther than ``max_abs_position`` metres (Great Court has one at ~3e9 m) are dropped,
+logged and listed in ``info.metadata["cleaning"]``. Images (1920x1080 PNG) are stored as JPEG, shorter side
+256 px.
 
-Labels: ``X Y Z`` is the camera centre in world coordinates (metres); ``W P Q R`` is the quaternion of the
-world-to-camera rotation, stored here as its conjugate (camera-to-world), normalised, ``w >= 0``.
-Poses that are non-finite or farther than ``max_abs_position`` metres (Great Court has one at ~3e9 m)
-are dropped with a warning naming file and line, and listed in ``info.metadata["cleaning"]``.
-Images (1920x1080 PNG) are resized so the shorter side is 256 px and stored as JPEG.
-
-3D points (1.1.0): ``reconstruction.nvm`` (VisualSFM, read from the same zip or folder; ``datasets.nvm``)
-is cleaned like the poses (non-finite or farther than ``max_abs_position`` points dropped, logged and
-counted in ``info.metadata["points"]``). Each frame stores ``points``: an evenly spaced sample of at most
-``features.POINTS_PER_FRAME`` of the cleaned points its nvm camera observes (matched by image name, the
-nvm's ``.jpg`` against the release's ``.png``), and ``intrinsics``: the nvm focal length, assumed to be in
-pixels of the full-size frame (the reconstruction was made on the 1920x1080 images; its measurements are
-relative to their centre), scaled by stored / original width and height, principal point at the stored
-image's centre. A frame without an nvm camera stores no points (``points_valid`` all False) and the
-median focal of the model; such frames are listed in the metadata. The scene's whole cleaned cloud (with
-colours) is ``features.SCENE_POINTS_FILE`` next to the prepared data (``datasets.frames.load_scene_points``).
+3D points (1.1.0) come from the scene's ``reconstruction.nvm`` (``datasets.nvm``), cleaned like the poses:
+each frame stores a sample of the points its nvm camera observes and the intrinsics of the nvm focal
+(:meth:`Builder._with_points`); the whole cloud is ``features.SCENE_POINTS_FILE``. A scene without the nvm
+(a partial download, a user's own scene in this layout) is built without points
+(:meth:`Builder._without_points`): every frame's ``points_valid`` is False, ``info.metadata["points"]`` is
+``"none"``, and what needs points refuses the dataset (``datasets.points.require_points``).
 """
 
 from __future__ import annotations
@@ -122,15 +115,25 @@ class Builder(scene_builder.SceneBuilder):
     )
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
-        config = self.builder_config
         tree = self._scene_tree(dl_manager)
-        cleaning = {}
-        records = {}
+        records, cleaning = self._read_labels(tree)
+        model = self._read_model(tree)
+        if model is None:
+            scene, points_metadata = _NO_SCENE_POINTS, self._without_points(tree)
+        else:
+            scene, points_metadata = self._with_points(tree, model, records)
+        self._record_metadata(tree, cleaning, **points_metadata)
+        return {split: self._generate_examples(tree, records[split], scene) for split in LABEL_FILES}
+
+    def _read_labels(self, tree: sources.Tree) -> tuple[dict[str, list[labels_lib.PoseRecord]], dict[str, dict]]:
+        """``({split: kept records}, {split: DropLog.to_dict()})`` of the label files; every labelled image
+        must exist."""
+        config = self.builder_config
+        records, cleaning = {}, {}
         for split, name in LABEL_FILES.items():
             drops = labels_lib.DropLog()
-            text = tree.read_bytes(name).decode("utf-8-sig")
             records[split] = labels_lib.parse_cambridge_labels(
-                text,
+                tree.read_bytes(name).decode("utf-8-sig"),
                 file=tree.describe(name),
                 drops=drops,
                 max_abs_position=config.max_abs_position,
@@ -144,7 +147,36 @@ class Builder(scene_builder.SceneBuilder):
                     )
             cleaning[split] = drops.to_dict()
             log.info("%s %s: %d frames kept, %d dropped", config.scene, split, len(records[split]), len(drops.dropped))
-        model = self._read_model(tree)
+        return records, cleaning
+
+    def _read_model(self, tree: sources.Tree) -> nvm_lib.NvmModel | None:
+        """The cleaned ``reconstruction.nvm`` of the scene, or None when the scene has none."""
+        if not tree.exists(RECONSTRUCTION):
+            return None
+        config = self.builder_config
+        return nvm_lib.parse_nvm(
+            tree.read_bytes(RECONSTRUCTION).decode("utf-8-sig"), file=tree.describe(RECONSTRUCTION),
+            max_abs_position=config.max_abs_position, unit_tolerance=config.unit_tolerance,
+        )
+
+    def _with_points(self, tree: sources.Tree, model: nvm_lib.NvmModel,
+                     records: dict[str, list[labels_lib.PoseRecord]]) -> tuple["_ScenePoints", dict]:
+        """The frames' points and focal lengths from ``model``, and the ``points`` metadata; writes the
+        scene cloud with its colours (``features.SCENE_POINTS_FILE``).
+
+        A frame's nvm camera is matched by image name (the nvm's ``.jpg`` against the release's ``.png``,
+        ``nvm.image_key``); the frame stores an evenly spaced sample of at most ``features.POINTS_PER_FRAME``
+        of the cleaned points that camera observes, and the nvm focal, assumed to be in pixels of the
+        full-size frame (the reconstruction was made on the 1920x1080 images; its measurements are relative
+        to their centre), scaled by stored / original width and height, principal point at the stored
+        image's centre. A frame without an nvm camera stores no points (``points_valid`` all False) and the
+        median focal of the model; such frames are listed in the metadata (``frames_without_camera``), the
+        dropped points counted there too (``nvm.NvmModel.cleaning``).
+
+        Raises:
+          ValueError: labelled frames without a camera in a model that has no camera at all.
+        """
+        config = self.builder_config
         cameras = model.by_image()
         focals = [camera.focal for camera in model.cameras.values()]
         fallback_focal = float(np.median(focals)) if focals else float("nan")
@@ -152,11 +184,12 @@ class Builder(scene_builder.SceneBuilder):
                    for split, rows in records.items()}
         if any(without.values()):
             if not focals:
-                raise ValueError(f"{tree.describe(RECONSTRUCTION)}: expected cameras for the labelled images, found none")
+                raise ValueError(
+                    f"{tree.describe(RECONSTRUCTION)}: expected cameras for the labelled images, found none")
             log.warning("%s: %s frames have no camera in %s (stored without points)", config.scene,
                         {k: len(v) for k, v in without.items()}, RECONSTRUCTION)
         points_lib.write_scene_points(self.data_path, model.points, model.colors)
-        self._record_metadata(tree, cleaning, points={
+        metadata = {
             "source": tree.describe(RECONSTRUCTION),
             "num_scene_points": int(len(model.points)),
             "points_per_frame": features_lib.POINTS_PER_FRAME,
@@ -165,30 +198,31 @@ class Builder(scene_builder.SceneBuilder):
             "intrinsics": "nvm focal (px of the full-size frame) scaled by stored / original size; principal "
                           "point at the stored image centre; pixel centres at integers",
             **model.cleaning,
-        })
-        return {split: self._generate_examples(tree, records[split], model, cameras, fallback_focal)
-                for split in LABEL_FILES}
+        }
+        return _ScenePoints(model.points, cameras, fallback_focal), {"points": metadata}
 
-    def _read_model(self, tree: sources.Tree) -> nvm_lib.NvmModel:
-        """The cleaned ``reconstruction.nvm`` of the scene (an error naming the expected file if missing)."""
-        config = self.builder_config
-        if not tree.exists(RECONSTRUCTION):
-            raise ValueError(f"{tree.describe(RECONSTRUCTION)}: expected the scene's VisualSFM reconstruction "
-                             f"(NVM_V3, part of every official scene zip); it is missing")
-        return nvm_lib.parse_nvm(
-            tree.read_bytes(RECONSTRUCTION).decode("utf-8-sig"), file=tree.describe(RECONSTRUCTION),
-            max_abs_position=config.max_abs_position, unit_tolerance=config.unit_tolerance,
-        )
+    def _without_points(self, tree: sources.Tree) -> dict:
+        """The metadata of a scene without ``reconstruction.nvm``, after one warning saying what is then
+        unavailable: ``points`` is ``points.NO_POINTS`` (``"none"``; with an nvm it is the dict of
+        :meth:`_with_points`) and ``points_missing`` says what to add. Every frame then stores no points
+        (``points_valid`` all False) and intrinsics of unknown focal (``fx = fy = NaN``, principal point at
+        the stored image's centre); no scene cloud is written."""
+        log.warning("%s: no %s in %s: the scene is built without 3D points (every frame's points invalid, focal "
+                    "length unknown, no %s); the point-cloud check and the reprojection loss are unavailable for it",
+                    self.builder_config.scene, RECONSTRUCTION, tree.describe(), features_lib.SCENE_POINTS_FILE)
+        return {
+            "points": points_lib.NO_POINTS,
+            "points_missing": f"{tree.describe(RECONSTRUCTION)} is missing: add the scene's {RECONSTRUCTION} "
+                              "(its VisualSFM reconstruction, NVM_V3, part of every official scene zip) there",
+        }
 
-    def _generate_examples(self, tree: sources.Tree, records: list[labels_lib.PoseRecord], model: nvm_lib.NvmModel,
-                           cameras: dict, fallback_focal: float):
+    def _generate_examples(self, tree: sources.Tree, records: list[labels_lib.PoseRecord], scene: "_ScenePoints"):
         by_path = {record.image_path: record for record in records}
         for path, data in tree.read_many(list(by_path)):
             record = by_path[path]
             where = f"{tree.describe(path)} ({_where(record.source)})"
             size = points_lib.image_size(data, where=where)
-            camera, observed = cameras.get(nvm_lib.image_key(path), (None, np.zeros(0, np.int64)))
-            focal = camera.focal if camera is not None else fallback_focal
+            points, focal = scene.of_frame(path)
             yield path, self._pose_example(
                 data,
                 where=where,
@@ -197,10 +231,35 @@ class Builder(scene_builder.SceneBuilder):
                 image_path=record.image_path,
                 sequence=record.sequence,
                 frame=record.frame,
-                points=points_lib.pad_points(model.points[observed]),
+                points=points,
                 camera=points_lib.centred_intrinsics(focal, size),
                 camera_size=size,
             )
+
+
+@dataclasses.dataclass(frozen=True)
+class _ScenePoints:
+    """What each frame stores of the scene's reconstruction.
+
+    Attributes:
+      points: float64 ``(N, 3)`` world metres, the cleaned nvm points.
+      cameras: ``{nvm.image_key(path): (camera, int64 (n,) indices into points it observes)}``.
+      fallback_focal: focal (px of the full-size frame) of a frame without a camera; NaN: none known.
+    """
+
+    points: np.ndarray
+    cameras: dict
+    fallback_focal: float
+
+    def of_frame(self, path: str) -> tuple[tuple[np.ndarray, np.ndarray], float]:
+        """``(points.pad_points of the frame's observed points, its focal px)`` for the image ``path``."""
+        camera, observed = self.cameras.get(nvm_lib.image_key(path), (None, np.zeros(0, np.int64)))
+        focal = camera.focal if camera is not None else self.fallback_focal
+        return points_lib.pad_points(self.points[observed]), focal
+
+
+#: A scene without ``reconstruction.nvm``: no frame observes a point, no focal length is known.
+_NO_SCENE_POINTS = _ScenePoints(np.zeros((0, 3)), {}, float("nan"))
 
 
 def _where(source: str) -> str:

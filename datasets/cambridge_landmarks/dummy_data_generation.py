@@ -14,10 +14,8 @@ What each scene exercises (the builder tests assert the resulting counts):
 - ``Street.zip``: training images in ``img_east/ img_north/ img_south/ img_west/``, test in ``img/``; one
   test quaternion of norm ~2.01 with ``w < 0``; CRLF line endings.
 
-Every scene has a ``reconstruction.nvm`` (:func:`nvm_text`): one camera per labelled image, named ``.jpg``
-as in the release, the first with a quaternion of norm 2; ``POINTS_PER_CAMERA`` points per camera, each
-seen by its camera and the next; plus a point 2e4 m away and one with ``nan`` (both dropped, counted).
-Shop Facade's nvm has no camera for ``seq4/frame00100.png`` (a frame stored without points).
+Every scene has a ``reconstruction.nvm`` (:func:`nvm_text`, with a non-unit quaternion and two outlier
+points); Shop Facade's has no camera for ``seq4/frame00100.png`` (a frame stored without points).
 """
 
 from __future__ import annotations
@@ -139,7 +137,10 @@ EXPECTED_SPLITS = {
 
 
 def nvm_text(image_paths: list[str], *, seed: int, focal: float = NVM_FOCAL) -> str:
-    """A VisualSFM ``NVM_V3`` file for ``image_paths`` (see the module docstring), deterministic in ``seed``.
+    """A VisualSFM ``NVM_V3`` file for ``image_paths``, deterministic in ``seed``: one camera per image,
+    named ``.jpg`` as in the release, the first with a quaternion of norm 2; ``POINTS_PER_CAMERA`` points
+    per camera, each seen by its camera and the next; plus a point 2e4 m away and one with ``nan`` (both
+    dropped by the builder, and counted).
 
     Camera ``i`` sits at ``(i, 0, 1.5)`` with the identity world-to-camera quaternion (camera 0 writes it
     as ``2 0 0 0``); point ``j`` (``POINTS_PER_CAMERA`` per camera, coordinates from ``seed``) is observed

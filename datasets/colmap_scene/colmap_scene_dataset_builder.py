@@ -7,16 +7,10 @@ tfds.download.DownloadConfig(manual_dir=SCENE_DIR))`` (after ``import datasets``
 reads it and converts COLMAP's conventions to the package's: camera-to-world poses, pixel centres at
 integers, pinhole cameras only). Nothing is downloaded.
 
-Features: the shared pose features (``datasets.features``): JPEG with shorter side 256, the camera centre
-and camera-to-world quaternion in the model's units (metres when ``reconstruct`` was given a scale),
-``image_path`` the name given to ``reconstruct`` (relative to ``images/``), ``sequence`` its sub-folder
-(``images`` for a flat folder), ``frame`` its index in natural order among its sequence's images, and
-``points`` (a sample spread over the image of the 3D points the frame observes) with ``intrinsics``.
-
-Splits (the config's ``split``, recorded in ``info.metadata["split"]``): ``"auto"`` (the default) uses
-``SCENE_DIR/test_list.txt`` when there is one, else every ``every_k``-th frame of each sequence (frames
-``k // 2, k // 2 + k, ...``); ``"test_list"`` one name per line; ``"sequences"`` the sequences listed in
-``SCENE_DIR/test_sequences.txt``; ``"every_k"``. The two splits hold every registered image once.
+Features: the shared pose features (``datasets.features``), poses in the model's units (metres when
+``reconstruct`` was given a scale), with each frame's observed 3D points of the model
+(:meth:`Builder._generate_examples`). Splits: the config's ``split`` rule (:func:`test_names`), recorded in
+``info.metadata["split"]``; the two splits hold every registered image once.
 
 One data_dir, several scenes: the metadata carries the model's fingerprint and directory; preparing or
 loading a prepared ``colmap_scene`` with another ``manual_dir`` whose model differs is refused, naming both
@@ -86,6 +80,11 @@ def _read_list(path: str) -> list[str]:
 
 def test_names(config: ColmapSceneConfig, scene_dir: str, names: list[str], numbers: dict[str, int]) -> tuple[set, dict]:
     """The registered names of the test split and the rule as metadata (``{"rule", ...}``).
+
+    Rules (``config.split``): ``"auto"`` (the default) uses ``SCENE_DIR/test_list.txt`` when there is one,
+    else ``"every_k"``: every ``every_k``-th frame of each sequence (frames ``k // 2, k // 2 + k, ...``);
+    ``"test_list"``: one name per line of ``test_list.txt``; ``"sequences"``: the sequences listed in
+    ``SCENE_DIR/test_sequences.txt``.
 
     Raises:
       ValueError: a test list names an image the model does not hold, a listed sequence does not exist, a
@@ -186,6 +185,11 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                 "test": self._generate_examples(scene_dir, [f for f in frames if f.name in test], numbers)}
 
     def _generate_examples(self, scene_dir, frames, numbers):
+        """The examples of ``frames``: JPEG with shorter side ``short_side``, the camera centre and
+        camera-to-world quaternion, ``image_path`` the name given to ``reconstruct`` (relative to
+        ``images/``), ``sequence`` its sub-folder (``images`` for a flat folder), ``frame`` its index in
+        natural order among its sequence's images (``numbers``), ``points`` a sample spread over the image
+        (``points.sample_pixels``) of the 3D points the frame observes, and its ``intrinsics``."""
         config = self.builder_config
         for frame in frames:
             path = os.path.join(scene_dir, colmap_model.IMAGES_DIR, frame.name)

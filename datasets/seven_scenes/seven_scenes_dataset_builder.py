@@ -3,30 +3,19 @@
 ``tfds.builder("seven_scenes/chess")`` (after ``import datasets``); configs ``chess``, ``fire``, ``heads``,
 ``office``, ``pumpkin``, ``redkitchen``, ``stairs``. Splits ``train`` / ``test`` are the official ones,
 read from the scene's ``TrainSplit.txt`` / ``TestSplit.txt`` (``sequence12`` is sequence 12: the whole
-number is parsed).
+number is parsed). Source: ``<manual_dir>/<scene>.zip``, else its extracted ``<manual_dir>/<scene>/``
+(nested ``seq-XX.zip`` or extracted ``seq-XX/`` folders: :func:`open_sequence`), else the official download
+from download.microsoft.com (``scene_builder.locate_scene``); nested zips are read in place.
 
-Source, first found wins:
-1. ``<manual_dir>/<scene>.zip`` (the official archive), or
-2. ``<manual_dir>/<scene>/`` (its extracted folder: ``TrainSplit.txt``, ``TestSplit.txt`` and either the
-   nested ``seq-XX.zip`` or already extracted ``seq-XX/`` folders),
-3. otherwise the official zip is downloaded from download.microsoft.com.
-Nested zips are read in place, nothing is extracted.
+Each sequence holds ``seq-XX/frame-XXXXXX.color.png`` (640x480), ``.depth.png`` and ``.pose.txt``, a 4x4
+camera-to-world matrix (``labels.parse_seven_scenes_pose``): its rotation is stored as a unit quaternion
+``wxyz``, ``w >= 0``, its translation column is the camera centre (world metres). ``Thumbs.db`` and other
+files are ignored. Dropped poses (non-finite, not a rotation, farther than ``max_abs_position``) are logged
+and listed in ``info.metadata["cleaning"]``.
 
-Each sequence holds ``seq-XX/frame-XXXXXX.color.png`` (640x480), ``.depth.png`` and
-``.pose.txt``: a 4x4 camera-to-world matrix (row-major, exponent notation such as ``9.9935108e-001``).
-The rotation block is projected on the nearest rotation and stored as a unit quaternion ``wxyz``,
-``w >= 0``; the translation column is the camera centre in world coordinates (metres). ``Thumbs.db``
-and other files are ignored. Dropped poses (non-finite, not a rotation, farther than
-``max_abs_position``) are logged and listed in ``info.metadata["cleaning"]``.
-
-3D points (1.2.0): each frame stores ``points``, a sample spread over the map
-(``datasets.points.sample_pixels``) of at most ``features.POINTS_PER_FRAME`` pixels of its depth map (16-bit PNG, millimetres; 0 and 65535 skipped)
-back-projected with the depth camera's intrinsics (focal 585 px, principal point (320, 240) for 640x480,
-scaled to the depth map's size) and mapped to the world by the frame's cleaned camera-to-world pose (the
-``.pose.txt`` matrices are the depth sensor's). ``intrinsics`` are those of the depth camera scaled to the
-stored image size: the stored image is the colour camera's, which is not registered to the depth sensor
-(focal ~525 px, a few cm away), so projections through them are approximate, but they go with the label
-pose. The union of the frames' samples is the scene cloud (``features.SCENE_POINTS_FILE``).
+3D points (1.2.0): each frame stores a sample of its depth map back-projected to the world and the depth
+camera's intrinsics scaled to the stored image (:meth:`Builder._frame_example`); the union of the samples
+is the scene cloud (``features.SCENE_POINTS_FILE``).
 """
 
 from __future__ import annotations
@@ -110,6 +99,32 @@ def open_sequence(scene_tree: sources.Tree, number: int, *, split_file: str, lin
     )
 
 
+def _frame_files(tree: sources.Tree) -> tuple[dict[str, tuple[str, int]], dict[str, str], dict[str, str]]:
+    """The files of one sequence folder: ``({colour image: (pose file, frame number)}, {pose file: colour
+    image}, {depth map: colour image})``.
+
+    Raises:
+      ValueError: a colour image without its pose file or depth map, or a folder without colour images.
+    """
+    colors = {}
+    for path in tree.list_files(""):
+        match = _COLOR.match(path)
+        if match is None:
+            continue  # depth maps, Thumbs.db, anything else
+        pose = path.replace(".color.png", ".pose.txt")
+        if not tree.exists(pose):
+            raise ValueError(f"{tree.describe(path)}: expected its pose file {tree.describe(pose)}, missing")
+        colors[path] = (pose, int(match["frame"]))
+    if not colors:
+        raise ValueError(f"{tree.describe()}: expected frame-XXXXXX.color.png files, found none")
+    poses = {pose: path for path, (pose, _) in colors.items()}
+    depths = {path.replace(".color.png", ".depth.png"): path for path in colors}
+    for depth, path in depths.items():
+        if not tree.exists(depth):
+            raise ValueError(f"{tree.describe(path)}: expected its depth map {tree.describe(depth)}, missing")
+    return colors, poses, depths
+
+
 class Builder(scene_builder.SceneBuilder):
     """7-Scenes, one config per scene (see the module docstring)."""
 
@@ -162,24 +177,9 @@ class Builder(scene_builder.SceneBuilder):
         return generators
 
     def _generate_examples(self, sequences: list[tuple[str, sources.Tree]], drops: labels_lib.DropLog):
-        config = self.builder_config
+        """The examples of ``sequences`` (``[(name, tree)]``) in storage order; writes the scene cloud last."""
         for name, tree in sequences:
-            colors = {}
-            for path in tree.list_files(""):
-                match = _COLOR.match(path)
-                if match is None:
-                    continue  # depth maps, Thumbs.db, anything else
-                pose = path.replace(".color.png", ".pose.txt")
-                if not tree.exists(pose):
-                    raise ValueError(f"{tree.describe(path)}: expected its pose file {tree.describe(pose)}, missing")
-                colors[path] = (pose, int(match["frame"]))
-            if not colors:
-                raise ValueError(f"{tree.describe()}: expected frame-XXXXXX.color.png files, found none")
-            poses = {pose: path for path, (pose, _) in colors.items()}
-            depths = {path.replace(".color.png", ".depth.png"): path for path in colors}
-            for depth, path in depths.items():
-                if not tree.exists(depth):
-                    raise ValueError(f"{tree.describe(path)}: expected its depth map {tree.describe(depth)}, missing")
+            colors, poses, depths = _frame_files(tree)
             kinds = {**{m: "pose" for m in poses}, **{m: "depth" for m in depths}}
             pending: dict[str, dict] = {}
             for member, data in tree.read_many(list(colors) + list(poses) + list(depths)):
@@ -189,38 +189,55 @@ class Builder(scene_builder.SceneBuilder):
                 if len(entry) < 3:
                     continue
                 del pending[path]
-                image_path = f"{name}/{path}"
-                cleaned = labels_lib.parse_seven_scenes_pose(
-                    entry["pose"].decode("utf-8-sig"),
-                    file=tree.describe(colors[path][0]),
-                    image_path=image_path,
-                    drops=drops,
-                    max_abs_position=config.max_abs_position,
-                    orthogonality_tolerance=config.orthogonality_tolerance,
-                )
-                if cleaned is None:
-                    continue
-                where = tree.describe(path.replace(".color.png", ".depth.png"))
-                depth = points_lib.read_depth_png(entry["depth"], where=where)
-                size = (depth.shape[1], depth.shape[0])
-                camera = points_lib.scale_intrinsics(
-                    points_lib.SEVEN_SCENES_DEPTH_INTRINSICS, points_lib.SEVEN_SCENES_DEPTH_SIZE, size)
-                sample = points_lib.backproject_depth(depth, camera, cleaned[0], cleaned[1])
-                self._scene_points.append(sample[0][sample[1]].astype(np.float64))
-                yield image_path, self._pose_example(
-                    entry["image"],
-                    where=tree.describe(path),
-                    position=cleaned[0],
-                    orientation=cleaned[1],
-                    image_path=image_path,
-                    sequence=name,
-                    frame=colors[path][1],
-                    points=sample,
-                    camera=points_lib.SEVEN_SCENES_DEPTH_INTRINSICS,
-                    camera_size=points_lib.SEVEN_SCENES_DEPTH_SIZE,
-                )
+                example = self._frame_example(name, tree, path, colors[path], entry, drops)
+                if example is not None:
+                    yield example["image_path"], example
             self._record_cleaning()
         points_lib.write_scene_points(self.data_path, np.concatenate(self._scene_points or [np.zeros((0, 3))]))
+
+    def _frame_example(self, name: str, tree: sources.Tree, path: str, files: tuple[str, int], entry: dict,
+                       drops: labels_lib.DropLog) -> dict | None:
+        """The example of colour image ``path`` of sequence ``name`` (``files``: its pose file and frame
+        number; ``entry``: the bytes of its ``image``, ``pose`` and ``depth``), or None for a dropped pose.
+
+        ``points`` is a sample spread over the depth map (``points.sample_pixels``) of at most
+        ``features.POINTS_PER_FRAME`` of its pixels (16-bit PNG, millimetres; 0 and 65535 skipped),
+        back-projected with the depth camera's intrinsics (focal 585 px, principal point (320, 240) for
+        640x480, scaled to the depth map's size) and mapped to the world by the frame's cleaned pose (the
+        ``.pose.txt`` matrices are the depth sensor's). ``intrinsics`` are the depth camera's scaled to the
+        stored image size: the stored image is the colour camera's, which is not registered to the depth
+        sensor (focal ~525 px, a few cm away), so projections through them are approximate, but they go with
+        the label pose. The sample is also kept for the scene cloud.
+        """
+        config = self.builder_config
+        image_path = f"{name}/{path}"
+        cleaned = labels_lib.parse_seven_scenes_pose(
+            entry["pose"].decode("utf-8-sig"),
+            file=tree.describe(files[0]),
+            image_path=image_path,
+            drops=drops,
+            max_abs_position=config.max_abs_position,
+            orthogonality_tolerance=config.orthogonality_tolerance,
+        )
+        if cleaned is None:
+            return None
+        depth = points_lib.read_depth_png(entry["depth"], where=tree.describe(path.replace(".color.png", ".depth.png")))
+        camera = points_lib.scale_intrinsics(points_lib.SEVEN_SCENES_DEPTH_INTRINSICS,
+                                             points_lib.SEVEN_SCENES_DEPTH_SIZE, (depth.shape[1], depth.shape[0]))
+        sample = points_lib.backproject_depth(depth, camera, cleaned[0], cleaned[1])
+        self._scene_points.append(sample[0][sample[1]].astype(np.float64))
+        return self._pose_example(
+            entry["image"],
+            where=tree.describe(path),
+            position=cleaned[0],
+            orientation=cleaned[1],
+            image_path=image_path,
+            sequence=name,
+            frame=files[1],
+            points=sample,
+            camera=points_lib.SEVEN_SCENES_DEPTH_INTRINSICS,
+            camera_size=points_lib.SEVEN_SCENES_DEPTH_SIZE,
+        )
 
     def _record_cleaning(self) -> None:
         """Copies the running drop counts into the metadata (written after generation)."""

@@ -9,24 +9,11 @@ Two configs:
 Each split is a set of walking sequences (``train_00``, ...; ``test_00``, ...) on separate lanes, see
 ``trajectories``. Features are ``datasets.features.pose_features()``: ``position`` is the camera centre in
 the world frame (metres, z up), ``orientation`` the camera-to-world unit quaternion ``(w, x, y, z)`` with
-``w >= 0`` for an OpenCV camera frame (looks along +z, x right, y down). The pinhole intrinsics, the
-conventions, the trajectory parameters, the per-sequence frame counts, the smallest train/test camera
-distance and the scene's emblem landmarks (known 3D points) are in ``info.metadata``.
-
-3D points (1.4.0): each frame stores ``points``, the surface points its own pixels see, from the renderer's
-geometry (ray length and face of every pixel): at most ``features.POINTS_PER_FRAME`` pixels spread over the
-image (``datasets.points.sample_pixels``) among those that hit a box or the ground / floor / walls (never the courtyard's sky), each at
-``position + t d`` with ``d`` the pixel centre's ray; ``intrinsics`` are the config's pinhole ``fx, fy, cx, cy``
-unchanged (the renderer's camera is already the contract's: OpenCV, x right, y down, looks along +z, pixel
-centres at integers, images stored at the rendered size). The union of the frames' samples is the scene
-cloud (``features.SCENE_POINTS_FILE``).
-
-Storage: TFRecord plus an ArrayRecord copy (``datasets.features.WithArrayRecordCopy``).
-
-Deterministic: the same version gives the same poses (float64 NumPy, quaternions by scipy) and the same
-image bytes (float32 XLA:CPU, no randomness) on a given machine and jax version; examples are serialised
-with sorted feature keys (``deterministic_example_serialization``), so two builds write byte-identical
-record files.
+``w >= 0`` for an OpenCV camera frame (looks along +z, x right, y down); ``points`` are surface points the
+frame's pixels see (1.4.0, :func:`surface_points`), ``intrinsics`` the config's pinhole. The conventions,
+the trajectory parameters, the per-sequence frame counts, the smallest train/test camera distance and the
+scene's emblem landmarks (known 3D points) are in ``info.metadata``. Deterministic: the same version gives
+the same poses and byte-identical record files on a given machine and jax version (:class:`Builder`).
 """
 
 from __future__ import annotations
@@ -44,6 +31,8 @@ from datasets import features as features_lib
 from datasets import points as points_lib
 from datasets.features import pose_features
 from datasets.synthetic_scene import camera, materials, renderer, scenes, trajectories
+
+log = logging.getLogger(__name__)
 
 _CAMERA_CONVENTION = (
     "OpenCV camera frame: looks along +z, x right, y down. Pixel (u, v) = (column, row), the centre of the "
@@ -174,11 +163,17 @@ def render_with_geometry(config: SyntheticSceneConfig, positions: np.ndarray, ro
 
 def surface_points(config: SyntheticSceneConfig, position: np.ndarray, rotation: np.ndarray, t: np.ndarray,
                    face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The frame's sample of the surface points its pixels see (``points.pad_points`` form).
+    """The frame's sample of the surface points its pixels see (``points.pad_points`` form), from the
+    renderer's geometry (ray length and face of every pixel).
 
     ``position`` (3,) and ``rotation`` (3, 3) camera-to-world, ``t`` / ``face`` the renderer's (H, W) ray
-    lengths (m) and face ids. Pixels showing the sky are skipped; the others are taken evenly spaced in raster
-    order, each at ``position + t R d_cam``, ``d_cam`` the unit ray through the pixel centre (as the renderer).
+    lengths (m) and face ids. Pixels showing the sky are skipped (those that hit a box or the ground / floor
+    / walls count); at most ``features.POINTS_PER_FRAME`` of the others are taken spread over the image
+    (``points.sample_pixels``), each at ``position + t R d_cam``, ``d_cam`` the unit ray through the pixel
+    centre (as the renderer). The frame's ``intrinsics`` are the config's pinhole ``fx, fy, cx, cy``
+    unchanged: the renderer's camera is already the contract's (OpenCV, x right, y down, looks along +z,
+    pixel centres at integers, images stored at the rendered size). The union of the frames' samples is the
+    scene cloud (``features.SCENE_POINTS_FILE``).
     """
     k = config.intrinsics
     sky = scene_arrays(config.scene).materials[:, materials.SKY] > 0.5
@@ -217,7 +212,10 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
     """DatasetBuilder for the rendered synthetic scenes (``synthetic_scene/courtyard``, ``synthetic_scene/room``).
 
     Records are written as TFRecord plus an identical ArrayRecord copy (``WithArrayRecordCopy``), like the
-    other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work.
+    other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work. Deterministic: the same
+    version gives the same poses (float64 NumPy, quaternions by scipy) and the same image bytes (float32
+    XLA:CPU, no randomness) on a given machine and jax version; examples are serialised with sorted feature
+    keys (:func:`deterministic_example_serialization`), so two builds write byte-identical record files.
     """
 
     VERSION = tfds.core.Version("1.4.0")
@@ -284,7 +282,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
         k = config.intrinsics
         for seq in sequences:
             frames = kept_frames(config, seq)
-            logging.info("synthetic_scene/%s: rendering %s (%d frames)", config.name, seq.name, len(frames))
+            log.info("synthetic_scene/%s: rendering %s (%d frames)", config.name, seq.name, len(frames))
             rendered = render_with_geometry(config, seq.positions[frames], seq.rotations[frames])
             for frame, (image, t, face) in zip(frames, rendered):
                 path = f"{seq.name}/frame{int(frame):05d}.jpg"

@@ -5,29 +5,11 @@ stem and on most filter-gradient convolutions, and it upcasts bfloat16; on GPU/T
 fast path. Measurements: docs/2026-12-cpu-performance.md.
 
 - :func:`resolve_conv_impl` turns ``config.model.conv_impl`` (``"xla"``, ``"matmul"``, ``"auto"``) into
-  the implementation to use; :class:`MatmulConv` is the Flax layer of the ``"matmul"`` one.
-- :func:`conv2d_as_matmul` computes a bias-free convolution as
-
-  - forward: ``patches (B, H', W', kh*kw*C_in) @ kernel (kh*kw*C_in, C_out)``, the patches gathered by
-    ``kh*kw`` shifted (strided) slices of the padded input (im2col); a 1x1 stride-1 convolution is the
-    input itself times the kernel;
-  - backward, by a custom VJP with three matrix products and no convolution: ``d kernel = patches^T @ g``
-    (see :func:`_filter_gradient`) and ``d patches = g @ kernel^T``, scattered back onto the input by
-    ``kh*kw`` interior-padded adds (col2im).
-
-The **row-shift form** (``ConvGeometry.shift_rows``, stride 1; chosen by :func:`conv_geometry`) gathers
-only the ``kw`` column taps, on every row of the H-padded input: ``patches (B, Hp, W', kw*C_in)``, a third
-of the 3x3 im2col. One product with the kernel arranged as ``(kw*C_in, kh*C_out)`` gives, per row ``i`` of
-the kernel, that row's contribution ``z_i`` at every padded row; the output is ``sum_i z_i`` shifted up by
-``i`` rows, a sum of slices that XLA fuses into its consumer. It computes ``(kh - 1) / H'`` more products
-(rows that are shifted out) and moves far less data. Its backward pass: the cotangent of the shifted sum
-is ``g`` moved down by ``i`` rows in column block ``i`` (a concatenate of ``kh`` padded copies), then the
-same two products and a ``kw``-tap col2im.
-
-``operand_dtype`` is the dtype of the three products' operands; they accumulate and return float32 (with
-``bfloat16``, XLA:CPU runs them with the AVX512-BF16 dot instructions, and without a float32 result type
-it would instead upcast the whole product to float32). The result is always float32 and the input
-gradient has the input's dtype.
+  the implementation to use (:func:`posenet.compute.make_compute` asks it);
+- :func:`conv2d_as_matmul` computes a bias-free convolution ``(B, H, W, C_in)`` x ``(kh, kw, C_in, C_out)``
+  -> float32 ``(B, H', W', C_out)`` as im2col matrix products, forward and backward (a custom VJP), in
+  the im2col or the row-shift form (:func:`conv_geometry` picks);
+- :class:`MatmulConv` is its Flax layer, ``conv_impl="matmul"``.
 
 Padding follows TensorFlow: ``"VALID"``, or ``"SAME"`` for stride 1 (``k - 1`` pixels in total, the
 extra one after), which is all Inception v3 uses. Layout NHWC, kernel HWIO.
@@ -36,13 +18,12 @@ extra one after), which is all Inception v3 uses. Layout NHWC, kernel HWIO.
 from __future__ import annotations
 
 import functools
-from typing import Any, NamedTuple, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-KERNEL_INIT = nn.initializers.glorot_uniform()  # Keras' default for Conv2D and Dense
 CONV_IMPLS = ("xla", "matmul", "auto")
 AUTO_MATMUL_MIN_WIDTH = 0.5  # "auto" on CPU: matrix products in float32 from this width multiplier up
 
@@ -162,9 +143,29 @@ def conv2d_as_matmul(x: jnp.ndarray, kernel: jnp.ndarray, geom: ConvGeometry) ->
     """Bias-free convolution of ``x`` ``(B, H, W, C_in)`` with ``kernel`` ``(kh, kw, C_in, C_out)``.
 
     Same values as ``lax.conv_general_dilated`` with TensorFlow padding (up to float rounding and, with
-    bfloat16 operands, their rounding). Returns float32 ``(B, H', W', C_out)``. ``geom``: from
-    :func:`conv_geometry`; ``geom.shift_rows`` selects the row-shift form (see the module). Differentiable
-    in ``x`` and ``kernel`` (by matrix products, see the module).
+    bfloat16 operands, their rounding). Returns float32 ``(B, H', W', C_out)``; ``geom``: from
+    :func:`conv_geometry`. Differentiable in ``x`` and ``kernel``, by matrix products:
+
+    - forward: ``patches (B, H', W', kh*kw*C_in) @ kernel (kh*kw*C_in, C_out)``, the patches gathered by
+      ``kh*kw`` shifted (strided) slices of the padded input (im2col); a 1x1 stride-1 convolution is the
+      input itself times the kernel;
+    - backward, by a custom VJP with three matrix products and no convolution: ``d kernel = patches^T @ g``
+      (see :func:`_filter_gradient`) and ``d patches = g @ kernel^T``, scattered back onto the input by
+      ``kh*kw`` interior-padded adds (col2im).
+
+    The **row-shift form** (``geom.shift_rows``, stride 1) gathers only the ``kw`` column taps, on every
+    row of the H-padded input: ``patches (B, Hp, W', kw*C_in)``, a third of the 3x3 im2col. One product
+    with the kernel arranged as ``(kw*C_in, kh*C_out)`` gives, per row ``i`` of the kernel, that row's
+    contribution ``z_i`` at every padded row; the output is ``sum_i z_i`` shifted up by ``i`` rows, a sum
+    of slices that XLA fuses into its consumer. It computes ``(kh - 1) / H'`` more products (rows that
+    are shifted out) and moves far less data. Its backward pass: the cotangent of the shifted sum is
+    ``g`` moved down by ``i`` rows in column block ``i`` (a concatenate of ``kh`` padded copies), then
+    the same two products and a ``kw``-tap col2im.
+
+    ``geom.operand_dtype`` is the dtype of the three products' operands; they accumulate and return
+    float32 (with bfloat16, XLA:CPU runs them with the AVX512-BF16 dot instructions, and without a float32
+    result type it would instead upcast the whole product to float32). The input gradient has the
+    input's dtype.
     """
     return _forward(x, kernel, geom)[0]
 
@@ -283,10 +284,11 @@ class MatmulConv(nn.Module):
     strides: tuple[int, int] = (1, 1)
     padding: str = "SAME"
     dtype: Any = jnp.float32
+    kernel_init: Callable = nn.initializers.glorot_uniform()  # Keras' default, posenet.compute.KERNEL_INIT
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
         kh, kw = self.kernel_size
-        kernel = self.param("kernel", KERNEL_INIT, (kh, kw, x.shape[-1], self.filters), jnp.float32)
+        kernel = self.param("kernel", self.kernel_init, (kh, kw, x.shape[-1], self.filters), jnp.float32)
         geom = conv_geometry(x.shape[1:3], self.kernel_size, self.strides, self.padding, self.dtype)
         return conv2d_as_matmul(x, kernel, geom)

@@ -1,19 +1,13 @@
 """Winograd F(2x2, 3x3): a stride-1 3x3 convolution with 16 products per 2x2 output tile instead of 36.
 
 Lavin & Gray, *Fast Algorithms for Convolutional Neural Networks* (2016), for the cross-correlation that
-deep-learning "convolutions" compute: each 2x2 output tile is ``A^T [(G g G^T) * (B^T d B)] A`` with ``d``
-the 4x4 input tile around it (overlapping by 2) and ``g`` the 3x3 kernel, where
-
-    B^T = [[1, 0, -1, 0], [0, 1, 1, 0], [0, -1, 1, 0], [0, 1, 0, -1]]
-    G   = [[1, 0, 0], [1/2, 1/2, 1/2], [1/2, -1/2, 1/2], [0, 0, 1]]
-    A^T = [[1, 1, 1, 0], [0, 1, -1, -1]].
-
-Over channels the elementwise product becomes 16 matrix products ``(tiles, C_in) @ (C_in, C_out)``, one
-per position of the 4x4 transformed tile: 2.25x fewer multiply-adds than the direct form, for two
-transforms that only add and subtract. The kernel transform is done once on the host
-(:func:`transform_kernel_3x3`). Float32 only: the transforms enlarge the rounding error by a few units,
-harmless in float32 but not with bfloat16 operands. Layout NHWC, kernel HWIO; padding "SAME" (one pixel
-each side) or "VALID".
+deep-learning "convolutions" compute (the transforms: :func:`conv3x3`). Over channels the elementwise
+product becomes 16 matrix products ``(tiles, C_in) @ (C_in, C_out)``, one per position of the 4x4
+transformed tile: 2.25x fewer multiply-adds than the direct form, for two transforms that only add and
+subtract. The kernel transform is done once on the host (:func:`transform_kernel_3x3`); F(2, 7) along
+one axis serves the 1x7 and 7x1 convolutions (:func:`conv1d_same`). Float32 only: the transforms
+enlarge the rounding error by a few units, harmless in float32 but not with bfloat16 operands. Layout
+NHWC, kernel HWIO.
 
 Each 4x4 transformed tile holds 16 values for 4 outputs, so the products read and write 4x as many
 values as the input and output hold: it pays where the products dominate (``C_in >= 64`` in Inception
@@ -54,8 +48,16 @@ def _output_rows(m: list[jnp.ndarray]) -> list[jnp.ndarray]:
 def conv3x3(x: jnp.ndarray, u: jnp.ndarray, padding: str = "SAME") -> jnp.ndarray:
     """3x3 stride-1 convolution of ``x`` ``(B, H, W, C_in)`` with a transformed kernel ``u``
     ``(16, C_in, C_out)`` from :func:`transform_kernel_3x3`; bias-free, float32 ``(B, H', W', C_out)``
-    (``H' = H`` for ``"SAME"``, ``H - 2`` for ``"VALID"``). Same values as
-    ``lax.conv_general_dilated(x, kernel, (1, 1), padding)`` up to float rounding."""
+    (``H' = H`` for ``"SAME"``, one pixel each side, ``H - 2`` for ``"VALID"``). Same values as
+    ``lax.conv_general_dilated(x, kernel, (1, 1), padding)`` up to float rounding.
+
+    Each 2x2 output tile is ``A^T [(G g G^T) * (B^T d B)] A`` with ``d`` the 4x4 input tile around it
+    (overlapping by 2) and ``g`` the 3x3 kernel, where::
+
+        B^T = [[1, 0, -1, 0], [0, 1, 1, 0], [0, -1, 1, 0], [0, 1, 0, -1]]
+        G   = [[1, 0, 0], [1/2, 1/2, 1/2], [1/2, -1/2, 1/2], [0, 0, 1]]
+        A^T = [[1, 1, 1, 0], [0, 1, -1, -1]].
+    """
     if x.ndim != 4 or u.ndim != 3 or u.shape[0] != 16 or u.shape[1] != x.shape[-1]:
         raise ValueError(f"conv3x3: expected x (B, H, W, C) and u (16, C, O), got {x.shape}, {u.shape}")
     if padding not in ("SAME", "VALID"):

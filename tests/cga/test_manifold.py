@@ -102,6 +102,7 @@ def _cluster(sample, batch_shape, n, spread=0.3) -> np.ndarray:
 # --- exp -------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @batch_shapes((), (2, 4))
 def test_exp_is_the_power_series_of_the_geometric_product(sample, batch_shape):
     # Norms from 1e-7 (the series branch) to about 5 (beyond a half turn in each half).

@@ -274,6 +274,7 @@ def test_canonical_is_the_motor_of_the_decoded_pose(sample, batch_shape):
 # --- transformations -------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @only_dtypes(np.float32)
 def test_methods_are_the_same_eagerly_under_jit_and_under_vmap(sample):
     # Eager dispatch compiles every primitive for every new shape: one short chain, float32, no batch.

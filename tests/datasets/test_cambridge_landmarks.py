@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import pathlib
 import shutil
 import sys
@@ -12,6 +13,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 import tensorflow_datasets as tfds
 
+from configs import default
+from datasets import frames, streams
+from datasets import points as points_lib
 from datasets.cambridge_landmarks import cambridge_landmarks_dataset_builder as cambridge
 from datasets.cambridge_landmarks import dummy_data_generation
 
@@ -178,3 +182,41 @@ def test_corrupt_image_is_an_error_naming_the_image(tmp_path):
     (scene / "seq1" / "frame00001.png").write_bytes(b"not a png")
     with pytest.raises(ValueError, match=r"seq1/frame00001\.png \(.*dataset_test\.txt line 4\): not a readable image"):
         prepare("shop_facade", tmp_path / "data", tmp_path / "manual")
+
+
+def test_scene_without_reconstruction_nvm_is_built_without_points_and_refused_where_points_are_needed(
+        tmp_path, caplog):
+    scene = tmp_path / "manual" / "ShopFacade"
+    shutil.copytree(DUMMY / "ShopFacade", scene)
+    (scene / cambridge.RECONSTRUCTION).unlink()
+    with caplog.at_level(logging.WARNING):
+        prepare("shop_facade", tmp_path / "data", tmp_path / "manual")
+    warnings = [r.getMessage() for r in caplog.records
+                if r.levelno == logging.WARNING and cambridge.RECONSTRUCTION in r.getMessage()]
+    assert len(warnings) == 1
+    assert "without 3D points" in warnings[0] and "point-cloud check" in warnings[0] and "reprojection loss" in warnings[0]
+
+    config = default.get_config()
+    config.update(dataset="cambridge_landmarks/shop_facade", data_dir=str(tmp_path / "data"),
+                  manual_dir=str(tmp_path / "manual"), image_size=64, batch_size=1, num_workers=0)
+    builder = frames.prepare(config)  # read back from disk
+    assert builder.info.metadata["points"] == points_lib.NO_POINTS == "none"
+    assert {k: v.num_examples for k, v in builder.info.splits.items()} == dummy_data_generation.EXPECTED_SPLITS[
+        "shop_facade"]
+    for split in ("train", "test"):
+        for example in examples(builder, split).values():
+            assert not example["points_valid"].any() and not example["points"].any()
+            assert np.isnan(example["intrinsics"][:2]).all()  # no focal length is known
+    assert not (pathlib.Path(builder.data_dir) / "scene_points.npz").exists()
+
+    refusal = (r"cambridge_landmarks/shop_facade: {purpose} needs the scene's 3D points, but its metadata says "
+               r"points 'none': .*ShopFacade/reconstruction\.nvm is missing: add .*then rebuild the dataset "
+               r"\(delete .*data.* and prepare it again\)")
+    with pytest.raises(ValueError, match=refusal.format(purpose="the scene's point cloud")):
+        points_lib.load_scene_points(builder)
+    config.loss = "reprojection"
+    with pytest.raises(ValueError, match=refusal.format(purpose="config.loss = 'reprojection'")):
+        streams.make_train_dataset(config, process_index=0, process_count=1)
+    config.loss = "motor_mse"  # a run that needs no points trains on it
+    batch = next(iter(streams.make_train_dataset(config, process_index=0, process_count=1)[0]))
+    assert not batch["points_valid"].any()

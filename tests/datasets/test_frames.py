@@ -8,9 +8,11 @@ import shutil
 import numpy as np
 import pytest
 
+from configs import default
 from datasets import frames, sources
 from datasets.cambridge_landmarks import dummy_data_generation
 from datasets.seven_scenes import dummy_data_generation as seven_scenes_dummy
+from experiments import config_check
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "cambridge_landmarks" / "ShopFacade"
 
@@ -87,16 +89,18 @@ def test_validation_by_sequence_on_seven_scenes(tmp_path, pipeline_config):
 
 
 @pytest.mark.parametrize(
-    "field, value, message",
+    "overrides, message",
     [
-        ("validation_mode", "random", r"config.validation_mode: expected one of .*got 'random'"),
-        ("validation_fraction", 1.0, r"config.validation_fraction: expected 0 <= fraction < 1, got 1.0"),
+        ({"validation_mode": "random"}, r"config.validation_mode = 'random': expected one of \('last_fraction', "),
+        ({"validation_fraction": 1.0}, r"config.validation_fraction = 1.0: expected a finite number >= 0 and < 1"),
+        ({"validation_mode": "sequences"}, r"validation_mode 'sequences' needs at least one sequence"),
     ],
 )
-def test_bad_split_settings_raise_clear_errors(pipeline_config, field, value, message):
-    pipeline_config[field] = value
+def test_bad_split_settings_are_refused_by_the_config_check(overrides, message):
+    config = default.get_config()
+    config.update(overrides)
     with pytest.raises(ValueError, match=message):
-        frames.select_frames(pipeline_config, "train")
+        config_check.validate(config)
 
 
 def test_validation_sequences_taking_every_frame_is_an_error(pipeline_config):

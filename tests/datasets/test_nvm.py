@@ -129,7 +129,7 @@ def test_cambridge_scene_cloud_is_the_cleaned_nvm_with_colours(shop_facade):
 
 
 def test_load_scene_points_reads_the_prepared_cloud(pipeline_config):
-    cloud = frames.load_scene_points(pipeline_config)
+    cloud = points_lib.load_scene_points(frames.prepare(pipeline_config))
     lines = (pathlib.Path(pipeline_config.manual_dir) / "ShopFacade" / "reconstruction.nvm").read_text().splitlines()
     count = int(lines[2])
     rows = [np.array(l.split()[:3], float) for l in lines[3 + count + 2:] if len(l.split()) > 6]

@@ -3,15 +3,43 @@
 from __future__ import annotations
 
 import json
+import math
+import pathlib
 
 import numpy as np
+from PIL import Image
 import pytest
 
 import motor_oracle
-from datasets import frames, streams, targets, transforms
+from configs import default
+from datasets import features, frames, sources, streams, targets, transforms
+from datasets.cambridge_landmarks import dummy_data_generation
+from experiments import config_check
 
 TRAIN_KEYS = {"image", "motor", "target_position", "position", "orientation", "points", "points_valid", "intrinsics"}
-K = 128  # datasets.features.POINTS_PER_FRAME
+K = features.POINTS_PER_FRAME
+
+
+def labelled_frames(config, split: str) -> int:
+    """Frames the fixture's ``dataset_<split>.txt`` lists (the real Shop Facade labels; cleaning keeps all)."""
+    lines = (pathlib.Path(config.manual_dir) / "ShopFacade" / f"dataset_{split}.txt").read_text().splitlines()
+    return sum(1 for line in lines[3:] if line.strip())
+
+
+def validation_frames(config) -> int:
+    """Frames ``validation_mode = "last_fraction"`` holds out of the labelled training frames."""
+    return math.floor(labelled_frames(config, "train") * config.validation_fraction)
+
+
+def training_frames(config) -> int:
+    """Training frames of the fixture: the labelled ones less the validation part (no max_train_frames)."""
+    return labelled_frames(config, "train") - validation_frames(config)
+
+
+def stored_size(config) -> tuple[int, int]:
+    """``(W, H)`` of the stored frames: a fixture image resized to the stored short side."""
+    first = next((pathlib.Path(config.manual_dir) / "ShopFacade").glob("seq*/*.png"))
+    return sources.resized_size(*Image.open(first).size, features.SHORT_SIDE)
 
 
 def train_iterator(config, process_index=0, process_count=1):
@@ -35,20 +63,23 @@ def test_training_batches_have_the_documented_format(pipeline_config):
     dataset, info = streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)
     batch = next(iter(dataset))
     shapes = {k: (v.shape, v.dtype) for k, v in batch.items()}
+    b, s = pipeline_config.batch_size, pipeline_config.image_size
     assert shapes == {
-        "image": ((8, 64, 64, 3), np.float32),
-        "motor": ((8, 8), np.float32),
-        "target_position": ((8, 3), np.float32),
-        "position": ((8, 3), np.float32),
-        "orientation": ((8, 4), np.float32),
-        "points": ((8, K, 3), np.float32),
-        "points_valid": ((8, K), np.float32),
-        "intrinsics": ((8, 4), np.float32),
+        "image": ((b, s, s, 3), np.float32),
+        "motor": ((b, 8), np.float32),
+        "target_position": ((b, 3), np.float32),
+        "position": ((b, 3), np.float32),
+        "orientation": ((b, 4), np.float32),
+        "points": ((b, K, 3), np.float32),
+        "points_valid": ((b, K), np.float32),
+        "intrinsics": ((b, 4), np.float32),
     }
     assert -1.0 <= batch["image"].min() < batch["image"].max() <= 1.0
-    assert info.num_frames == 231 - 46 and info.steps_per_epoch == 185 // 8 and info.local_batch_size == 8
+    n = training_frames(pipeline_config)
+    assert (info.num_frames, info.steps_per_epoch, info.local_batch_size) == (n, n // b, b)
 
 
+@pytest.mark.slow
 def test_training_labels_are_the_motors_of_the_normalised_poses(pipeline_config):
     pipeline_config.lam = 3.5
     train = frames.select_frames(pipeline_config, "train")
@@ -67,7 +98,7 @@ def test_each_training_image_comes_with_its_own_pose(pipeline_config):
     pipeline_config.preprocessing = "paper"
     train = frames.select_frames(pipeline_config, "train")
     source = frames.data_source(pipeline_config, "train")
-    transform = transforms.ImageTransform(64, "paper", 0.0, train=False)
+    transform = transforms.ImageTransform(pipeline_config.image_size, "paper", 0.0, train=False)
     batch = next(train_iterator(pipeline_config))
     for image, position in zip(batch["image"], batch["position"]):
         (row,) = np.flatnonzero(np.all(np.abs(train.position - position) < 1e-5, axis=-1))
@@ -88,76 +119,86 @@ def test_resumed_iterator_yields_exactly_the_remaining_batches(pipeline_config):
 @pytest.mark.slow
 def test_resume_is_exact_with_worker_processes(pipeline_config):
     pipeline_config.num_workers = 1
-    pipeline_config.max_train_frames = 64  # 8 batches per epoch
+    pipeline_config.max_train_frames = 64
+    steps = pipeline_config.max_train_frames // pipeline_config.batch_size
+    before, after = steps - 3, 4  # the batches after the checkpoint cross the epoch boundary
     iterator = train_iterator(pipeline_config)
-    take(iterator, 5)
+    take(iterator, before)
     state = iterator.get_state()
-    expected = take(iterator, 4)  # crosses the epoch boundary
+    expected = take(iterator, after)
     resumed = train_iterator(pipeline_config)
     resumed.set_state(state)
-    got = take(resumed, 4)
+    got = take(resumed, after)
     iterator.close()
     resumed.close()
     pipeline_config.num_workers = 0
     assert_batches_equal(got, expected)
-    assert_batches_equal(take(train_iterator(pipeline_config), 9)[5:], expected)  # workers change nothing
+    workerless = take(train_iterator(pipeline_config), before + after)[before:]
+    assert_batches_equal(workerless, expected)  # workers change nothing
 
 
+@pytest.mark.slow
 def test_cached_training_stream_is_bitwise_the_uncached_one_and_decodes_each_frame_once(
     pipeline_config, monkeypatch
 ):
     pipeline_config.preprocessing = "paper"
-    pipeline_config.max_train_frames = 64  # 8 batches per epoch, 2 epochs
+    pipeline_config.max_train_frames = 64
+    frames_per_epoch, epochs = pipeline_config.max_train_frames, pipeline_config.num_epochs
+    steps = frames_per_epoch // pipeline_config.batch_size
     calls = []
     original = transforms.ImageTransform.__call__
-    original_post_init = transforms.ImageTransform.__post_init__
+    original_train_transform = transforms.train_transform
     ours = set()  # ids of the transforms this test's iterators build: earlier tests' iterators may still
     # have read threads decoding ahead in the background, and those calls must not count here
 
-    def tracking_post_init(self):
-        original_post_init(self)
-        ours.add(id(self))
+    def tracking_train_transform(config):
+        transform = original_train_transform(config)
+        ours.add(id(transform))
+        return transform
 
     def counting(self, *args, **kwargs):
         if id(self) in ours:
             calls.append(1)
         return original(self, *args, **kwargs)
 
-    monkeypatch.setattr(transforms.ImageTransform, "__post_init__", tracking_post_init)
+    monkeypatch.setattr(transforms, "train_transform", tracking_train_transform)
     monkeypatch.setattr(transforms.ImageTransform, "__call__", counting)
-    plain = take(train_iterator(pipeline_config), 16)
-    assert len(calls) == 128
+    plain = take(train_iterator(pipeline_config), epochs * steps)
+    assert len(calls) == epochs * frames_per_epoch
     calls.clear()
     pipeline_config.cache_train_images = True
     cached_iterator = train_iterator(pipeline_config)
-    cached = take(cached_iterator, 16)
+    cached = take(cached_iterator, epochs * steps)
     # The second epoch comes from the cache. grain's 2 read threads work up to 2 batches ahead, so a frame
     # of early epoch 2 may be asked for while its epoch-1 decode is still running, and decoded twice.
-    assert 64 <= len(calls) <= 64 + 2 * 8
+    assert frames_per_epoch <= len(calls) <= frames_per_epoch + 2 * pipeline_config.batch_size
     assert_batches_equal(cached, plain)
     state = cached_iterator.get_state()  # resuming a cached stream (cache empty again) is exact too
-    pipeline_config.num_epochs = 3
+    pipeline_config.num_epochs = epochs + 1
     resumed = train_iterator(pipeline_config)
     resumed.set_state(state)
     pipeline_config.cache_train_images = False
-    assert_batches_equal(take(resumed, 8), take(train_iterator(pipeline_config), 24)[16:])
+    assert_batches_equal(take(resumed, steps), take(train_iterator(pipeline_config), (epochs + 1) * steps)[-steps:])
 
 
 @pytest.mark.parametrize("preprocessing, jitter", [("inception", 0.0), ("paper", 0.2)])
-def test_caching_a_random_training_transform_is_an_error(pipeline_config, preprocessing, jitter):
-    pipeline_config.update(preprocessing=preprocessing, color_jitter=jitter, cache_train_images=True)
-    with pytest.raises(ValueError, match=r"config.cache_train_images needs a deterministic training transform"):
-        streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)
+def test_caching_a_random_training_transform_is_refused_by_the_config_check(preprocessing, jitter):
+    config = default.get_config()
+    config.update(preprocessing=preprocessing, color_jitter=jitter, cache_train_images=True)
+    with pytest.raises(ValueError, match=r"config.cache_train_images = True needs a deterministic training transform"):
+        config_check.validate(config)
 
 
 def test_every_epoch_is_a_new_permutation_of_full_batches(pipeline_config):
     dataset, info = streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)
     batches = list(dataset)
-    assert len(batches) == info.num_epochs * info.steps_per_epoch == 2 * 23
-    assert all(len(b["position"]) == 8 for b in batches)  # the remainder of each epoch is dropped
-    epochs = [np.concatenate([b["position"] for b in batches[e * 23 : (e + 1) * 23]]) for e in range(2)]
+    b, num_epochs = pipeline_config.batch_size, pipeline_config.num_epochs
+    steps = training_frames(pipeline_config) // b
+    assert len(batches) == info.num_epochs * info.steps_per_epoch == num_epochs * steps
+    assert all(len(x["position"]) == b for x in batches)  # the remainder of each epoch is dropped
+    epochs = [np.concatenate([x["position"] for x in batches[e * steps : (e + 1) * steps]]) for e in range(num_epochs)]
     for positions in epochs:
-        assert len(np.unique(positions, axis=0)) == 23 * 8  # no frame twice in an epoch
+        assert len(np.unique(positions, axis=0)) == steps * b  # no frame twice in an epoch
     assert not np.array_equal(epochs[0], epochs[1])
     pipeline_config.seed = 8
     other = next(iter(streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)[0]))
@@ -170,8 +211,10 @@ def test_neighbouring_seeds_do_not_share_epoch_orders(pipeline_config):
     seven = list(streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)[0])
     pipeline_config.seed = 8
     eight = list(streams.make_train_dataset(pipeline_config, process_index=0, process_count=1)[0])
-    assert not np.array_equal(seven[23]["position"], eight[0]["position"])
-    assert len({streams.stream_seed(s, p) for s in range(50) for p in range(2)}) == 100
+    second_epoch = training_frames(pipeline_config) // pipeline_config.batch_size  # its first batch
+    assert not np.array_equal(seven[second_epoch]["position"], eight[0]["position"])
+    seeds, purposes = 50, 2
+    assert len({streams.stream_seed(s, p) for s in range(seeds) for p in range(purposes)}) == seeds * purposes
 
 
 def test_processes_share_each_global_batch(pipeline_config):
@@ -179,7 +222,7 @@ def test_processes_share_each_global_batch(pipeline_config):
     whole = take(train_iterator(pipeline_config), 3)
     parts = [take(train_iterator(pipeline_config, process_index=p, process_count=2), 3) for p in range(2)]
     for step in range(3):
-        assert parts[0][step]["image"].shape[0] == 4
+        assert parts[0][step]["image"].shape[0] == pipeline_config.batch_size // 2
         for key in TRAIN_KEYS:
             joined = np.concatenate([parts[0][step][key], parts[1][step][key]])
             np.testing.assert_array_equal(joined, whole[step][key], err_msg=key)
@@ -188,12 +231,13 @@ def test_processes_share_each_global_batch(pipeline_config):
 def test_eval_batches_are_padded_and_drop_no_frame(pipeline_config):
     dataset, table = streams.make_eval_dataset(pipeline_config, "test", process_index=0, process_count=1)
     batches = list(dataset)
-    assert len(batches) == 7 and all(b["image"].shape == (16, 64, 64, 3) for b in batches)
-    mask = np.concatenate([b["mask"] for b in batches])
-    paths = np.concatenate([b["image_path"] for b in batches])
-    assert mask.dtype == np.float32 and mask.sum() == 103 and np.all(mask[:103] == 1) and np.all(mask[103:] == 0)
-    assert list(paths[:103]) == list(table.image_path) and set(paths[103:]) == {""}
-    assert len(set(paths[:103])) == 103
+    n, b, s = labelled_frames(pipeline_config, "test"), pipeline_config.eval_batch_size, pipeline_config.image_size
+    assert len(batches) == math.ceil(n / b) and all(x["image"].shape == (b, s, s, 3) for x in batches)
+    mask = np.concatenate([x["mask"] for x in batches])
+    paths = np.concatenate([x["image_path"] for x in batches])
+    assert mask.dtype == np.float32 and mask.sum() == n and np.all(mask[:n] == 1) and np.all(mask[n:] == 0)
+    assert list(paths[:n]) == list(table.image_path) and set(paths[n:]) == {""}
+    assert len(set(paths[:n])) == n
     assert set(table.image_path) == set(frames.load_poses(pipeline_config, "test").image_path)
     assert_batches_equal(list(dataset), batches)  # re-iterable and deterministic (centre crop)
 
@@ -202,44 +246,51 @@ def test_eval_labels_are_those_of_the_named_image(pipeline_config):
     dataset, table = streams.make_eval_dataset(pipeline_config, "test", process_index=0, process_count=1)
     by_path = {p: i for i, p in enumerate(table.image_path)}
     train = frames.select_frames(pipeline_config, "train")
-    normalization = targets.PositionNormalization.from_positions(train.position, "center_scale")
+    normalization = targets.PositionNormalization.from_positions(train.position, pipeline_config.position_normalization)
     batch = next(iter(dataset))
     for k in np.flatnonzero(batch["mask"]):
         i = by_path[batch["image_path"][k]]
         np.testing.assert_array_equal(batch["position"][k], table.position[i].astype(np.float32))
         np.testing.assert_array_equal(batch["orientation"][k], table.orientation[i].astype(np.float32))
-        expected = motor_oracle.motor(normalization.encode(table.position[i]), table.orientation[i], 10.0)
+        target = normalization.encode(table.position[i])
+        expected = motor_oracle.motor(target, table.orientation[i], pipeline_config.lam)
         np.testing.assert_allclose(batch["motor"][k], expected, atol=2e-6)
 
 
 def test_eval_shards_have_equal_batch_counts_and_cover_every_frame_once(pipeline_config):
     pipeline_config.eval_batch_size = 15
+    processes = 3
+    local = pipeline_config.eval_batch_size // processes
     counts, paths = [], []
-    for p in range(3):
-        dataset, _ = streams.make_eval_dataset(pipeline_config, "test", process_index=p, process_count=3)
+    for p in range(processes):
+        dataset, _ = streams.make_eval_dataset(pipeline_config, "test", process_index=p, process_count=processes)
         batches = list(dataset)
         counts.append(len(batches))
-        assert all(b["mask"].shape == (5,) for b in batches)
+        assert all(b["mask"].shape == (local,) for b in batches)
         paths += [path for b in batches for path, m in zip(b["image_path"], b["mask"]) if m]
-    assert counts == [7, 7, 7]  # ceil(35 / 5) for every process, although shards hold 35, 34, 34
+    largest_shard = math.ceil(labelled_frames(pipeline_config, "test") / processes)
+    assert counts == [math.ceil(largest_shard / local)] * processes  # every process, although shards differ
     assert sorted(paths) == sorted(frames.load_poses(pipeline_config, "test").image_path)
 
 
 def test_validation_frames_can_be_streamed_for_evaluation(pipeline_config):
     dataset, table = streams.make_eval_dataset(pipeline_config, "validation", process_index=0, process_count=1)
     validation = frames.select_frames(pipeline_config, "validation")
-    assert sum(b["mask"].sum() for b in dataset) == 46 and list(table.image_path) == list(validation.image_path)
+    assert sum(b["mask"].sum() for b in dataset) == validation_frames(pipeline_config)
+    assert list(table.image_path) == list(validation.image_path)
 
 
 @pytest.mark.parametrize(
     "field, value, message",
     [
         ("batch_size", 7, r"config.batch_size 7 is not divisible by the 2 processes"),
-        ("batch_size", 300, r"185 training frames, fewer than one batch of config.batch_size=300"),
-        ("image_size", 300, r"seq2/frame\d+\.png: image 455x256 is smaller than the 300x300 crop"),
+        ("batch_size", 300, r"{train} training frames, fewer than one batch of config.batch_size=300"),
+        ("image_size", 300, r"seq\d+/frame\d+\.png: image {width}x{height} is smaller than the 300x300 crop"),
     ],
 )
 def test_bad_stream_settings_raise_clear_errors(pipeline_config, field, value, message):
+    width, height = stored_size(pipeline_config)
+    message = message.format(train=training_frames(pipeline_config), width=width, height=height)
     pipeline_config[field] = value
     with pytest.raises(ValueError, match=message):
         next(train_iterator(pipeline_config, process_index=0, process_count=2))
@@ -251,7 +302,7 @@ def test_photos_prepared_for_inference_are_exactly_the_evaluation_inputs(pipelin
     dataset, table = streams.make_eval_dataset(pipeline_config, "test", process_index=0, process_count=1)
     batch = next(iter(dataset))
     image_format = frames.stored_image_format(pipeline_config)
-    assert image_format == {"short_side": 256, "jpeg_quality": 95}
+    assert image_format == {"short_side": features.SHORT_SIDE, "jpeg_quality": features.JPEG_QUALITY}
     transform = transforms.eval_transform(pipeline_config)
     for k in range(4):
         png = (shop_facade_manual_dir / "ShopFacade" / batch["image_path"][k]).read_bytes()
@@ -289,7 +340,7 @@ def test_batch_points_are_the_stored_points_in_the_target_space(pipeline_config)
     batch = next(train_iterator(pipeline_config))
     for k in range(len(batch["position"])):
         points, valid, intrinsics = stored[by_position[tuple(np.round(batch["position"][k].astype(np.float64), 4))]]
-        assert valid.sum() == 6  # each generated nvm camera sees 6 points
+        assert valid.sum() == 2 * dummy_data_generation.POINTS_PER_CAMERA  # its own and its neighbour's
         np.testing.assert_allclose(batch["points"][k], (points - mean) / scale, atol=1e-5)
         np.testing.assert_array_equal(batch["points_valid"][k], valid.astype(np.float32))
         np.testing.assert_array_equal(batch["intrinsics"][k], intrinsics)

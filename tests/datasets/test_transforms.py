@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from configs import default
 from datasets import transforms
+from experiments import config_check
 
 
 def _stored_jpeg(size=(455, 256)) -> bytes:
@@ -68,13 +70,16 @@ def test_a_crop_larger_than_the_image_names_the_frame():
         transforms.ImageTransform(300, "inception", 0.0, train=False)(_stored_jpeg(), None, where="seq1/frame00001.png")
 
 
-@pytest.mark.parametrize("preprocessing, jitter, message", [
-    ("imagenet", 0.0, r"config.preprocessing: expected one of \('inception', 'paper'\), got 'imagenet'"),
-    ("paper", 1.0, r"config.color_jitter: expected 0 <= s < 1, got 1.0"),
+@pytest.mark.parametrize("field, value, message", [
+    ("preprocessing", "imagenet", r"config.preprocessing = 'imagenet': expected one of \('inception', 'paper'\)"),
+    ("color_jitter", 1.0, r"config.color_jitter = 1.0: expected a finite number >= 0 and < 1"),
+    ("channel_order", "gbr", r"config.channel_order = 'gbr': expected one of \('rgb', 'bgr'\)"),
 ])
-def test_bad_transform_settings_raise_clear_errors(preprocessing, jitter, message):
+def test_bad_transform_settings_are_refused_by_the_config_check(field, value, message):
+    config = default.get_config()
+    config[field] = value
     with pytest.raises(ValueError, match=message):
-        transforms.ImageTransform(64, preprocessing, jitter, train=True)
+        config_check.validate(config)
 
 
 def test_test_time_views_are_the_documented_crops():

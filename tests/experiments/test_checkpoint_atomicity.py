@@ -3,6 +3,8 @@ checkpoint; relative workdirs work."""
 
 from __future__ import annotations
 
+import pytest
+
 import os
 import signal
 import subprocess
@@ -42,6 +44,7 @@ def _tmp_dirs(directory: str) -> list[str]:
         return []
 
 
+@pytest.mark.slow
 def test_kill_during_checkpoint_write_leaves_readable_latest(tmp_path):
     workdir = str(tmp_path / "run")
     ckdir = os.path.join(workdir, checkpointing.LATEST_DIR)

@@ -55,6 +55,7 @@ BAD_VALUES = [
     ("optimizer.decay_steps", -1, r"config.optimizer.decay_steps = -1: expected an integer >= 0"),
     ("optimizer.decay_rate", 0.0, r"config.optimizer.decay_rate = 0.0: expected a finite number > 0"),
     ("optimizer.staircase", "yes", r"config.optimizer.staircase = 'yes': expected True or False"),
+    ("optimizer.floor_rate", 1.0, r"config.optimizer.floor_rate = 1.0: expected a finite number >= 0 and < 1"),
     ("optimizer.grad_clip_norm", -1.0, r"config.optimizer.grad_clip_norm = -1.0: expected a finite number >= 0"),
     ("optimizer.adam_epsilon", 0.0, r"config.optimizer.adam_epsilon = 0.0: expected a finite number > 0"),
     ("optimizer.weight_decay", -0.1, r"config.optimizer.weight_decay = -0.1: expected a finite number >= 0"),

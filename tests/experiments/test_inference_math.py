@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -28,6 +30,7 @@ def _position_errors(motors, true):
     return np.linalg.norm(np.asarray(t_hat) - np.asarray(t), axis=-1)
 
 
+@pytest.mark.slow
 def test_smoothing_a_noisy_walk_brings_it_closer_to_the_truth():
     true, noisy = _walk(60, 0.01)
     smoothed = inference.smooth_sequence(noisy, 5)
@@ -35,6 +38,7 @@ def test_smoothing_a_noisy_walk_brings_it_closer_to_the_truth():
     assert np.median(_position_errors(smoothed, true)) < 0.7 * np.median(_position_errors(noisy, true))
 
 
+@pytest.mark.slow
 def test_a_window_of_one_or_a_constant_walk_is_left_as_it_is():
     _, noisy = _walk(10, 0.01)
     np.testing.assert_array_equal(inference.smooth_sequence(noisy, 1), noisy)
@@ -42,6 +46,7 @@ def test_a_window_of_one_or_a_constant_walk_is_left_as_it_is():
     np.testing.assert_allclose(np.abs(inference.smooth_sequence(constant, 5)), np.abs(constant), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_the_window_is_centred_and_truncated_at_the_ends():
     _, noisy = _walk(9, 0.05, seed=3)
     smoothed = inference.smooth_sequence(noisy, 3)
@@ -50,6 +55,7 @@ def test_the_window_is_centred_and_truncated_at_the_ends():
     np.testing.assert_allclose(smoothed[-1], np.asarray(cga.mean(noisy[-2:]).coeffs), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_views_are_averaged_per_image():
     _, noisy = _walk(8, 0.02)
     views = np.stack([noisy[:4], noisy[4:]])  # two "views" of four images

@@ -15,6 +15,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 SHOP_TRAIN = os.path.join(REPO, "tests", "fixtures", "cambridge_landmarks", "ShopFacade", "dataset_train.txt")
 
 
+@pytest.mark.slow
 def test_distortion_vanishes_for_camera_at_origin_and_for_the_camera_centre():
     q = np.array([[0.9, 0.1, -0.3, 0.2]])
     q /= np.linalg.norm(q)
@@ -71,6 +72,7 @@ def test_figure2_lams_are_the_grid_values_around_the_centre_and_the_config_lam()
     assert lambda_analysis.figure2_lams(grid, 1.0, extra=3.0) == [1.0, 10.0]  # 3 is not a grid value
 
 
+@pytest.mark.slow
 def test_figure2_draws_a_planar_trace_on_the_sphere_and_wraps_it_more_for_small_lam(tmp_path):
     s = np.linspace(0.0, 6.0, 80)
     trace = np.stack([10.0 * np.cos(s), 4.0 * np.sin(s), np.zeros_like(s)], axis=-1) + [3.0, 0.0, 0.0]
@@ -85,6 +87,7 @@ def test_figure2_draws_a_planar_trace_on_the_sphere_and_wraps_it_more_for_small_
     assert (tmp_path / "f2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_run_writes_figure2_and_its_lams_in_the_json(tmp_path):
     config = shop.get_config()
     config.lambda_analysis.lams = (1.0, 10.0, 100.0, 1000.0)

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 import cga
 from datasets import targets
-from experiments import evaluation, plots, point_cloud
+from experiments import plots, point_cloud
 
 
 def _wxyz(rotation: Rotation) -> np.ndarray:
@@ -54,6 +54,7 @@ def _hand_moved(pred, gt_rot, pred_rot, i):
     return p, pred_rot[i].apply(p_cam)
 
 
+@pytest.mark.slow
 def test_moved_points_equal_the_euclidean_motion_for_a_rotor_and_the_points_for_the_true_motor():
     pred, gt_rot, pred_rot = _frames()
     by_gt, by_pred = point_cloud.moved_points(pred["points"], pred["target_position"], pred["orientation"],
@@ -83,6 +84,7 @@ def test_point_sq_error_is_the_mean_over_valid_points_and_nan_for_a_frame_withou
         np.testing.assert_allclose(err[i], np.mean(np.sum((a - b) ** 2, axis=-1)), rtol=1e-3)
 
 
+@pytest.mark.slow
 def test_a_raw_network_motor_is_normalised_before_it_moves_points():
     pred, _, _ = _frames()
     args = (pred["points"], pred["points_valid"], pred["target_position"], pred["orientation"])
@@ -109,11 +111,12 @@ def test_summary_reports_square_metres_and_counts_frames_without_points(caplog):
     assert empty["median_m2"] is None and empty["frames_without_points"] == 1
 
 
+@pytest.mark.slow
 def test_report_takes_eval_step_values_and_draws_the_median_frame_in_metres():
     pred, gt_rot, pred_rot = _frames()
     pred["point_sq_error"] = np.array([0.5, 0.1, np.nan, 0.3, 0.2])  # as eval_step gives them (target units^2)
     norm = targets.PositionNormalization(np.array([10.0, -5.0, 2.0]), 3.0)
-    block, figure = evaluation.point_cloud_report(pred, norm, 1.0e4, averaged=False, title="scene")
+    block, figure = point_cloud.report(pred, norm, 1.0e4, averaged=False, title="scene")
     assert block["source"] == "eval_step"
     np.testing.assert_allclose(block["median_m2"], 9.0 * np.median([0.5, 0.1, 0.3, 0.2]))
     assert block["frames"] == 4 and block["frames_without_points"] == 1
@@ -131,7 +134,7 @@ def test_report_recomputes_the_error_from_averaged_motors():
     pred, gt_rot, pred_rot = _frames()
     pred["point_sq_error"] = np.full(5, 123.0)  # the single-view values: stale once motors are averaged
     norm = targets.PositionNormalization(np.zeros(3), 2.0)
-    block, _ = evaluation.point_cloud_report(pred, norm, 1.0e4, averaged=True, title="scene")
+    block, _ = point_cloud.report(pred, norm, 1.0e4, averaged=True, title="scene")
     assert "averaged" in block["source"]
     got = np.array([np.nan if v is None else v for v in block["per_frame_m2"]])
     assert np.isnan(got[2])
@@ -145,19 +148,20 @@ def test_report_omits_what_it_cannot_compute(caplog):
     pred, _, _ = _frames()
     norm = targets.PositionNormalization.identity()
     without = {k: v for k, v in pred.items() if k not in ("points", "points_valid")}
-    assert evaluation.point_cloud_report(without, norm, 1.0e4, averaged=False, title="s") == (None, None)
+    assert point_cloud.report(without, norm, 1.0e4, averaged=False, title="s") == (None, None)
     without["point_sq_error"] = np.ones(5)
     with caplog.at_level(logging.WARNING):
-        assert evaluation.point_cloud_report(without, norm, 1.0e4, averaged=True, title="s") == (None, None)
+        assert point_cloud.report(without, norm, 1.0e4, averaged=True, title="s") == (None, None)
     assert "point-cloud error omitted" in caplog.text
-    block, figure = evaluation.point_cloud_report(without, norm, 1.0e4, averaged=False, title="s")
+    block, figure = point_cloud.report(without, norm, 1.0e4, averaged=False, title="s")
     assert block["frames"] == 5 and figure is None and "figure8" not in block
 
 
+@pytest.mark.slow
 def test_figure8_is_written_with_the_other_figures(tmp_path):
     pred, _, _ = _frames()
     pred["point_sq_error"] = np.array([0.5, 0.1, np.nan, 0.3, 0.2])
-    _, figure = evaluation.point_cloud_report(pred, targets.PositionNormalization.identity(), 1.0e4, False, "s")
+    _, figure = point_cloud.report(pred, targets.PositionNormalization.identity(), 1.0e4, False, "s")
     rng = np.random.default_rng(3)
     gt = rng.normal(size=(10, 3))
     paths = plots.write_all(str(tmp_path), "s", gt, gt + 0.1, rng.normal(size=(10, 8)), rng.normal(size=(10, 8)),

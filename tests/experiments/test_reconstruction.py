@@ -106,6 +106,7 @@ def test_video_frames_are_taken_at_the_asked_rate(tmp_path):
         reconstruction.extract_video_frames(str(tmp_path / "notes.txt"), 2.0, str(tmp_path / "again"))
 
 
+@pytest.mark.slow
 def test_the_cli_reports_bad_input_in_one_line_with_status_2(tmp_path):
     folder = _photos(tmp_path / "few", 4)
     done = subprocess.run([sys.executable, "-m", "experiments.reconstruct", f"--images={folder}",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import csv
 import json
 
@@ -63,6 +65,7 @@ def test_table_row_gives_the_point_cloud_median_in_square_metres_and_its_rms():
     assert row.endswith("| 0.123 m², 0.351 m |")
 
 
+@pytest.mark.slow
 def test_figures_are_written(tmp_path):
     rng = np.random.default_rng(2)
     gt = rng.normal(size=(30, 3)) * [10, 5, 0.5]

@@ -28,6 +28,7 @@ def test_k_must_be_between_one_and_the_number_of_reference_frames():
     assert retrieval.parse_ks(["5", 1, "1"]) == (1, 5)
 
 
+@pytest.mark.slow
 def test_k1_returns_the_nearest_label_and_k_gt_1_the_manifold_mean_of_the_k_labels():
     positions = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [5.0, 5.0, 5.0]])
     quaternions = np.array([[1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])

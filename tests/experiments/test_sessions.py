@@ -68,16 +68,16 @@ def test_the_trainer_counts_the_kept_partial_batch_in_every_epoch(tiny_env):
 def test_init_from_workdir_starts_from_the_other_runs_evaluated_weights(tiny_env, uninterrupted, caplog):
     template = rundir.template_state(make_config(tiny_env, loss="motor_mse_sign_invariant"))
     with caplog.at_level(logging.INFO):
-        started = train_lib.initial_weights(template, uninterrupted)
+        started = rundir.initial_weights(template, uninterrupted)
     source = rundir.read_config(uninterrupted)
     restored, _, _, _ = rundir.restore(uninterrupted, rundir.template_state(source), source.eval_checkpoint, 10)
     for a, b in zip(jax.tree.leaves(started.eval_variables), jax.tree.leaves(restored.eval_variables)):
         np.testing.assert_array_equal(a, b)
     assert int(started.step) == 0 and uninterrupted in caplog.text
     with pytest.raises(ValueError, match=r"init_from_workdir = .*does not fit this run's: .*ConvBN_0"):
-        train_lib.initial_weights(rundir.template_state(make_config(tiny_env, **{"model.width": 0.2})), uninterrupted)
+        rundir.initial_weights(rundir.template_state(make_config(tiny_env, **{"model.width": 0.2})), uninterrupted)
     with pytest.raises(ValueError, match="no such run directory"):
-        train_lib.initial_weights(template, os.path.join(uninterrupted, "nope"))
+        rundir.initial_weights(template, os.path.join(uninterrupted, "nope"))
 
 
 def test_a_run_directory_from_before_a_config_field_existed_still_loads(uninterrupted, tmp_path, caplog):

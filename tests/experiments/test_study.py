@@ -214,6 +214,7 @@ class FakeRuns:
         return results
 
 
+@pytest.mark.slow
 def test_the_selection_reads_validation_only_and_never_evaluates_a_trial_on_test(tmp_path, monkeypatch):
     runs = {}
     for test_value in (5.0, -1e9):  # absurd test results change nothing
@@ -235,6 +236,7 @@ def test_the_selection_reads_validation_only_and_never_evaluates_a_trial_on_test
     assert starts == [("trial_0", "trial_2"), ("trial_1", "trial_2"), ("seed_0", "seed_0"), ("seed_1", "seed_1")]
 
 
+@pytest.mark.slow
 def test_a_killed_study_resumes_from_its_results_even_on_a_fresh_machine(tmp_path, monkeypatch):
     study = _tiny_study(tmp_path)
     fake = FakeRuns(monkeypatch, kill_at=5)  # killed in the second motor_mse final run
@@ -257,6 +259,7 @@ def test_a_killed_study_resumes_from_its_results_even_on_a_fresh_machine(tmp_pat
                                         "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg")
 
 
+@pytest.mark.slow
 def test_a_finished_run_made_with_another_budget_is_refused_not_mixed_in(tmp_path, monkeypatch):
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch)
@@ -266,6 +269,7 @@ def test_a_finished_run_made_with_another_budget_is_refused_not_mixed_in(tmp_pat
         study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
 
 
+@pytest.mark.slow
 def test_the_summary_has_the_issue_keys_and_holm_over_the_scene(tmp_path, monkeypatch):
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch)

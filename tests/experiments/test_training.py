@@ -235,16 +235,3 @@ def test_other_splits_default_to_their_own_directory_and_leave_the_test_reports_
     assert os.path.exists(os.path.join(out, "predictions.csv"))
     after = open(test_results).read() if os.path.exists(test_results) else None
     assert after == before
-
-
-@pytest.mark.parametrize("keep", [True, False])
-def test_keep_freed_host_memory_is_applied_only_when_configured(monkeypatch, keep):
-    from configs import default
-    from experiments import runtime
-
-    calls = []
-    monkeypatch.setattr(runtime.host_memory, "keep_freed_memory", lambda: calls.append(1) or True)
-    config = default.get_config()
-    config.keep_freed_host_memory = keep
-    runtime.configure_jax(config)
-    assert calls == ([1] if keep else [])

@@ -1,4 +1,4 @@
-"""posenet.conv: convolution as matrix products equals lax.conv (values and both gradients), and the
+"""posenet.cpu.conv: convolution as matrix products equals lax.conv (values and both gradients), and the
 ``conv_impl`` policy."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from posenet.conv import MAX_ROW_SHIFT_OVERHEAD, MatmulConv, conv2d_as_matmul, conv_geometry, resolve_conv_impl
+from posenet.cpu.conv import MAX_ROW_SHIFT_OVERHEAD, MatmulConv, conv2d_as_matmul, conv_geometry, resolve_conv_impl
 
 CASES = [((1, 1), (1, 1), "SAME"), ((3, 3), (1, 1), "SAME"), ((3, 3), (2, 2), "VALID"),
          ((3, 3), (1, 1), "VALID"), ((1, 7), (1, 1), "SAME"), ((7, 1), (1, 1), "SAME"), ((5, 5), (1, 1), "SAME")]

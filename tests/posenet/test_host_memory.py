@@ -1,4 +1,4 @@
-"""posenet.host_memory: freed host memory is kept and reused instead of being page-faulted in again."""
+"""posenet.cpu.host_memory: freed host memory is kept and reused instead of being page-faulted in again."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import textwrap
 
 import pytest
 
-from posenet import host_memory
+from posenet.cpu import host_memory
 
 # In a fresh interpreter (the setting is process-wide), in a worker thread as XLA's buffers are: malloc,
 # touch and free a 48 MB block 8 times and count the page faults of the last 7 rounds. glibc's default
@@ -19,7 +19,7 @@ from posenet import host_memory
 # NumPy asks for huge pages, which hides the faults' count, not their cost.)
 _PROBE = textwrap.dedent("""
     import ctypes, json, resource, sys, threading
-    from posenet import host_memory
+    from posenet.cpu import host_memory
     libc = ctypes.CDLL(None)
     libc.malloc.restype = ctypes.c_void_p
     libc.malloc.argtypes = [ctypes.c_size_t]

@@ -1,5 +1,5 @@
-"""posenet.inference (folded BatchNorm; Eigen, Winograd and matrix-product kernels) against
-posenet.train.inference_step; posenet.winograd against lax.conv for every kernel shape it serves."""
+"""posenet.inference and its kernels (posenet.cpu.folded: folded BatchNorm; Eigen, Winograd and
+matrix-product kernels) against posenet.train.inference_step."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from posenet import inference, winograd
+from posenet import inference
+from posenet.cpu import folded
 from posenet.inception import InceptionV3
 from posenet.train import create_train_state
 from posenet.train import inference_step as _inference_step
@@ -24,46 +25,18 @@ def _lax_conv(x, kernel, padding):
                                                    dimension_numbers=("NHWC", "HWIO", "NHWC")))
 
 
-@pytest.mark.parametrize("hw, padding", [((7, 7), "SAME"), ((6, 9), "SAME"), ((7, 6), "VALID"), ((3, 4), "VALID")])
-def test_winograd_3x3_equals_lax_conv(hw, padding):
-    rng = np.random.default_rng(0)
-    x = rng.normal(size=(2, *hw, 5)).astype(np.float32)
-    kernel = rng.normal(size=(3, 3, 5, 6)).astype(np.float32)
-    conv = jax.jit(winograd.conv3x3, static_argnums=2)
-    got = conv(jnp.asarray(x), jnp.asarray(winograd.transform_kernel_3x3(kernel)), padding)
-    np.testing.assert_allclose(np.asarray(got), _lax_conv(x, kernel, padding), rtol=1e-4, atol=1e-4)
-
-
-@pytest.mark.parametrize("kernel_hw, hw", [((1, 7), (12, 12)), ((7, 1), (12, 12)), ((1, 7), (5, 9)), ((7, 1), (9, 1))])
-def test_winograd_f27_equals_lax_conv_for_1x7_and_7x1(kernel_hw, hw):
-    rng = np.random.default_rng(1)
-    x = rng.normal(size=(2, *hw, 4)).astype(np.float32)
-    kernel = rng.normal(size=(*kernel_hw, 4, 3)).astype(np.float32)
-    u = jnp.asarray(winograd.transform_kernel_1d(kernel))
-    got = jax.jit(winograd.conv1d_same, static_argnums=2)(jnp.asarray(x), u, 1 if kernel_hw[0] > 1 else 2)
-    np.testing.assert_allclose(np.asarray(got), _lax_conv(x, kernel, "SAME"), rtol=1e-4, atol=1e-4)
-
-
-def test_toom_cook_f23_is_the_textbook_transform():
-    a_t, g, b_t = winograd.toom_cook(2, 3, (0.0, 1.0, -1.0))
-    d, k = np.random.default_rng(2).normal(size=4), np.random.default_rng(3).normal(size=3)
-    np.testing.assert_allclose(a_t @ ((g @ k) * (b_t @ d)), [d[:3] @ k, d[1:] @ k], atol=1e-12)
-    with pytest.raises(ValueError, match="distinct"):
-        winograd.toom_cook(2, 3, (0.0, 1.0, 1.0))
-
-
 def test_folded_batchnorm_is_conv_then_inference_batchnorm():
     rng = np.random.default_rng(4)
     x = rng.normal(size=(2, 6, 6, 3)).astype(np.float32)
     kernel = rng.normal(size=(3, 3, 3, 4)).astype(np.float32)
     bias, mean, var = rng.normal(size=4), rng.normal(size=4), rng.uniform(0.2, 3.0, 4)
     expected = (_lax_conv(x, kernel, "SAME") - mean) / np.sqrt(var + 1e-3) + bias
-    k, b = inference.fold_batchnorm(kernel, bias, mean, var)
+    k, b = folded.fold_batchnorm(kernel, bias, mean, var)
     np.testing.assert_allclose(_lax_conv(x, k, "SAME") + b, expected, rtol=1e-4, atol=1e-4)
 
 
 def test_recorded_layers_are_inception_v3s_94_convolutions():
-    layers = inference.record_layers()
+    layers = folded.record_layers()
     assert [layer.index for layer in layers] == list(range(94))
     assert sum(layer.pooled for layer in layers) == 9  # mixed0-2, mixed4-7, mixed9-10
     assert sum((layer.kh, layer.kw) in ((1, 7), (7, 1)) for layer in layers) == 4 * 6 + 2  # mixed4-7: six each; mixed8: two
@@ -109,7 +82,7 @@ def _assert_same_predictions(got, expected, tol):
 
 def test_fast_inference_equals_inference_step_in_float32_with_winograd(monkeypatch, fast_compile, state_of):
     """The paper head; the pooled head is checked with the other kernels and the baseline head with the EMA."""
-    monkeypatch.setattr(inference, "WINOGRAD_MIN_CHANNELS", 1)  # every 3x3 stride-1 layer, even narrow
+    monkeypatch.setattr(folded, "WINOGRAD_MIN_CHANNELS", 1)  # every 3x3 stride-1 layer, even narrow
     state, images = state_of("paper"), _images()
     fn = inference.make_inference_fn(state, convolutions="winograd")
     _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
@@ -131,7 +104,7 @@ def test_fast_inference_equals_inference_step_for_the_baseline_trunk_with_a_moto
 
 def test_a_refused_xla_option_falls_back_to_the_defaults_with_a_warning(monkeypatch, fast_compile, state_of,
                                                                         caplog):
-    monkeypatch.setattr(inference, "EIGEN_COMPILER_OPTIONS", (("xla_cpu_no_such_option_anywhere", "1"),))
+    monkeypatch.setattr(folded, "EIGEN_COMPILER_OPTIONS", (("xla_cpu_no_such_option_anywhere", "1"),))
     state, images = state_of("pooled", conv_impl="xla"), _images()
     fn = inference.make_inference_fn(state, convolutions="eigen")
     with caplog.at_level(logging.WARNING):
@@ -144,10 +117,10 @@ def test_a_refused_xla_option_falls_back_to_the_defaults_with_a_warning(monkeypa
 
 
 def test_auto_kernels_are_eigen_in_float32_and_matrix_products_in_bfloat16_on_cpu():
-    assert inference.resolve_convolutions("auto", jnp.float32, "cpu") == "eigen"
-    assert inference.resolve_convolutions("auto", jnp.bfloat16, "cpu") == "matmul"
-    assert inference.resolve_convolutions("auto", jnp.float32, "gpu") == "xla"
-    assert inference.resolve_convolutions("winograd", jnp.float32, "gpu") == "winograd"
+    assert folded.resolve_convolutions("auto", jnp.float32, "cpu") == "eigen"
+    assert folded.resolve_convolutions("auto", jnp.bfloat16, "cpu") == "matmul"
+    assert folded.resolve_convolutions("auto", jnp.float32, "gpu") == "xla"
+    assert folded.resolve_convolutions("winograd", jnp.float32, "gpu") == "winograd"
 
 
 @pytest.mark.parametrize("convolutions, dtype, backend, message", [
@@ -158,16 +131,16 @@ def test_auto_kernels_are_eigen_in_float32_and_matrix_products_in_bfloat16_on_cp
 ])
 def test_unavailable_kernel_choices_are_refused_by_name(convolutions, dtype, backend, message):
     with pytest.raises(ValueError, match=message):
-        inference.resolve_convolutions(convolutions, dtype, backend)
+        folded.resolve_convolutions(convolutions, dtype, backend)
 
 
 def test_eigen_plan_keeps_ynnpack_for_products_only_and_the_others_use_the_defaults(state_of):
     params = state_of("pooled").params["backbone"]
     backbone = InceptionV3(width=0.125)
-    eigen = inference.make_plan(backbone, params, "eigen", "cpu")
+    eigen = folded.make_plan(backbone, params, "eigen", "cpu")
     assert eigen.jit_options == {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"}
     assert (eigen.conv_impl, eigen.use_winograd) == ("xla", False)
-    winograd_plan = inference.make_plan(backbone, params, "winograd", "cpu")
+    winograd_plan = folded.make_plan(backbone, params, "winograd", "cpu")
     assert winograd_plan.jit_options is None
     assert (winograd_plan.conv_impl, winograd_plan.use_winograd) == ("matmul", True)
 

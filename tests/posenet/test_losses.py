@@ -92,11 +92,6 @@ def test_make_loss_selects_by_config_name_and_reads_its_weights_from_the_config(
         assert float(loss.init_params()["s_t"]) == 0.25 and float(loss.init_params()["s_q"]) == -1.5
 
 
-def test_unknown_loss_name_is_rejected(make_config):
-    with pytest.raises(ValueError, match="config.loss must be one of"):
-        losses.make_loss(make_config(loss="l1"))
-
-
 _T = np.array([1.0, -2.0, 0.5])
 _Q = np.array([np.cos(0.2), 0.0, 0.0, np.sin(0.2)])
 

@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 import cga
-from posenet.inception import ConvBN, InceptionV3, scaled_filters
+from posenet.compute import MatmulCompute, XlaCompute, make_compute
+from posenet.cpu.pooling import avg_pool_3x3_same
+from posenet.heads import PoseHead
+from posenet.inception import ConvBN, InceptionOps, InceptionV3, scaled_filters
 from posenet.keras_layout import inception_v3_graph
-from posenet.model import PoseNet, build_posenet, fast_init, outputs_to_pose
-from posenet.pooling import avg_pool_3x3_same
+from posenet.model import PoseNet, build_posenet, fast_init, outputs_to_pose, pose_head
 
 
 def _shapes(module, image_shape, **kwargs):
@@ -179,8 +181,8 @@ def test_pooled_conv_bn_equals_conv_bn_of_the_average_pool(conv_impl):
     # The pool branch computes avg_pool(x) -> 1x1 conv as 1x1 conv -> avg_pool (both linear, the pool's
     # weights channel-independent): same values, same batch statistics, same gradients.
     x = jnp.asarray(np.random.default_rng(5).normal(size=(2, 7, 6, 5)), jnp.float32)
-    pooled = ConvBN(4, (1, 1), conv_impl=conv_impl, pooled=True)
-    plain = ConvBN(4, (1, 1), conv_impl=conv_impl)
+    pooled = ConvBN(4, (1, 1), compute=make_compute(conv_impl), pooled=True)
+    plain = ConvBN(4, (1, 1), compute=make_compute(conv_impl))
     variables = plain.init(jax.random.key(0), x, train=False)
     variables = {"params": variables["params"], "batch_stats": variables["batch_stats"]}
 
@@ -205,3 +207,55 @@ def test_pooled_conv_bn_equals_conv_bn_of_the_average_pool(conv_impl):
 def test_pooled_conv_bn_needs_a_pointwise_convolution():
     with pytest.raises(ValueError, match="1x1 stride-1"):
         ConvBN(4, (3, 3), pooled=True).init(jax.random.key(0), jnp.zeros((1, 5, 5, 2)), train=False)
+
+
+@pytest.mark.parametrize("conv_impl, dtype, cls, act_dtype", [
+    ("xla", "float32", XlaCompute, jnp.float32), ("xla", "bfloat16", XlaCompute, jnp.bfloat16),
+    ("matmul", "float32", MatmulCompute, jnp.float32), ("matmul", "bfloat16", MatmulCompute, jnp.float32),
+])
+def test_make_compute_is_the_one_choice_of_layers_and_dtypes(conv_impl, dtype, cls, act_dtype):
+    compute = make_compute(conv_impl, 0.25, dtype)
+    assert type(compute) is cls and compute.conv_impl == conv_impl
+    assert compute.dtype == jnp.dtype(dtype) and compute.act_dtype == act_dtype
+    assert compute == make_compute(conv_impl, 0.25, dtype) and hash(compute) == hash(make_compute(conv_impl, 0.25, dtype))
+    assert type(make_compute("auto", 1.0, "float32", "cpu")) is MatmulCompute
+    assert type(make_compute("auto", 1.0, "bfloat16", "gpu")) is XlaCompute
+
+
+def test_every_implementer_of_the_ops_protocol_has_its_operations():
+    from posenet.cpu import folded
+    from posenet.inception import _FlaxOps
+    from posenet.keras_layout import _GraphOps
+
+    implementers = [_FlaxOps(1.0, make_compute("xla"), False), _GraphOps(1.0), folded._Recorder(),
+                    folded.FoldedOps(None, {})]
+    assert all(isinstance(ops, InceptionOps) for ops in implementers)
+
+
+@pytest.mark.parametrize("head, outputs", [("paper", "auto"), ("baseline", "auto"), ("baseline", "motor"),
+                                           ("pooled", "pose")])
+def test_the_pose_head_alone_is_posenets_head(head, outputs, make_config, tiny_backbone):
+    """PoseNet's head is a PoseHead sharing its scope: the head's parameters are PoseNet's own, and the
+    head applied alone to the backbone's features gives PoseNet's outputs (in training too, dropout
+    included)."""
+    model = PoseNet(backbone=tiny_backbone(features=12), head=head, outputs=outputs, dropout=0.3)
+    images = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (2, 16, 16, 3)), jnp.float32)
+    variables = model.init({"params": jax.random.key(0), "dropout": jax.random.key(1)}, images, train=False)
+    head_params = {k: v for k, v in variables["params"].items() if k != "backbone"}
+    assert "pose_head" not in variables["params"] and head_params
+    features = tiny_backbone(features=12).apply({"params": variables["params"]["backbone"],
+                                                 "batch_stats": variables["batch_stats"]["backbone"]},
+                                                images, train=False)
+    alone = pose_head(model)
+    assert isinstance(alone, PoseHead) and (alone.head, alone.outputs, alone.dropout) == (head, outputs, 0.3)
+    for a, b in zip(jax.tree.leaves(model.apply(variables, images, train=False)),
+                    jax.tree.leaves(alone.apply({"params": head_params}, features, train=False))):
+        np.testing.assert_array_equal(a, b)
+    rngs = {"dropout": jax.random.key(2)}
+    trained, _ = model.apply(variables, images, train=True, rngs=rngs, mutable=["batch_stats"])
+    features, _ = tiny_backbone(features=12).apply({"params": variables["params"]["backbone"],
+                                                    "batch_stats": variables["batch_stats"]["backbone"]},
+                                                   images, train=True, mutable=["batch_stats"])
+    for a, b in zip(jax.tree.leaves(trained), jax.tree.leaves(alone.apply({"params": head_params}, features,
+                                                                          train=True, rngs=rngs))):
+        np.testing.assert_array_equal(a, b)

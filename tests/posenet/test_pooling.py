@@ -1,4 +1,4 @@
-"""posenet.pooling: the slice pools equal Flax's reduce-window pools, values and gradients."""
+"""posenet.cpu.pooling: the slice pools equal Flax's reduce-window pools, values and gradients."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from posenet.pooling import avg_pool_3x3_same, max_pool_3x3_s2
+from posenet.cpu.pooling import avg_pool_3x3_same, max_pool_3x3_s2
 
 
 @pytest.mark.slow

@@ -67,15 +67,6 @@ def test_make_loss_reads_the_clip_and_the_minimum_depth(make_config):
     assert loss.init_params() == {} and not loss.uses_motor
 
 
-@pytest.mark.parametrize("field", ["reprojection_clip_px", "reprojection_min_depth"])
-@pytest.mark.parametrize("value", [0.0, -1.0, float("nan")])
-def test_non_positive_clip_or_minimum_depth_is_rejected(make_config, field, value):
-    config = make_config(loss="reprojection")
-    config[field] = value
-    with pytest.raises(ValueError, match=f"config.{field} = .*expected a finite number > 0"):
-        losses.make_loss(config)
-
-
 def test_loss_is_zero_at_the_ground_truth_for_motor_and_pose_outputs(make_config):
     batch = _frame(CAMERA)
     loss = _loss(make_config)

@@ -86,8 +86,6 @@ def test_weight_decay_shrinks_kernels_only_by_lr_times_decay(make_config):
     plain = make_optimizer(make_config(lr=1e-2))
     update, _ = plain.update(zero_grads, plain.init(params), params)
     assert all(float(jnp.abs(u).max()) == 0.0 for u in jax.tree_util.tree_leaves(update))
-    with pytest.raises(ValueError, match=r"config.optimizer.weight_decay must be >= 0"):
-        make_optimizer(make_config(weight_decay=-1.0))
 
 
 def _tiny_state(config, tiny_backbone, head, batch):
@@ -163,13 +161,6 @@ def test_full_inception_train_step_lowers_the_loss_and_eval_step_reads_out_poses
     np.testing.assert_allclose(out["loss"], per_example, rtol=1e-5)
 
 
-def test_pretrained_weights_need_width_one(make_config, tmp_path):
-    config = make_config(width=0.5)
-    config.model.pretrained_weights = str(tmp_path)
-    with pytest.raises(ValueError, match="width 1.0"):
-        create_train_state(jax.random.key(0), config, (1, 75, 75, 3))
-
-
 def test_train_state_is_a_pytree_of_arrays_with_static_functions(make_config, random_batch, tiny_backbone):
     batch = random_batch(batch=2, size=16)
     state = _tiny_state(make_config(loss="homoscedastic"), tiny_backbone, "baseline", batch)
@@ -217,7 +208,3 @@ def test_inference_reads_the_average_when_it_is_on_and_the_parameters_otherwise(
     np.testing.assert_allclose(np.asarray(out["pred_motor"]), with_ema, rtol=1e-6)
 
 
-@pytest.mark.parametrize("decay", [1.0, -0.1])
-def test_ema_decay_outside_zero_one_is_rejected(make_config, decay):
-    with pytest.raises(ValueError, match=r"config.optimizer.ema_decay must be in \[0, 1\)"):
-        create_train_state(jax.random.key(0), make_config(ema_decay=decay), (1, 75, 75, 3))
