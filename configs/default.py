@@ -75,6 +75,9 @@ def get_config() -> ml_collections.ConfigDict:
     config.model.outputs = "auto"  # The head's last layer: "motor" (Dense(8)), "pose" (Dense(3) + Dense(4))
     #                                or "auto", the head's own (paper, pooled: motor; baseline: pose). The
     #                                loss study trains one trunk with either ("baseline" + "motor").
+    config.model.uncertainty = "none"  # "none" (the paper) or "motor_variance": a learned log-variance per
+    #                                    motor coefficient beside the last layer, trained with the Gaussian
+    #                                    NLL of the coefficients (needs a motor loss; docs/uncertainty.md).
     config.model.dropout = 0.0  # Dropout rate on the head's input features (every head; 0 = none, as the paper).
     config.model.dtype = "float32"  # Compute dtype: "float32" or "bfloat16" (parameters stay float32;
     # on CPU with conv_impl "matmul" only the convolutions' products take bfloat16 operands).

@@ -6,7 +6,10 @@ Runs the trained network of a workdir on the test split and writes, into the wor
 ``--output_dir`` is given), leaving the test reports alone. ``--tta=K`` and ``--sequence_smoothing=W``
 evaluate with test-time views or the sequence smoother (``experiments.inference``); ``--retrieval=1,5``
 adds image retrieval in the run's feature space and the nearest-training-pose oracle
-(``experiments.retrieval``). Prints the Markdown table and where the files are.
+(``experiments.retrieval``). ``--workdir`` repeated evaluates an ensemble of runs of one config (the mean
+of their motors, their spread as the uncertainty) and then needs ``--output_dir``. With an uncertainty
+estimator on (an ensemble, ``--tta`` > 1, a run with a learned variance) ``results.json`` has an
+``"uncertainty"`` entry (docs/uncertainty.md). Prints the Markdown table and where the files are.
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ from absl import app, flags
 from configs import scenes
 from experiments import evaluation, retrieval, rundir
 
-_WORKDIR = flags.DEFINE_string("workdir", None, "Directory of an experiments.train run.")
+_WORKDIR = flags.DEFINE_multi_string("workdir", None, "Directory of an experiments.train run (repeatable: an "
+                                     "ensemble of runs of one config; needs --output_dir).")
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "best | latest | STEP (default: config.eval_checkpoint).")
 _SPLIT = flags.DEFINE_enum("split", "test", ["test", "validation", "train"],
                            "Frames to evaluate: the test split, the held-out validation frames, or the "
@@ -36,12 +40,16 @@ _OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (defau
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
-    title = scenes.title(rundir.read_config(_WORKDIR.value).dataset)
-    results = evaluation.evaluate(_WORKDIR.value, _CHECKPOINT.value, _SPLIT.value, _OUTPUT.value, title=title,
+    workdirs = list(_WORKDIR.value)
+    if len(workdirs) > 1 and not _OUTPUT.value:
+        raise app.UsageError(f"{len(workdirs)} --workdir (an ensemble) need --output_dir: the reports belong to "
+                             "none of the members")
+    title = scenes.title(rundir.read_config(workdirs[0]).dataset)
+    results = evaluation.evaluate(workdirs if len(workdirs) > 1 else workdirs[0], _CHECKPOINT.value, _SPLIT.value, _OUTPUT.value, title=title,
                                   tta=_TTA.value, sequence_smoothing=_SMOOTHING.value,
                                   retrieval=retrieval.parse_ks(_RETRIEVAL.value))
     print(results["table_markdown"])
-    out = _OUTPUT.value or evaluation.default_output_dir(os.path.abspath(_WORKDIR.value), _SPLIT.value)
+    out = _OUTPUT.value or evaluation.default_output_dir(os.path.abspath(workdirs[0]), _SPLIT.value)
     print(f"results: {os.path.join(out, 'results.json')}; per-frame: {os.path.join(out, 'predictions.csv')}")
     print(f"figures: {os.path.join(out, evaluation.FIGURES_DIR)}/")
 

@@ -4,29 +4,28 @@
 batches, padding masked out, nothing dropped), decodes positions to world metres, and writes
 ``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/``; for datasets with observed points
 also the paper's point-cloud error (``experiments.point_cloud``) and its Figure 8. Single process
-(multi-host training runs are evaluated afterwards by one process). Its steps: :func:`restore_run`,
-:func:`predict`, :func:`frame_errors`, :func:`results_of` (and :func:`retrieval_results`),
-:func:`write_reports`.
+(multi-host training runs are evaluated afterwards by one process). Its steps: restore and predict
+(``experiments.eval_predictions``: views, ensembles, smoothing, the uncertainty estimators' sigmas),
+:func:`frame_errors`, :func:`results_of` (and :func:`retrieval_results`, the ``"uncertainty"`` entries of
+``experiments.uncertainty_eval``), :func:`write_reports`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import time
-from typing import Any, Sequence
+from typing import Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from absl import logging
 
 import cga
-from datasets import frames, streams, targets
-from experiments import config_check, inference, plots, point_cloud, poses as poses_lib, reporting, rundir, runtime
+from experiments import plots, point_cloud, poses as poses_lib, reporting
 from experiments import retrieval as retrieval_lib
-from experiments import sharding
-from posenet import metrics, train as posenet_train
+from experiments import sharding, uncertainty_eval
+from experiments.eval_predictions import RestoredRun, predict, restore_members
+from posenet import metrics
 
 FIGURES_DIR = plots.FIGURES_DIR
 
@@ -54,70 +53,10 @@ def mean_pose_errors(train_position, train_orientation, gt_position, gt_orientat
     return pos, rot, t, q
 
 
-def predict_split(p_eval, state, batches, mesh) -> dict[str, np.ndarray]:
-    """Runs ``p_eval`` over padded batches; returns the real frames' arrays (host), in batch order.
-
-    Besides the predictions and labels: ``point_sq_error`` when ``p_eval`` gives it, and the batches'
-    ``points`` (N, K, 3) and ``points_valid`` (N, K) when the dataset has them (for Figure 8 and for the
-    point-cloud error of averaged motors)."""
-    keep = {"pred_motor", "pred_position", "pred_orientation", "loss"}
-    collected: dict[str, list] = {}
-    for batch in batches:
-        out = sharding.to_host(p_eval(state, sharding.global_batch(batch, mesh)))
-        real = np.asarray(batch["mask"]) > 0
-        for key in keep | ({"point_sq_error"} & set(out)):
-            collected.setdefault(key, []).append(np.asarray(out[key])[real])
-        labels = ("position", "orientation", "target_position", "motor", "points", "points_valid")
-        for key in (k for k in labels if k in batch):
-            collected.setdefault(key, []).append(np.asarray(batch[key])[real])
-        collected.setdefault("image_path", []).append(np.asarray(batch["image_path"], dtype=object)[real])
-    return {k: np.concatenate(v) for k, v in collected.items()}
-
-
-def _averaged_predictions(config, split, norm, tta, window, table, motors, predict) -> dict[str, np.ndarray]:
-    """``pred_motor``, ``pred_position``, ``pred_orientation`` (target space) after averaging ``tta`` views
-    (``predict(batches)`` runs the network over another view's batches) and smoothing each sequence."""
-    inference.check_tta(tta)
-    views = [motors] + [predict(streams.make_eval_dataset(config, split, norm, view=v, num_workers=0)[0])["pred_motor"]
-                        for v in range(1, tta)]
-    motor = views[0] if tta == 1 else inference.average_views(np.stack(views))
-    smoothed = np.array(motor)
-    starts = np.flatnonzero(np.r_[True, table.sequence[1:] != table.sequence[:-1]])
-    for start, stop in zip(starts, np.r_[starts[1:], len(motor)]):
-        smoothed[start:stop] = inference.smooth_sequence(motor[start:stop], window)
-    position, orientation = cga.pose_from_motor(jnp.asarray(smoothed, jnp.float32), float(config.lam))
-    return {"pred_motor": smoothed, "pred_position": np.asarray(position), "pred_orientation": np.asarray(orientation)}
-
-
 def default_output_dir(workdir: str, split: str) -> str:
     """Where :func:`evaluate` writes without ``output_dir``: the workdir itself for the test split, and
     ``<workdir>/eval_<split>`` for ``train``/``validation``, so that they never overwrite the test reports."""
     return workdir if split == "test" else os.path.join(workdir, f"eval_{split}")
-
-
-@dataclasses.dataclass(frozen=True)
-class RestoredRun:
-    """A restored run, as :func:`evaluate` uses it.
-
-    Attributes:
-      workdir: the run directory (absolute). config: its validated config.
-      units: the scene's position units (``"metres"`` unless a user's scene has no metric scale).
-      train: the ``datasets.frames.PoseTable`` of its training frames (world positions (N, 3), quaternions
-        (N, 4) ``(w, x, y, z)``): the normalisation statistics and the mean-pose baseline.
-      norm: the run's position normalisation (``datasets.streams.training_normalization``).
-      mesh, state: the device mesh and the restored train state, replicated on it.
-      step, checkpoint: the restored step and which checkpoint it is (``"latest"`` after a "best" fallback).
-    """
-
-    workdir: str
-    config: Any
-    units: str
-    train: Any
-    norm: targets.PositionNormalization
-    mesh: Any
-    state: Any
-    step: int
-    checkpoint: str
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,44 +75,6 @@ class Poses:
         return cls(pred["position"].astype(np.float64), pred["orientation"].astype(np.float64),
                    norm.decode(pred["pred_position"].astype(np.float64)),
                    pred["pred_orientation"].astype(np.float64))
-
-
-def restore_run(workdir: str, config, checkpoint: str | int | None) -> RestoredRun:
-    """Restores ``checkpoint`` (default ``config.eval_checkpoint``) of ``workdir`` (absolute), whose
-    validated ``config`` it is, on this process's devices.
-
-    Raises:
-      ValueError: no such checkpoint, or the dataset's training statistics no longer match the run's
-        ``position_normalization.json``.
-    """
-    mesh = sharding.make_mesh()
-    units = str(frames.prepare(config).info.metadata.get("units", "metres"))
-    train = frames.select_frames(config, "train")
-    norm = streams.training_normalization(config, train)
-    rundir.check_normalization(workdir, norm)
-    template = jax.device_put(rundir.template_state(config), sharding.replicated(mesh))
-    which = checkpoint if checkpoint is not None else config.eval_checkpoint
-    state, _, step, which = rundir.restore(workdir, template, which, config.checkpoint_keep)
-    return RestoredRun(workdir, config, units, train, norm, mesh, state, int(step), str(which))
-
-
-def predict(run: RestoredRun, split: str, tta: int, sequence_smoothing: int) -> tuple[dict, Any, float]:
-    """``(pred, batches, seconds)``: :func:`predict_split`'s arrays of every frame of ``split``, their motors
-    averaged over ``tta`` views and smoothed over ``sequence_smoothing`` frames of each sequence when
-    either is > 1; the split's padded batches; the seconds the predictions took."""
-    batches, table = streams.make_eval_dataset(run.config, split, run.norm, num_workers=0)
-    repl = sharding.replicated(run.mesh)
-    p_eval = jax.jit(posenet_train.eval_step, in_shardings=(repl, sharding.batch_sharded(run.mesh)))
-
-    def run_network(view_batches):
-        return predict_split(p_eval, run.state, view_batches, run.mesh)
-
-    t0 = time.perf_counter()
-    pred = run_network(batches)
-    if tta > 1 or sequence_smoothing > 1:
-        pred.update(_averaged_predictions(run.config, split, run.norm, tta, sequence_smoothing, table,
-                                          pred["pred_motor"], run_network))
-    return pred, batches, time.perf_counter() - t0
 
 
 def _paper_decode(config) -> str:
@@ -307,13 +208,14 @@ def write_figures(figures_dir: str, title: str, config, poses: Poses, errors: di
                     errors["position_error_m"], errors["rotation_error_deg"], cloud_figure)
 
 
-def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "test",
+def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
              output_dir: str | None = None, title: str | None = None, tta: int = 1,
              sequence_smoothing: int = 0, retrieval: Sequence[int] = ()) -> dict:
     """Evaluates ``workdir``'s ``checkpoint`` ("best", "latest" or a step; default config.eval_checkpoint).
 
     Args:
-      workdir: an ``experiments.train`` run directory.
+      workdir: an ``experiments.train`` run directory, or a list of them: an ensemble (one config, other
+        seeds), whose poses are the members' mean motor; it needs ``output_dir``.
       checkpoint: which checkpoint; "best" falls back to the latest when the run has no best one.
       split: "test", "validation" or "train" (the training frames, without augmentation).
       output_dir: where the reports go (default :func:`default_output_dir`).
@@ -325,32 +227,43 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
         and the nearest-training-pose oracle (``experiments.retrieval``), as ``results["retrieval"]``
         and ``results["nearest_training_pose_oracle"]`` (standard and paper-compatible), and their per-frame
         standard errors as ``predictions.csv`` columns ``retrieval_k<k>_position_error_m`` ... and
-        ``nearest_training_pose_oracle_*``; () = off.
+        ``nearest_training_pose_oracle_*``; () = off. An ensemble's retrieval uses its first member.
 
     Returns the results dict (also written as ``results.json``) with an extra ``table_markdown`` entry.
+    With an uncertainty estimator on (an ensemble, ``tta > 1``, a learned variance) it has
+    ``"uncertainty": {estimator: experiments.uncertainty_eval.entry}``, ``predictions.csv`` the
+    estimators' sigma columns and ``figures/`` their rejection curves.
 
     Raises:
       ValueError: not a training workdir, no such checkpoint, an invalid run config, or a dataset whose
-        training statistics no longer match the run's ``position_normalization.json``.
+        training statistics no longer match the run's ``position_normalization.json``; an ensemble without
+        ``output_dir`` or whose members differ.
     """
     if jax.process_count() > 1:
         raise ValueError("experiments.evaluate runs in one process: start it without --coordinator_address")
-    workdir = os.path.abspath(workdir)
-    config = rundir.read_config(workdir)
-    config_check.validate(config)
-    runtime.configure(config)
-    out_dir = os.path.abspath(output_dir) if output_dir else default_output_dir(workdir, split)
+    workdirs = [os.path.abspath(w) for w in ([workdir] if isinstance(workdir, (str, os.PathLike)) else workdir)]
+    if not workdirs:
+        raise ValueError("evaluate: no workdir given")
+    if len(workdirs) > 1 and not output_dir:
+        raise ValueError(f"an ensemble of {len(workdirs)} workdirs needs output_dir (--output_dir): its reports "
+                         "belong to none of the members")
+    runs = restore_members(workdirs, checkpoint)
+    run, config = runs[0], runs[0].config
+    out_dir = os.path.abspath(output_dir) if output_dir else default_output_dir(run.workdir, split)
     os.makedirs(out_dir, exist_ok=True)
     title = title or config.dataset
-    run = restore_run(workdir, config, checkpoint)
 
-    pred, batches, seconds = predict(run, split, tta, sequence_smoothing)
+    pred, sigmas, batches, seconds = predict(run, split, tta, sequence_smoothing, runs[1:])
+    averaged = tta > 1 or sequence_smoothing > 1 or len(runs) > 1
     poses = Poses.of(pred, run.norm)
     columns = frame_errors(run, pred, pred["pred_motor"], poses.position, poses.orientation)
-    cloud, cloud_figure = point_cloud.report(pred, run.norm, float(config.lam), tta > 1 or sequence_smoothing > 1,
-                                             title)
+    cloud, cloud_figure = point_cloud.report(pred, run.norm, float(config.lam), averaged, title)
     results = results_of(run, split, pred, poses, columns, tta=tta, sequence_smoothing=sequence_smoothing,
                          seconds=seconds)
+    if len(runs) > 1:
+        results["ensemble"] = [{"workdir": r.workdir, "checkpoint": r.checkpoint, "step": r.step} for r in runs]
+    if sigmas:
+        results["uncertainty"] = uncertainty_eval.report(sigmas, columns)
     if cloud is not None:
         results["point_cloud"] = cloud
         columns["point_sq_error_m2"] = np.array([np.nan if v is None else v for v in cloud["per_frame_m2"]])
@@ -360,8 +273,11 @@ def evaluate(workdir: str, checkpoint: str | int | None = None, split: str = "te
         columns.update(reference_columns)
     if run.units != "metres":
         mark_units(results, run.units, out_dir)
+    errors = {k: columns[k] for k in ("position_error_m", "rotation_error_deg")}
+    columns.update(uncertainty_eval.columns(sigmas))
     table = write_reports(out_dir, title, run, results, pred, poses, columns, cloud_figure)
-    logging.info("evaluated %s step %d on %d %s frames in %.1f s", workdir, run.step, len(pred["image_path"]),
-                 split, seconds)
+    uncertainty_eval.write_figures(os.path.join(out_dir, FIGURES_DIR), title, sigmas, errors)
+    logging.info("evaluated %s step %d on %d %s frames in %.1f s", ", ".join(workdirs), run.step,
+                 len(pred["image_path"]), split, seconds)
     results["table_markdown"] = table
     return results

@@ -9,7 +9,8 @@ symbolic batch size, so that a program with only ``jax`` and ``numpy`` can load 
 ``out`` is a dict of float32 arrays (:func:`inference_function`): ``motor`` ``(B, 8)`` (the network's raw
 motor, target space, order ``[1, e12, e13, e14, e23, e24, e34, e1234]``), ``position`` ``(B, 3)`` (camera
 centre, world metres: the normalisation is undone inside) and ``quaternion`` ``(B, 4)`` (camera-to-world
-``(w, x, y, z)``, unit, ``w >= 0``). ``<out>.json`` beside the file says what the function expects and
+``(w, x, y, z)``, unit, ``w >= 0``); a run with a learned variance (``config.model.uncertainty``) adds
+``position_sigma_m`` and ``rotation_sigma_deg`` ``(B,)`` (:data:`SIGMA_OUTPUTS`). ``<out>.json`` beside the file says what the function expects and
 returns and how to prepare an image (:func:`describe`). ``--platforms=cpu,cuda`` lowers for several
 backends at once (:func:`export_run`); ``--saved_model=DIR`` also writes a TensorFlow SavedModel
 (:func:`write_saved_model`).
@@ -33,10 +34,15 @@ from experiments import inference
 from posenet.cpu import conv as posenet_conv
 from posenet import inception as posenet_inception
 from posenet import train as posenet_train
+from posenet import uncertainty
 
 PLATFORMS = ("cpu", "cuda", "rocm", "tpu")  # what jax.export lowers for
 INPUT_NAME = "images"
 OUTPUT_SIZES = {"motor": 8, "position": 3, "quaternion": 4}
+SIGMA_OUTPUTS = {  # the learned variance's outputs, shape (B,) each
+    "position_sigma_m": "predicted RMS position error, metres (the learned motor variance, propagated)",
+    "rotation_sigma_deg": "predicted RMS rotation error, degrees (geodesic angle)",
+}
 METADATA_SUFFIX = ".json"
 SAVED_MODEL_SIGNATURE = "serving_default"
 
@@ -44,7 +50,8 @@ SAVED_MODEL_SIGNATURE = "serving_default"
 def inference_function(run: inference.Run) -> Callable[[jax.Array], dict[str, jax.Array]]:
     """The run's inference as a pure function of the images, the restored state and the normalisation
     closed over (so that tracing makes them constants): float32 ``(B, S, S, 3)`` prepared images ->
-    ``{"motor": (B, 8), "position": (B, 3) world metres, "quaternion": (B, 4) camera-to-world}``.
+    ``{"motor": (B, 8), "position": (B, 3) world metres, "quaternion": (B, 4) camera-to-world}``, and
+    :data:`SIGMA_OUTPUTS` ``(B,)`` for a run with a learned variance.
 
     It is ``posenet.train.inference_step`` on the restored state (EMA parameters when the run kept them),
     the same that ``experiments.inference.Run.predict`` jits; only the decoding of positions
@@ -58,8 +65,14 @@ def inference_function(run: inference.Run) -> Callable[[jax.Array], dict[str, ja
 
     def predict(images: jax.Array) -> dict[str, jax.Array]:
         out = posenet_train.inference_step(state, images)
-        return {"motor": out["pred_motor"], "position": out["pred_position"] * scale + mean,
-                "quaternion": out["pred_orientation"]}
+        result = {"motor": out["pred_motor"], "position": out["pred_position"] * scale + mean,
+                  "quaternion": out["pred_orientation"]}
+        if "pred_log_variance" in out:
+            sigmas = uncertainty.predicted_error_quantiles(out["pred_motor"], out["pred_log_variance"], run.lam,
+                                                           levels=())
+            result["position_sigma_m"] = sigmas["position_sigma_m"] * scale
+            result["rotation_sigma_deg"] = sigmas["rotation_sigma_deg"]
+        return result
 
     return predict
 
@@ -165,8 +178,10 @@ def describe(run: inference.Run, exported: jax.export.Exported, file_name: str,
         "preparation": preparation_steps(run),
         "input": {"name": INPUT_NAME, "shape": ["b", size, size, 3], "dtype": "float32",
                   "batch": "symbolic b, any b >= 1"},
-        "outputs": {name: {"shape": ["b", n], "dtype": "float32", "meaning": outputs[name]}
-                    for name, n in OUTPUT_SIZES.items()},
+        "outputs": {**{name: {"shape": ["b", n], "dtype": "float32", "meaning": outputs[name]}
+                       for name, n in OUTPUT_SIZES.items()},
+                    **({name: {"shape": ["b"], "dtype": "float32", "meaning": meaning}
+                        for name, meaning in SIGMA_OUTPUTS.items()} if run.learned_variance else {})},
         "lam": run.lam,
         "position_normalization": run.normalization.to_dict(),
         "position_decoding": "world = normalised * scale + mean (done inside the function)",
@@ -186,7 +201,7 @@ def describe(run: inference.Run, exported: jax.export.Exported, file_name: str,
         "conv_impl": conv_impls(run, exported.platforms),
         "saved_model": None if saved_model is None else {
             "path": saved_model, "signature": SAVED_MODEL_SIGNATURE, "input": INPUT_NAME,
-            "outputs": list(OUTPUT_SIZES)},
+            "outputs": list(OUTPUT_SIZES) + (list(SIGMA_OUTPUTS) if run.learned_variance else [])},
     }
 
 

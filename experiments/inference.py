@@ -3,6 +3,8 @@
     run = experiments.load_run("runs/kings", checkpoint="best")
     positions, quaternions = run.localize(images)   # (B, 3) world metres, (B, 4) camera-to-world (w, x, y, z)
     motors = run.motors(images)                     # (B, 8) the network's raw motors (training target space)
+    positions, quaternions, sigmas = run.localize(images, tta=5, uncertainty=True)
+    ensemble = experiments.load_run(["runs/kings_s0", "runs/kings_s1", "runs/kings_s2"])  # same interface
 
 ``images``: a sequence of file paths, encoded image bytes, or uint8 arrays ``(H, W)``, ``(H, W, 3)`` or
 ``(H, W, 4)``, of any size. Each is prepared exactly as the evaluation pipeline prepares a stored test
@@ -16,13 +18,15 @@ squashed boxes, at other positions; no flips, which no camera pose produces) are
 manifold with ``cga.mean``. Sequence smoothing (``sequence_smoothing=W``, frames in the order given,
 one walk): each frame's motor is replaced by the ``cga.mean`` of the motors in a window of W frames
 centred on it (truncated at the ends). Both decode the averaged motor with ``cga.pose_from_motor``.
+
+Uncertainty (``uncertainty=True``; :data:`SIGMAS`, predicted RMS errors in metres and degrees): the
+members' spread for an ensemble (``experiments.ensemble``), the views' spread with ``tta > 1``, or a
+learned variance (``config.model.uncertainty = "motor_variance"``); see docs/uncertainty.md.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import glob
 import os
 from typing import Any, Iterable, Sequence, Union
 
@@ -33,10 +37,10 @@ import numpy as np
 from absl import logging
 
 import cga
-from datasets import labels as labels_lib
 from datasets import sources, targets, transforms
 from experiments import config_check, rundir, runtime
 from posenet import inference as posenet_inference
+from posenet import uncertainty
 
 Image = Union[str, os.PathLike, bytes, np.ndarray]
 
@@ -81,8 +85,100 @@ def smooth_sequence(motors: np.ndarray, window: int) -> np.ndarray:
     return np.asarray(cga.mean(jnp.asarray(windows), weights=jnp.asarray(weights), axis=1).coeffs)
 
 
+SIGMAS = ("position_sigma_m", "rotation_sigma_deg")  # the uncertainty of every pose (issue 26)
+
+
+class Localizer:
+    """What a :class:`Run` and an :class:`experiments.ensemble.Ensemble` share: poses of images, with an
+    uncertainty when an estimator is on.
+
+    Subclasses define ``prepare(images, view)`` (network inputs ``(B, S, S, 3)``), ``estimate(views)``
+    (a list of the prepared inputs of each test-time view -> ``{"motor" (B, 8) target space, "position"
+    (B, 3) world metres, "quaternion" (B, 4)}``, plus :data:`SIGMAS` ``(B,)`` when :meth:`estimator` is
+    not None), ``pose(motors)``, ``estimator(tta)`` (``"ensemble"``, ``"tta"``, ``"learned"`` or None),
+    ``batch_size`` and ``description``.
+    """
+
+    def require_estimator(self, tta: int, sequence_smoothing: int) -> str:
+        """The estimator ``uncertainty=True`` uses; ValueError when there is none or smoothing is on."""
+        if sequence_smoothing > 1:
+            raise ValueError("uncertainty=True with sequence_smoothing > 1: a smoothed pose has no estimator here; "
+                             "smooth without it, or ask for the uncertainty of the unsmoothed poses")
+        estimator = self.estimator(tta)
+        if estimator is None:
+            raise ValueError(f"{self.description}: no uncertainty estimator is on: use tta > 1 (test-time views), "
+                             "several runs (load_run([DIR, ...]), an ensemble) or a run trained with "
+                             "config.model.uncertainty = 'motor_variance'")
+        return estimator
+
+    def motors(self, images: Sequence[Image], tta: int = 1) -> np.ndarray:
+        """The network's motors ``(B, 8)`` for ``images``, averaged over ``tta`` views (see the module)."""
+        check_tta(tta)
+        return self.estimate([self.prepare(images, view) for view in range(tta)])["motor"]
+
+    def localize(self, images: Sequence[Image], tta: int = 1, sequence_smoothing: int = 0,
+                 uncertainty: bool = False):
+        """Camera poses of ``images``: positions ``(B, 3)`` (camera centres, world, metres) and quaternions
+        ``(B, 4)`` (camera-to-world ``(w, x, y, z)``, ``w >= 0``), float64. ``uncertainty=True`` adds a third
+        item, ``{"position_sigma_m" (B,), "rotation_sigma_deg" (B,)}``: the predicted RMS errors of
+        :meth:`estimator` (ValueError without one)."""
+        check_tta(tta)
+        if uncertainty:
+            self.require_estimator(tta, sequence_smoothing)
+        out = self.estimate([self.prepare(images, view) for view in range(tta)])
+        position, quaternion = out["position"], out["quaternion"]
+        if sequence_smoothing > 1:
+            position, quaternion = self.pose(smooth_sequence(out["motor"], sequence_smoothing))
+        if not uncertainty:
+            return position, quaternion
+        return position, quaternion, {k: out[k] for k in SIGMAS}
+
+    def localize_files(self, paths: Sequence[str], tta: int = 1, sequence_smoothing: int = 0,
+                       skip_unreadable: bool = False, progress: bool = False, uncertainty: bool = False):
+        """:meth:`localize` for image files, batch by batch: returns ``(kept paths, positions (N, 3),
+        quaternions (N, 4), motors (N, 8))``, and with ``uncertainty`` a fifth item, the :data:`SIGMAS`
+        ``(N,)`` dict. With ``skip_unreadable`` an unreadable file is logged, counted and left out; otherwise
+        the first one raises ValueError naming it."""
+        check_tta(tta)
+        if uncertainty:
+            self.require_estimator(tta, sequence_smoothing)
+        kept, parts, skipped = [], [], 0
+        chunks = list(iter_chunks(list(paths), self.batch_size))
+        if progress:
+            from tqdm import tqdm
+
+            chunks = tqdm(chunks, unit="batch", desc="localize")
+        for chunk in chunks:
+            prepared, names = [], []
+            for path in chunk:
+                try:
+                    prepared.append(self.prepare([path])[0])
+                except ValueError as err:
+                    if not skip_unreadable:
+                        raise
+                    logging.warning("skipping an unreadable image: %s", err)
+                    skipped += 1
+                    continue
+                names.append(path)
+            if names:
+                kept += names
+                parts.append(self.estimate([np.stack(prepared)] + [self.prepare(names, v) for v in range(1, tta)]))
+        if skipped:
+            logging.warning("skipped %d of %d images (unreadable)", skipped, len(paths))
+        if not kept:
+            empty = ([], np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 8), np.float32))
+            return empty + ({k: np.zeros((0,)) for k in SIGMAS},) if uncertainty else empty
+        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        motors, position, quaternion = out["motor"], out["position"], out["quaternion"]
+        if sequence_smoothing > 1:
+            motors = smooth_sequence(motors, sequence_smoothing)
+            position, quaternion = self.pose(motors)
+        result = (kept, position, quaternion, motors)
+        return result + ({k: out[k] for k in SIGMAS},) if uncertainty else result
+
+
 @dataclasses.dataclass
-class Run:
+class Run(Localizer):
     """A trained run, ready for inference (see the module docstring). Build it with :func:`load_run`.
 
     Attributes:
@@ -95,6 +191,9 @@ class Run:
       batch_size: images per jitted call.
       convolutions: the kernels of :func:`posenet.inference.make_inference_fn` (one of
         ``posenet.inference.CONVOLUTIONS``; "auto": the fastest measured for the dtype and platform).
+
+    Its uncertainty (:meth:`estimator`): the spread of the test-time views with ``tta > 1``, else the
+    learned variance of a run trained with ``config.model.uncertainty = "motor_variance"``.
     """
 
     workdir: str
@@ -121,6 +220,19 @@ class Run:
     def image_size(self) -> int:
         return int(self.config.image_size)
 
+    @property
+    def learned_variance(self) -> bool:
+        """Whether the run's head predicts a motor variance (``config.model.uncertainty``)."""
+        return self.config.model.get("uncertainty", "none") != "none"
+
+    @property
+    def description(self) -> str:
+        return f"{self.workdir} ({self.checkpoint} checkpoint, step {self.step})"
+
+    def estimator(self, tta: int = 1) -> str | None:
+        """``"tta"`` for ``tta > 1``, else ``"learned"`` for a run with a learned variance, else None."""
+        return "tta" if tta > 1 else ("learned" if self.learned_variance else None)
+
     def prepare(self, images: Sequence[Image], view: int = 0) -> np.ndarray:
         """Network inputs float32 ``(B, S, S, 3)`` of ``images`` (test-time view ``view``; 0 = evaluation)."""
         out = np.zeros((len(images), self.image_size, self.image_size, 3), np.float32)
@@ -131,7 +243,8 @@ class Run:
 
     def predict(self, prepared: np.ndarray) -> dict[str, np.ndarray]:
         """Prepared inputs ``(B, S, S, 3)`` -> ``motor`` ``(B, 8)`` (target space), ``position`` ``(B, 3)``
-        (world metres) and ``quaternion`` ``(B, 4)`` (camera-to-world, ``w >= 0``), float64 poses."""
+        (world metres) and ``quaternion`` ``(B, 4)`` (camera-to-world, ``w >= 0``), float64 poses; and
+        ``log_variance`` ``(B, 8)`` (coefficient units squared, natural log) with a learned variance."""
         prepared = np.asarray(prepared, np.float32)
         if prepared.ndim != 4 or prepared.shape[1:] != (self.image_size, self.image_size, 3):
             raise ValueError(f"prepared images: expected (B, {self.image_size}, {self.image_size}, 3), got "
@@ -145,13 +258,20 @@ class Run:
                 padded[: len(chunk)] = chunk
             out = jax.device_get(self._step_fn(padded))
             parts.append({k: np.asarray(v)[: len(chunk)] for k, v in out.items()})
-        joined = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else {
-            "pred_motor": np.zeros((0, 8)), "pred_position": np.zeros((0, 3)), "pred_orientation": np.zeros((0, 4))}
-        return {
+        if not parts:
+            empty = {"pred_motor": (0, 8), "pred_position": (0, 3), "pred_orientation": (0, 4)}
+            parts = [{k: np.zeros(shape, np.float32) for k, shape in empty.items()}]
+            if self.learned_variance:
+                parts[0]["pred_log_variance"] = np.zeros((0, 8), np.float32)
+        joined = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        out = {
             "motor": joined["pred_motor"],
             "position": self.normalization.decode(joined["pred_position"].astype(np.float64)),
             "quaternion": joined["pred_orientation"].astype(np.float64),
         }
+        if "pred_log_variance" in joined:
+            out["log_variance"] = joined["pred_log_variance"]
+        return out
 
     def pose(self, motors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Motors ``(B, 8)`` in the target space -> world positions ``(B, 3)`` m and quaternions ``(B, 4)``."""
@@ -159,64 +279,41 @@ class Run:
         return (self.normalization.decode(np.asarray(position, np.float64)),
                 np.asarray(quaternion, np.float64))
 
-    def motors(self, images: Sequence[Image], tta: int = 1) -> np.ndarray:
-        """The network's motors ``(B, 8)`` for ``images``, averaged over ``tta`` views (see the module)."""
-        check_tta(tta)
-        views = [self.predict(self.prepare(images, view))["motor"] for view in range(tta)]
-        return views[0] if tta == 1 else average_views(np.stack(views))
-
-    def localize(self, images: Sequence[Image], tta: int = 1,
-                 sequence_smoothing: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """Camera poses of ``images``: positions ``(B, 3)`` (camera centres, world, metres) and quaternions
-        ``(B, 4)`` (camera-to-world ``(w, x, y, z)``, ``w >= 0``), float64."""
-        check_tta(tta)
-        if tta == 1 and sequence_smoothing <= 1:
-            out = self.predict(self.prepare(images))
-            return out["position"], out["quaternion"]
-        return self.pose(smooth_sequence(self.motors(images, tta), sequence_smoothing))
+    def estimate(self, views: Sequence[np.ndarray]) -> dict[str, np.ndarray]:
+        """The poses of prepared ``views`` (one ``(B, S, S, 3)`` array per test-time view): one view as
+        :meth:`predict` gives it; several averaged on the motor manifold. With :meth:`estimator` on, also
+        :data:`SIGMAS` ``(B,)``: the views' spread (``posenet.uncertainty.ensemble_pose``) or the learned
+        variance's predicted RMS errors (:func:`learned_sigmas`)."""
+        if len(views) == 1:
+            out = self.predict(views[0])
+            if "log_variance" in out:
+                out.update(learned_sigmas(out["motor"], out["log_variance"], self.lam, self.normalization.scale))
+            return out
+        motors = np.stack([self.predict(v)["motor"] for v in views])
+        return spread_estimate(self, motors, self.normalization.scale)
 
 
-    def localize_files(self, paths: Sequence[str], tta: int = 1, sequence_smoothing: int = 0,
-                       skip_unreadable: bool = False, progress: bool = False):
-        """:meth:`localize` for image files, batch by batch: returns ``(kept paths, positions (N, 3),
-        quaternions (N, 4), motors (N, 8))``. With ``skip_unreadable`` an unreadable file is logged, counted
-        and left out; otherwise the first one raises ValueError naming it."""
-        check_tta(tta)
-        kept, motors, positions, quaternions, skipped = [], [], [], [], 0
-        chunks = list(iter_chunks(list(paths), self.batch_size))
-        if progress:
-            from tqdm import tqdm
+def learned_sigmas(motors, log_variance, lam: float, scale: float) -> dict[str, np.ndarray]:
+    """:data:`SIGMAS` ``(B,)`` of a learned variance: ``posenet.uncertainty.predicted_error_quantiles``'
+    RMS errors of motors ``(B, 8)`` with log-variances ``(B, 8)``, positions times ``scale`` (metres per
+    target-space unit)."""
+    out = uncertainty.predicted_error_quantiles(jnp.asarray(motors, jnp.float32), jnp.asarray(log_variance), lam,
+                                                levels=())
+    return {"position_sigma_m": np.asarray(out["position_sigma_m"], np.float64) * scale,
+            "rotation_sigma_deg": np.asarray(out["rotation_sigma_deg"], np.float64)}
 
-            chunks = tqdm(chunks, unit="batch", desc="localize")
-        for chunk in chunks:
-            prepared, names = [], []
-            for path in chunk:
-                try:
-                    prepared.append(self.prepare([path])[0])
-                except ValueError as err:
-                    if not skip_unreadable:
-                        raise
-                    logging.warning("skipping an unreadable image: %s", err)
-                    skipped += 1
-                    continue
-                names.append(path)
-            if not names:
-                continue
-            out = self.predict(np.stack(prepared))
-            views = [out["motor"]] + [self.predict(self.prepare(names, view))["motor"] for view in range(1, tta)]
-            kept += names
-            motors.append(views[0] if tta == 1 else average_views(np.stack(views)))
-            positions.append(out["position"])
-            quaternions.append(out["quaternion"])
-        if skipped:
-            logging.warning("skipped %d of %d images (unreadable)", skipped, len(paths))
-        if not kept:
-            return [], np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 8), np.float32)
-        motors = np.concatenate(motors)
-        if tta == 1 and sequence_smoothing <= 1:
-            return kept, np.concatenate(positions), np.concatenate(quaternions), motors
-        smoothed = smooth_sequence(motors, sequence_smoothing)
-        return (kept, *self.pose(smoothed), smoothed)
+
+def spread_estimate(localizer: Localizer, motors: np.ndarray, scale: float) -> dict[str, np.ndarray]:
+    """``(K, B, 8)`` motors of K views or members -> :meth:`Localizer.estimate`'s dict: their mean motor
+    decoded by ``localizer.pose`` and :data:`SIGMAS`, their RMS spread about it (positions times
+    ``scale``)."""
+    mean, position_sigma, rotation_sigma = uncertainty.ensemble_pose(jnp.asarray(motors, jnp.float32),
+                                                                     localizer.lam)
+    mean = np.asarray(mean)
+    position, quaternion = localizer.pose(mean)
+    return {"motor": mean, "position": position, "quaternion": quaternion,
+            "position_sigma_m": np.asarray(position_sigma, np.float64) * scale,
+            "rotation_sigma_deg": np.asarray(rotation_sigma, np.float64)}
 
 
 def check_tta(tta: int) -> None:
@@ -225,12 +322,13 @@ def check_tta(tta: int) -> None:
         raise ValueError(f"tta: expected 1 to {len(transforms.VIEW_POSITIONS)} views, got {tta}")
 
 
-def load_run(workdir: str, checkpoint: str | int | None = "best", batch_size: int = 32,
-             convolutions: str = "auto") -> Run:
-    """Loads the run in ``workdir`` for inference.
+def load_run(workdir, checkpoint: str | int | None = "best", batch_size: int = 32,
+             convolutions: str = "auto"):
+    """Loads the run in ``workdir`` for inference: a :class:`Run`, or for a list of several run directories
+    an :class:`experiments.ensemble.Ensemble` of them (one config with other seeds).
 
     Args:
-      workdir: an ``experiments.train`` run directory.
+      workdir: an ``experiments.train`` run directory, or a list of them.
       checkpoint: "best" (falls back to the latest when the run has no best one), "latest", a step, or
         None for the run's ``config.eval_checkpoint``.
       batch_size: images per jitted call.
@@ -239,8 +337,16 @@ def load_run(workdir: str, checkpoint: str | int | None = "best", batch_size: in
 
     Raises:
       ValueError: not a run directory (names the missing file), an invalid run config, no such checkpoint,
-        or a checkpoint that does not fit the run's network.
+        or a checkpoint that does not fit the run's network; for an ensemble, members that differ in
+        what their poses mean (``experiments.ensemble.check_members``).
     """
+    if isinstance(workdir, (list, tuple)):
+        runs = [load_run(w, checkpoint, batch_size, convolutions) for w in workdir]
+        if len(runs) == 1:
+            return runs[0]
+        from experiments import ensemble
+
+        return ensemble.Ensemble(runs)
     workdir = os.path.abspath(os.fspath(workdir))
     if not os.path.isdir(workdir):
         raise ValueError(f"{workdir}: no such run directory (the --workdir of an experiments.train run)")
@@ -253,57 +359,6 @@ def load_run(workdir: str, checkpoint: str | int | None = "best", batch_size: in
               int(step), int(batch_size), convolutions)
     logging.info("loaded %s (%s checkpoint, step %d): %s, lam %g", workdir, kind, step, config.dataset, run.lam)
     return run
-
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
-
-
-def expand_images(arguments: list[str]) -> list[str]:
-    """The image files named by ``arguments``: files as given, directories' image files and glob matches
-    sorted in natural order (``frame2`` before ``frame10``).
-
-    Raises:
-      ValueError: an argument that is neither a file, a directory nor a glob matching something.
-    """
-    files = []
-    for argument in arguments:
-        if os.path.isfile(argument):
-            files.append(argument)
-        elif os.path.isdir(argument):
-            found = [os.path.join(argument, n) for n in os.listdir(argument) if n.lower().endswith(IMAGE_SUFFIXES)]
-            if not found:
-                raise ValueError(f"--images={argument}: the directory holds no image files ({', '.join(IMAGE_SUFFIXES)})")
-            files += sorted(found, key=labels_lib.natural_key)
-        else:
-            matches = [m for m in glob.glob(argument, recursive=True) if os.path.isfile(m)]
-            if not matches:
-                raise ValueError(f"--images={argument}: no such file, and no file matches it as a glob")
-            files += sorted(matches, key=labels_lib.natural_key)
-    return files
-
-
-def write_poses(path: str, images: list[str], positions, quaternions, motors=None) -> None:
-    """The ``--format=poses`` CSV (optionally with the motor coefficients)."""
-    header = ["image_path", "x", "y", "z", "qw", "qx", "qy", "qz"]
-    columns = [positions, quaternions]
-    if motors is not None:
-        header += [f"motor_{b}" for b in cga.MOTOR_BLADE_NAMES]
-        columns.append(motors)
-    table = np.concatenate([np.asarray(c, np.float64) for c in columns], axis=1)
-    with open(path, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(header)
-        for image, row in zip(images, table):
-            writer.writerow([image] + [f"{v:.9g}" for v in row])
-
-
-def write_cambridge(path: str, images: list[str], positions, quaternions) -> None:
-    """Cambridge Landmarks' label layout: ``X Y Z`` camera centre, ``W P Q R`` world-to-camera quaternion."""
-    world_to_camera = labels_lib.conjugate(quaternions)
-    with open(path, "w") as f:
-        f.write("\n".join(labels_lib.CAMBRIDGE_HEADER) + "\n")
-        for image, t, q in zip(images, positions, world_to_camera):
-            f.write(" ".join([image] + [f"{v:.6f}" for v in (*t, *q)]) + "\n")
 
 
 def iter_chunks(items: Sequence[Any], size: int) -> Iterable[Sequence[Any]]:

@@ -114,6 +114,47 @@ def error_scatter(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: st
     _save(fig, path)
 
 
+def rejection_curves(curves: dict, fractions, path: str, title: str) -> None:
+    """Median error of the most confident frames against the share kept, position and rotation.
+
+    ``curves``: estimator name -> ``{"position": c, "rotation": c}``, each ``c`` the output of
+    ``posenet.uncertainty.rejection_curves`` (orders ``uncertainty``, ``oracle``, ``random``) at
+    ``fractions``; the oracle and random orders are drawn once, from the first estimator.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    x = 100.0 * np.asarray(fractions)
+    for ax, part, unit in ((axes[0], "position", "m"), (axes[1], "rotation", "deg")):
+        for k, (name, by_part) in enumerate(curves.items()):
+            c = by_part[part]
+            ax.plot(x, list(c["uncertainty"].values()), marker=".", label=name)
+            if k == 0:
+                ax.plot(x, list(c["oracle"].values()), "k--", label="oracle order")
+                ax.plot(x, list(c["random"].values()), "k:", label="random order")
+        ax.set_xlabel("most confident frames kept (%)")
+        ax.set_ylabel(f"median {part} error ({unit})")
+        ax.invert_xaxis()
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    _save(fig, path)
+
+
+def reliability(position: dict, rotation: dict, path: str, title: str) -> None:
+    """Predicted against observed RMS error per bin (``posenet.uncertainty.reliability``), with the
+    diagonal a calibrated variance lies on."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, rel, unit in ((axes[0], position, "position (m)"), (axes[1], rotation, "rotation (deg)")):
+        top = float(max(np.max(rel["predicted_rms"]), np.max(rel["observed_rms"]))) * 1.05
+        ax.plot([0, top], [0, top], "k--", label="calibrated")
+        ax.plot(rel["predicted_rms"], rel["observed_rms"], "o-", label="learned variance")
+        ax.set_xlabel(f"predicted RMS error, {unit}")
+        ax.set_ylabel(f"observed RMS error, {unit}")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    _save(fig, path)
+
+
 POINT_CLOUD_FIGURE = "point_cloud.png"
 MAX_DRAWN_POINTS = 4000
 

@@ -6,6 +6,8 @@ layers are ``PoseNet``'s ``hidden``, ``motor``, ``position``, ``orientation``); 
 are not projected onto valid motors (the paper's loss is an MSE on the raw coefficients);
 :func:`outputs_to_pose` projects when poses are read out. Positions live in the training target space
 (normalised metres, see ``config.position_normalization``); the motor encodes them with ``config.lam``.
+With ``uncertainty="motor_variance"`` the head also outputs a log-variance per motor coefficient
+(:class:`WithVariance`; issue 26, :mod:`posenet.uncertainty`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 from typing import Any, Union
 
 import flax.linen as nn
+import flax.struct as struct
 import jax.numpy as jnp
 
 import cga
@@ -23,8 +26,25 @@ OUTPUTS = ("auto", "motor", "pose")
 PAPER_HIDDEN = 2048  # the authors' Dense(2048) on the logits
 BASELINE_HIDDEN = 2048  # PoseNet's fully connected layer before the regressors
 MOTOR_SIZE = 8
+UNCERTAINTIES = ("none", "motor_variance")
 
-Output = Union[cga.Motor, tuple[jnp.ndarray, jnp.ndarray]]
+
+@struct.dataclass
+class WithVariance:
+    """Pose outputs with a learned variance: ``outputs`` (a :class:`cga.Motor` or ``(t, q)``) and
+    ``log_variance`` float32 ``(B, 8)``, the natural log of each motor coefficient's variance (coefficient
+    units squared, motor order), the ``Dense(8)`` named ``log_variance``."""
+
+    outputs: Any
+    log_variance: jnp.ndarray
+
+
+Output = Union[cga.Motor, tuple[jnp.ndarray, jnp.ndarray], WithVariance]
+
+
+def pose_outputs(outputs: Output):
+    """The pose part of ``outputs``: a :class:`WithVariance`'s ``outputs``, anything else as it is."""
+    return outputs.outputs if isinstance(outputs, WithVariance) else outputs
 
 
 def head_outputs(head: str, outputs: str = "auto") -> str:
@@ -58,16 +78,19 @@ class PoseHead(nn.Module):
 
     Attributes: ``dropout``, the rate on the input features (and after the baseline's hidden layer; 0
     disables; the authors used none); ``dtype``, the dense layers' compute dtype (parameters and outputs
-    float32).
+    float32); ``uncertainty`` (``config.model.uncertainty``): ``"none"``, or ``"motor_variance"``, a
+    ``Dense(8)`` ``log_variance`` on the trunk beside the last layer (initialised as the other layers).
 
     ``__call__(features (B, F), train)`` -> :class:`cga.Motor` with coeffs ``(B, 8)`` float32, or
-    ``(t (B, 3), q (B, 4))`` float32. In training mode, dropout needs the ``"dropout"`` rng.
+    ``(t (B, 3), q (B, 4))`` float32, wrapped in :class:`WithVariance` with ``"motor_variance"``. In
+    training mode, dropout needs the ``"dropout"`` rng.
     """
 
     head: str = "paper"
     outputs: str = "auto"
     dropout: float = 0.0
     dtype: Any = jnp.float32
+    uncertainty: str = "none"
 
     @nn.compact
     def __call__(self, features: jnp.ndarray, train: bool) -> Output:
@@ -86,12 +109,19 @@ class PoseHead(nn.Module):
         elif self.head == "baseline":
             x = dropout(nn.relu(dense(BASELINE_HIDDEN, "hidden")(x)))
         if last == "motor":
-            return cga.Motor(dense(MOTOR_SIZE, "motor")(x).astype(jnp.float32))
-        return dense(3, "position")(x).astype(jnp.float32), dense(4, "orientation")(x).astype(jnp.float32)
+            out = cga.Motor(dense(MOTOR_SIZE, "motor")(x).astype(jnp.float32))
+        else:
+            out = dense(3, "position")(x).astype(jnp.float32), dense(4, "orientation")(x).astype(jnp.float32)
+        if self.uncertainty == "none":
+            return out
+        if self.uncertainty != "motor_variance":
+            raise ValueError(f"uncertainty must be one of {UNCERTAINTIES}, got {self.uncertainty!r}")
+        return WithVariance(out, dense(MOTOR_SIZE, "log_variance")(x).astype(jnp.float32))
 
 
 def outputs_to_motor(outputs: Output, lam) -> cga.Motor:
     """Network outputs as a motor: a Motor as is, ``(t, q)`` encoded with :func:`cga.motor_from_pose`."""
+    outputs = pose_outputs(outputs)
     if isinstance(outputs, cga.Motor):
         return outputs
     t, q = outputs
@@ -104,6 +134,7 @@ def outputs_to_pose(outputs: Output, lam) -> tuple[jnp.ndarray, jnp.ndarray]:
     A motor is read out with :func:`cga.pose_from_motor` (projection onto valid motors first); a raw
     ``(t, q)`` has ``q`` normalised and its sign fixed.
     """
+    outputs = pose_outputs(outputs)
     if isinstance(outputs, cga.Motor):
         return cga.pose_from_motor(outputs, lam)
     t, q = outputs
@@ -115,6 +146,7 @@ def outputs_to_pose_raw(outputs: Output, lam) -> tuple[jnp.ndarray, jnp.ndarray]
     """``(t, q)`` for the PoseNet losses: a motor is read out with :func:`cga.pose_from_motor` (unit
     ``q``, ``w >= 0``); a ``(t, q)`` head's outputs are returned as they are (``q`` not normalised, as in
     PoseNet's loss)."""
+    outputs = pose_outputs(outputs)
     if isinstance(outputs, cga.Motor):
         return cga.pose_from_motor(outputs, lam)
     return outputs
@@ -123,7 +155,11 @@ def outputs_to_pose_raw(outputs: Output, lam) -> tuple[jnp.ndarray, jnp.ndarray]
 def read_out(outputs: Output, lam) -> dict[str, jnp.ndarray]:
     """The predictions of :class:`PoseHead` outputs: ``{"pred_motor" (B, 8), "pred_position" (B, 3),
     "pred_orientation" (B, 4)}`` float32 in the target space (:func:`outputs_to_motor`,
-    :func:`outputs_to_pose`: unit quaternion, ``w >= 0``)."""
+    :func:`outputs_to_pose`: unit quaternion, ``w >= 0``), and ``"pred_log_variance"`` ``(B, 8)`` for a
+    :class:`WithVariance`."""
     position, orientation = outputs_to_pose(outputs, lam)
-    return {"pred_motor": outputs_to_motor(outputs, lam).coeffs, "pred_position": position,
-            "pred_orientation": orientation}
+    out = {"pred_motor": outputs_to_motor(outputs, lam).coeffs, "pred_position": position,
+           "pred_orientation": orientation}
+    if isinstance(outputs, WithVariance):
+        out["pred_log_variance"] = outputs.log_variance
+    return out

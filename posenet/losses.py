@@ -8,6 +8,9 @@ is the mean over the 8 coefficients, then over the batch, which :func:`motor_mse
 - :func:`posenet_beta`: ``||t^ - t||_2 + beta ||q^ - q/|q| ||_2`` (Kendall et al. 2015).
 - :func:`homoscedastic`: ``L_t exp(-s_t) + s_t + L_q exp(-s_q) + s_q`` with the two norms above and
   learned ``s_t``, ``s_q`` (Kendall & Cipolla 2017; initialised from the config).
+- :func:`motor_variance_nll`: with a learned log-variance ``s`` per coefficient (``config.model.uncertainty
+  = "motor_variance"``), the motor losses become ``mean_k (exp(-s_k) (M^_k - M_k)^2 + s_k)``, the Gaussian
+  negative log-likelihood of the coefficients over 4 (constant dropped); at ``s = 0`` it is the motor MSE.
 - ``"reprojection"``: the mean clipped L1 pixel distance between the frame's points projected with the
   predicted and the ground-truth pose (Kendall & Cipolla 2017; formula, clipping and minimum depth in
   :mod:`posenet.reprojection`), in pixels.
@@ -24,7 +27,7 @@ from typing import Any, Mapping
 
 import jax.numpy as jnp
 
-from posenet.model import Output, outputs_to_motor, outputs_to_pose, outputs_to_pose_raw
+from posenet.model import Output, WithVariance, outputs_to_motor, outputs_to_pose, outputs_to_pose_raw
 from posenet.reprojection import batch_points, reprojection_error
 
 LOSSES = ("motor_mse", "motor_mse_sign_invariant", "posenet_beta", "homoscedastic", "reprojection")
@@ -38,6 +41,16 @@ def motor_mse(pred: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
 def motor_mse_sign_invariant(pred: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
     """``min(motor_mse(pred, target), motor_mse(pred, -target))``, ``(*B, 8)`` -> ``(*B,)``."""
     return jnp.minimum(motor_mse(pred, target), motor_mse(pred, -target))
+
+
+def motor_variance_nll(pred: jnp.ndarray, log_variance: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
+    """``mean_k (exp(-s_k) (pred_k - target_k)^2 + s_k)``: ``(*B, 8)`` each -> ``(*B,)``.
+
+    That is ``posenet.uncertainty.motor_gaussian_nll_per_frame / 4`` (the Gaussian NLL of the 8
+    coefficients with variances ``exp(s)``, without its constant), scaled so that at ``s = 0`` it equals
+    :func:`motor_mse` and the paper's learning rates carry over.
+    """
+    return jnp.mean(jnp.exp(-log_variance) * jnp.square(pred - target) + log_variance, axis=-1)
 
 
 def position_distance(t_pred: jnp.ndarray, t: jnp.ndarray) -> jnp.ndarray:
@@ -91,6 +104,8 @@ class PoseLoss:
     per-example ``(B,)`` terms (``"position"``, ``"orientation"`` for pose losses, ``"motor_mse"`` for motor
     losses; ``"reprojection"`` (pixels), ``"reprojection_points"`` (points used) and ``"position"``,
     ``"orientation"`` for ``reprojection``). Batch keys read: ``"motor"`` ``(B, 8)`` for motor losses;
+    With :class:`posenet.heads.WithVariance` outputs a motor loss is :func:`motor_variance_nll` (the sign
+    invariant one the smaller of it against ``M`` and ``-M``), with its part ``"motor_nll"``.
     ``"target_position"`` ``(B, 3)`` (normalised position) and ``"orientation"`` ``(B, 4)`` (wxyz) for pose
     losses and ``reprojection``, which also reads ``"points"`` ``(B, K, 3)`` (target space),
     ``"points_valid"`` ``(B, K)`` and ``"intrinsics"`` ``(B, 4)`` (``ValueError`` when they are missing).
@@ -120,9 +135,15 @@ class PoseLoss:
         if self.uses_motor:
             pred = outputs_to_motor(outputs, self.lam).coeffs
             target = jnp.asarray(batch["motor"], pred.dtype)
+            parts = {"motor_mse": motor_mse(pred, target)}
+            if isinstance(outputs, WithVariance):
+                s = outputs.log_variance
+                per_example = motor_variance_nll(pred, s, target)
+                if self.name == "motor_mse_sign_invariant":
+                    per_example = jnp.minimum(per_example, motor_variance_nll(pred, s, -target))
+                return per_example, {**parts, "motor_nll": per_example}
             fn = motor_mse if self.name == "motor_mse" else motor_mse_sign_invariant
-            per_example = fn(pred, target)
-            return per_example, {"motor_mse": motor_mse(pred, target)}
+            return fn(pred, target), parts
         t_pred, q_pred = outputs_to_pose_raw(outputs, self.lam)
         t = jnp.asarray(batch["target_position"], t_pred.dtype)
         q = jnp.asarray(batch["orientation"], q_pred.dtype)

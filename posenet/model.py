@@ -16,13 +16,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from posenet.compute import make_compute, resolve_dtype
-from posenet.heads import (BASELINE_HIDDEN, HEADS, MOTOR_SIZE, OUTPUTS, PAPER_HIDDEN, Output, PoseHead,
-                           head_outputs, outputs_to_motor, outputs_to_pose, outputs_to_pose_raw, read_out)
+from posenet.heads import (BASELINE_HIDDEN, HEADS, MOTOR_SIZE, OUTPUTS, PAPER_HIDDEN, UNCERTAINTIES, Output,
+                           PoseHead, WithVariance, head_outputs, outputs_to_motor, outputs_to_pose,
+                           outputs_to_pose_raw, pose_outputs, read_out)
 from posenet.inception import InceptionV3
 
-__all__ = ["BASELINE_HIDDEN", "HEADS", "MOTOR_SIZE", "OUTPUTS", "PAPER_HIDDEN", "Output", "PoseHead", "PoseNet",
-           "build_posenet", "fast_init", "head_outputs", "outputs_to_motor", "outputs_to_pose",
-           "outputs_to_pose_raw", "pose_head", "read_out"]
+__all__ = ["BASELINE_HIDDEN", "HEADS", "MOTOR_SIZE", "OUTPUTS", "PAPER_HIDDEN", "UNCERTAINTIES", "Output",
+           "PoseHead", "PoseNet", "WithVariance", "build_posenet", "fast_init", "head_outputs", "outputs_to_motor",
+           "outputs_to_pose", "outputs_to_pose_raw", "pose_head", "pose_outputs", "read_out"]
 
 
 class PoseNet(nn.Module):
@@ -37,6 +38,8 @@ class PoseNet(nn.Module):
       dtype: compute dtype of the head's dense layers (parameters and outputs float32).
       outputs: the last layer, ``"auto"`` (the head's own), ``"motor"`` (8) or ``"pose"`` (3 + 4); see
         :func:`head_outputs`.
+      uncertainty: ``"none"`` or ``"motor_variance"`` (a learned log-variance per motor coefficient; the
+        outputs are then a :class:`posenet.heads.WithVariance`).
 
     ``__call__(images (B, S, S, 3), train)`` -> :class:`cga.Motor` with coeffs ``(B, 8)`` float32 (motor
     outputs), or ``(t (B, 3), q (B, 4))`` float32 (pose outputs). In training mode, dropout needs the
@@ -49,6 +52,7 @@ class PoseNet(nn.Module):
     dropout: float = 0.0
     dtype: Any = jnp.float32
     outputs: str = "auto"
+    uncertainty: str = "none"
 
     def setup(self):
         self.pose_head = pose_head(self)
@@ -67,11 +71,13 @@ class PoseNet(nn.Module):
 
 def pose_head(model: PoseNet) -> PoseHead:
     """The (unbound) :class:`PoseHead` of ``model``: its head, outputs, dropout and dtype."""
-    return PoseHead(head=model.head, outputs=model.outputs, dropout=model.dropout, dtype=model.dtype)
+    return PoseHead(head=model.head, outputs=model.outputs, dropout=model.dropout, dtype=model.dtype,
+                    uncertainty=model.uncertainty)
 
 
 def build_posenet(model_config: Any) -> PoseNet:
-    """A :class:`PoseNet` from ``config.model`` (fields ``width``, ``head``, ``outputs``, ``dropout``, ``dtype``,
+    """A :class:`PoseNet` from ``config.model`` (fields ``width``, ``head``, ``outputs``, ``uncertainty``,
+    ``dropout``, ``dtype``,
     ``num_classes`` and ``conv_impl``, see :class:`posenet.inception.InceptionV3`); the backbone keeps
     its classifier for the ``"paper"`` head only. The head computes in the dtype of the backbone's
     classifier, ``act_dtype`` of :func:`posenet.compute.make_compute`."""
@@ -90,7 +96,8 @@ def build_posenet(model_config: Any) -> PoseNet:
     )
     head_dtype = make_compute(model_config.conv_impl, width, dtype).act_dtype
     return PoseNet(backbone=backbone, head=head, dropout=float(model_config.dropout), dtype=head_dtype,
-                   outputs=str(model_config.get("outputs", "auto")))
+                   outputs=str(model_config.get("outputs", "auto")),
+                   uncertainty=str(model_config.get("uncertainty", "none")))
 
 
 def _glorot_limit(shape: tuple[int, ...]) -> float:

@@ -8,7 +8,7 @@
 - :func:`pose_covariance`, :func:`predicted_error_quantiles`: that variance propagated to first order
   through :func:`cga.pose_from_motor` into a predicted position and rotation error distribution.
 - Host-side NumPy statistics over frames ``(N,)``: :func:`spearman`, :func:`rejection_curve`,
-  :func:`rejection_area`, :func:`calibration`, :func:`reliability`.
+  :func:`rejection_curves`, :func:`rejection_area`, :func:`calibration`, :func:`reliability`.
 
 Every sigma here is an RMS error: ``sigma^2 = E|e|^2`` for the position error vector (metres) and the
 rotation vector (axis times geodesic angle, degrees). Quantiles assume the isotropic model: the error is a
@@ -227,6 +227,18 @@ def rejection_curve(uncertainty, error, fractions: Sequence[float] = (1.0, 0.75,
     u, e = _frames(uncertainty, error)
     medians = _prefix_medians(e[np.argsort(u, kind="stable")], fractions)
     return {_percent(f): float(m) for f, m in zip(fractions, medians)}
+
+
+def rejection_curves(uncertainty, error, fractions: Sequence[float] = (1.0, 0.75, 0.5, 0.25, 0.1)) -> dict:
+    """:func:`rejection_curve` for three orders of the frames ``(N,)``: ``{"uncertainty": ranked by it,
+    "oracle": ranked by the error itself, "random": the mean over RANDOM_PERMUTATIONS seeded random
+    orders}``, each ``{"100": median error, "75": ..., ...}`` in the units of ``error``."""
+    u, e = _frames(uncertainty, error)
+    rng = np.random.default_rng(RANDOM_SEED)
+    random = np.mean([_prefix_medians(e[rng.permutation(e.size)], fractions) for _ in range(RANDOM_PERMUTATIONS)],
+                     axis=0)
+    return {"uncertainty": rejection_curve(u, e, fractions), "oracle": rejection_curve(e, e, fractions),
+            "random": {_percent(f): float(m) for f, m in zip(fractions, random)}}
 
 
 def rejection_area(uncertainty, error, num: int | None = 100) -> dict[str, float]:

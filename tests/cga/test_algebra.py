@@ -32,6 +32,7 @@ def test_blade_orders_are_the_documented_conventions():
     assert cga.MOTOR_BLADE_NAMES == MOTOR_BLADES
 
 
+@pytest.mark.slow
 def test_cayley_table_matches_clifford_blade_by_blade():
     for i, a in enumerate(FULL_BLADES):
         for j, b in enumerate(FULL_BLADES):

@@ -177,6 +177,7 @@ def test_log_of_a_zero_half_is_nan(dtype):
     assert np.all(np.isnan(np.asarray(log(np.array([0.5, 0, 0, 0, 0, 0, 0, 0.5], dtype)))))  # V = 0
 
 
+@pytest.mark.slow
 def test_jacobians_are_exact_at_the_identity_and_accurate_near_it_under_jit_and_vmap(sample):
     # Norms straddle the series branches. Reference: central differences of clifford's series (h = 1e-5).
     # exp (forward mode) must match them; log (reverse mode) must invert them, J_log(exp B) J_exp(B) == 1,
@@ -298,6 +299,7 @@ def _minimise(motors, weights, rng) -> np.ndarray:
     return motor_from_pair(x[:4] / np.linalg.norm(x[:4]), x[4:] / np.linalg.norm(x[4:]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spread", [0.1, 0.3])
 def test_mean_is_the_minimiser_of_the_weighted_squared_distance(sample, spread):
     motors = _cluster(sample, (), N, spread)
@@ -360,6 +362,7 @@ def test_mean_depends_only_on_the_ratios_of_the_weights(sample):
     assert_close(mean(motors), mean(motors, np.ones(N, sample.dtype)).coeffs, sample.dtype, ulps=0)
 
 
+@pytest.mark.slow
 def test_mean_reduces_the_given_batch_axis_with_per_item_or_broadcast_weights(sample):
     motors = _cluster(sample, (2, 4), N)  # (N, 2, 4, 8): N items for each of 2 x 4 problems
     weights = sample._cast(sample.rng.uniform(0.1, 1.0, size=(N, 2, 4)))

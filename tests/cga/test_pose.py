@@ -168,6 +168,7 @@ def _pose_loss(coeffs, target_t, target_q):
     return jnp.sum((t - target_t) ** 2) + jnp.sum((q - target_q) ** 2)
 
 
+@pytest.mark.slow
 @only_dtypes(np.float32)  # as training sees it; a gradient compiles slowly (seconds)
 def test_gradient_of_a_pose_mse_is_finite_including_at_the_identity(sample):
     target_t, target_q = jnp.asarray([1.0, -2.0, 0.5], sample.dtype), jnp.asarray([1.0, 0, 0, 0], sample.dtype)

@@ -184,6 +184,7 @@ def test_corrupt_image_is_an_error_naming_the_image(tmp_path):
         prepare("shop_facade", tmp_path / "data", tmp_path / "manual")
 
 
+@pytest.mark.slow
 def test_scene_without_reconstruction_nvm_is_built_without_points_and_refused_where_points_are_needed(
         tmp_path, caplog):
     scene = tmp_path / "manual" / "ShopFacade"

@@ -27,6 +27,7 @@ def test_distortion_vanishes_for_camera_at_origin_and_for_the_camera_centre():
     np.testing.assert_allclose(centre["distortion_median_m"], 0.0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_translation_coefficients_scale_like_t_over_lam():
     t = np.array([[3.0, 0.0, 0.0]])
     q = np.array([[1.0, 0.0, 0.0, 0.0]])

@@ -16,7 +16,7 @@ import pytest
 import tiny_pose_scene
 from conftest import REPO, copy_run, subprocess_env
 from datasets import labels, sources, streams, targets
-from experiments import evaluation, inference, rundir
+from experiments import evaluation, inference, pose_files, rundir
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]  # uses the trained tiny run
 
@@ -92,7 +92,7 @@ def test_the_cli_writes_poses_and_the_cambridge_layout(run, uninterrupted, photo
     assert list(rows[0])[:8] == ["image_path", "x", "y", "z", "qw", "qx", "qy", "qz"] and "motor_e1234" in rows[0]
     os.chdir(photos)
     try:
-        names = inference.expand_images(["seq1/*.png"])
+        names = pose_files.expand_images(["seq1/*.png"])
         positions, quaternions = run.localize(names)
     finally:
         os.chdir(REPO)
@@ -100,7 +100,7 @@ def test_the_cli_writes_poses_and_the_cambridge_layout(run, uninterrupted, photo
     np.testing.assert_allclose(cli, np.concatenate([positions, quaternions], axis=1), rtol=5e-6, atol=1e-6)  # the CSV keeps 7 digits
     # The Cambridge layout, read back by the dataset's own parser (which conjugates W P Q R again).
     cambridge = tmp_path / "dataset_test.txt"
-    inference.write_cambridge(str(cambridge), names, positions, quaternions)
+    pose_files.write_cambridge(str(cambridge), names, positions, quaternions)
     parsed = labels.parse_cambridge_labels(cambridge.read_text(), file=str(cambridge), drops=labels.DropLog(),
                                            max_abs_position=1e4, unit_tolerance=1e-3)
     assert [r.image_path for r in parsed] == names
@@ -119,7 +119,7 @@ def test_bad_input_is_named(run, uninterrupted, photos, tmp_path, caplog):
     assert kept == [good, good] and positions.shape == (2, 3)
     assert "skipped 1 of 3 images (unreadable)" in caplog.text and "broken.jpg" in caplog.text
     with pytest.raises(ValueError, match=r"--images=.*nothing\*.png: no such file, and no file matches it"):
-        inference.expand_images([str(tmp_path / "nothing*.png")])
+        pose_files.expand_images([str(tmp_path / "nothing*.png")])
     with pytest.raises(ValueError, match=r"missing_run: no such run directory"):
         inference.load_run(str(tmp_path / "missing_run"))
     with pytest.raises(ValueError, match=r"no checkpoint at step 7 in .*latest steps \[2, 4, 6, 8, 10, 12\]"):

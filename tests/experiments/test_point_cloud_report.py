@@ -66,6 +66,7 @@ def test_moved_points_equal_the_euclidean_motion_for_a_rotor_and_the_points_for_
         np.testing.assert_allclose(by_gt[i][valid], want_gt, atol=2e-3)  # 1D-Up distortion ~ |p|^2 / lam
 
 
+@pytest.mark.slow
 def test_the_camera_centre_is_moved_exactly_to_the_true_camera_centre_whatever_lam():
     pred, _, _ = _frames(lam=2.0)
     centre = pred["target_position"][:, None, :]

@@ -59,6 +59,7 @@ def test_stride_two_gradient_reaches_only_sampled_pixels():
     assert np.all(np.asarray(dx)[:, :7, :7, :] != 0)
 
 
+@pytest.mark.slow
 def test_bfloat16_operands_accumulate_in_float32():
     x, kernel = _inputs((3, 3), shape=(2, 9, 9, 16), c_out=8)
     geom = conv_geometry(x.shape[1:3], (3, 3), (1, 1), "SAME", jnp.bfloat16)
@@ -151,6 +152,7 @@ def test_input_of_another_size_than_the_geometry_is_rejected():
         conv2d_as_matmul(x, kernel, geom)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kernel,strides,padding", [((1, 1), (1, 1), "SAME"), ((3, 3), (2, 2), "VALID"),
                                                     ((1, 7), (1, 1), "SAME"), ((5, 5), (1, 1), "SAME")])
 def test_matmul_conv_layer_equals_flax_conv_with_the_same_kernel(kernel, strides, padding):

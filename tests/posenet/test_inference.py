@@ -62,9 +62,10 @@ def _random_statistics(state, seed=5):
 def _state_of_fixture(make_config):
     """``state_of(head, dtype=, width=, conv_impl=, **optimizer)``: a train state with random statistics."""
 
-    def state_of(head, dtype="float32", width=0.125, size=75, conv_impl="matmul", outputs="auto", **optimizer):
+    def state_of(head, dtype="float32", width=0.125, size=75, conv_impl="matmul", outputs="auto",
+                 uncertainty="none", **optimizer):
         config = make_config(head=head, width=width, **optimizer)
-        config.model.update(dtype=dtype, conv_impl=conv_impl, outputs=outputs)
+        config.model.update(dtype=dtype, conv_impl=conv_impl, outputs=outputs, uncertainty=uncertainty)
         return _random_statistics(create_train_state(jax.random.key(0), config, (1, size, size, 3)))
 
     return state_of
@@ -74,12 +75,13 @@ def _images(size=75, batch=2):
     return np.random.default_rng(6).uniform(-1, 1, (batch, size, size, 3)).astype(np.float32)
 
 
-def _assert_same_predictions(got, expected, tol):
-    assert set(got) == {"pred_motor", "pred_position", "pred_orientation"}
+def _assert_same_predictions(got, expected, tol, keys=("pred_motor", "pred_position", "pred_orientation")):
+    assert set(got) == set(keys)
     for key, value in expected.items():
         np.testing.assert_allclose(np.asarray(got[key]), np.asarray(value), rtol=tol, atol=tol, err_msg=key)
 
 
+@pytest.mark.slow
 def test_fast_inference_equals_inference_step_in_float32_with_winograd(monkeypatch, fast_compile, state_of):
     """The paper head; the pooled head is checked with the other kernels and the baseline head with the EMA."""
     monkeypatch.setattr(folded, "WINOGRAD_MIN_CHANNELS", 1)  # every 3x3 stride-1 layer, even narrow
@@ -88,6 +90,7 @@ def test_fast_inference_equals_inference_step_in_float32_with_winograd(monkeypat
     _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("convolutions", ["eigen", "matmul", "xla"])  # "auto" (eigen): the EMA test
 def test_fast_inference_equals_inference_step_with_every_kernel_choice(fast_compile, state_of, convolutions):
     state, images = state_of("pooled", conv_impl="xla"), _images()
@@ -95,6 +98,7 @@ def test_fast_inference_equals_inference_step_with_every_kernel_choice(fast_comp
     _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
 
 
+@pytest.mark.slow
 def test_fast_inference_equals_inference_step_for_the_baseline_trunk_with_a_motor_output(fast_compile, state_of):
     state, images = state_of("baseline", conv_impl="xla", outputs="motor"), _images()
     assert state.apply_fn.__self__.outputs == "motor"
@@ -102,6 +106,17 @@ def test_fast_inference_equals_inference_step_for_the_baseline_trunk_with_a_moto
     _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
 
 
+@pytest.mark.slow
+def test_fast_inference_carries_the_learned_variance(fast_compile, state_of):
+    state, images = state_of("baseline", conv_impl="xla", outputs="motor", uncertainty="motor_variance"), _images()
+    fn = inference.make_inference_fn(state, convolutions="eigen")
+    expected = inference_step(state, images)
+    assert expected["pred_log_variance"].shape == (2, 8)
+    _assert_same_predictions(fn(images), expected, 1e-4, keys=("pred_motor", "pred_position", "pred_orientation",
+                                                                 "pred_log_variance"))
+
+
+@pytest.mark.slow
 def test_a_refused_xla_option_falls_back_to_the_defaults_with_a_warning(monkeypatch, fast_compile, state_of,
                                                                         caplog):
     monkeypatch.setattr(folded, "EIGEN_COMPILER_OPTIONS", (("xla_cpu_no_such_option_anywhere", "1"),))
@@ -145,6 +160,7 @@ def test_eigen_plan_keeps_ynnpack_for_products_only_and_the_others_use_the_defau
     assert (winograd_plan.conv_impl, winograd_plan.use_winograd) == ("matmul", True)
 
 
+@pytest.mark.slow
 def test_fast_inference_reads_the_moving_average(fast_compile, state_of):
     state = state_of("baseline", ema_decay=0.9)
     rng = np.random.default_rng(7)
@@ -157,6 +173,7 @@ def test_fast_inference_reads_the_moving_average(fast_compile, state_of):
     assert np.abs(np.asarray(got["pred_motor"]) - np.asarray(plain["pred_motor"])).max() > 1e-3
 
 
+@pytest.mark.slow
 def test_bfloat16_fast_inference_is_as_close_to_float32_as_the_bfloat16_reference(fast_compile, state_of):
     """bfloat16 rounds differently once BatchNorm is folded, so the check is: the fast bfloat16 motor is
     no farther from the float32 reference than twice the bfloat16 reference's own distance to it."""

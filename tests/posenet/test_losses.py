@@ -102,6 +102,7 @@ def _pose_batch():
             "target_position": jnp.asarray(_T[None], jnp.float32), "orientation": jnp.asarray(_Q[None], jnp.float32)}
 
 
+@pytest.mark.slow
 def test_pose_loss_on_motor_output_reads_the_pose_out_of_the_motor(make_config):
     batch = _pose_batch()
     loss = losses.make_loss(make_config(loss="posenet_beta"))

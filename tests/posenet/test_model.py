@@ -36,6 +36,7 @@ def test_inception_outputs_follow_keras_shapes():
     assert pooled.shape == (1, 2048)
 
 
+@pytest.mark.slow
 def test_inception_has_the_keras_parameter_count():
     # keras.applications.InceptionV3(weights=None).count_params() == 23,851,784 (21,802,784 without top);
     # our BN has beta only as params and mean/var as batch_stats, like Keras' trainable/non-trainable split.
@@ -54,6 +55,7 @@ def test_width_multiplier_scales_every_layer():
     assert kernels["ConvBN_93"][-1] == scaled_filters(192, 0.25)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("conv_impl,product", [("xla", "convolution"), ("matmul", "dot_general")])
 def test_bfloat16_computes_in_bfloat16_with_float32_parameters(conv_impl, product):
     model = InceptionV3(include_top=True, dtype="bfloat16", width=0.25, conv_impl=conv_impl)
@@ -81,6 +83,7 @@ def test_inception_rejects_bad_inputs():
         _shapes(InceptionV3(dtype="float16"), (1, 75, 75, 3))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("head", ["paper", "pooled", "baseline"])
 def test_heads_output_motor_or_position_and_quaternion(head, make_config):
     model = build_posenet(make_config(head=head, width=0.125, num_classes=1000).model)
@@ -98,6 +101,7 @@ def test_heads_output_motor_or_position_and_quaternion(head, make_config):
         assert variables["params"]["motor"]["kernel"].shape == (256, 8)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("head, outputs, motor", [("baseline", "motor", True), ("pooled", "pose", False),
                                                    ("paper", "pose", False), ("baseline", "auto", False)])
 def test_the_last_layer_is_chosen_apart_from_the_trunk(head, outputs, motor, make_config):
@@ -232,6 +236,7 @@ def test_every_implementer_of_the_ops_protocol_has_its_operations():
     assert all(isinstance(ops, InceptionOps) for ops in implementers)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("head, outputs", [("paper", "auto"), ("baseline", "auto"), ("baseline", "motor"),
                                            ("pooled", "pose")])
 def test_the_pose_head_alone_is_posenets_head(head, outputs, make_config, tiny_backbone):

@@ -78,6 +78,7 @@ def test_a_rotation_about_the_camera_centre_gives_the_chord_of_each_point(x64):
     assert _error(T, pred_q, T, Q, CAMERA, 1e5) == pytest.approx(expected, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_padding_is_ignored_and_a_frame_without_points_is_nan():
     world = np.stack([_world(CAMERA, T, Q)] * 2).astype(np.float32)
     world[0, 3:] = np.nan  # padding
@@ -89,6 +90,7 @@ def test_padding_is_ignored_and_a_frame_without_points_is_nan():
     np.testing.assert_allclose(value[0], alone[0], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_vmap_agrees_with_the_batched_error():
     t = RNG.normal(size=(4, 3)).astype(np.float32)
     q = RNG.normal(size=(4, 4)).astype(np.float32)
@@ -103,6 +105,7 @@ def test_vmap_agrees_with_the_batched_error():
     assert np.all(np.asarray(batched) > 0)
 
 
+@pytest.mark.slow
 def test_eval_step_reports_the_point_error_when_the_batch_has_points(make_config, random_batch, tiny_backbone):
     batch = random_batch(batch=4, size=16)
     state = create_train_state(jax.random.key(0), make_config(loss="motor_mse"), batch["image"].shape,

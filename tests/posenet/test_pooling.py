@@ -25,6 +25,7 @@ def test_slice_pools_equal_reduce_window_pools_and_gradients():
         np.testing.assert_allclose(g_ours, g_ref, rtol=1e-6, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_max_pool_gradient_goes_to_the_first_maximum_of_each_window():
     # All nine elements tie: as in TensorFlow, the whole gradient goes to the first one (row-major).
     g = jax.grad(lambda v: jnp.sum(max_pool_3x3_s2(v)))(jnp.zeros((1, 3, 3, 1)))

@@ -67,6 +67,7 @@ def test_make_loss_reads_the_clip_and_the_minimum_depth(make_config):
     assert loss.init_params() == {} and not loss.uses_motor
 
 
+@pytest.mark.slow
 def test_loss_is_zero_at_the_ground_truth_for_motor_and_pose_outputs(make_config):
     batch = _frame(CAMERA)
     loss = _loss(make_config)
@@ -142,6 +143,7 @@ def test_a_frame_without_usable_points_contributes_zero_and_says_so(make_config)
     assert float(value[0]) > 1.0 and float(parts["reprojection_points"][0]) == 2.0
 
 
+@pytest.mark.slow
 def test_gradients_are_finite_at_the_ground_truth_and_away_from_it(make_config, random_batch):
     batch = random_batch(batch=4, size=75)  # its padding points hold NaN
     loss = _loss(make_config)
@@ -192,6 +194,7 @@ def test_every_head_is_decoded_to_a_unit_pose_before_projection(make_config, tin
     np.testing.assert_allclose(count, parts["reprojection_points"])
 
 
+@pytest.mark.slow
 def test_jit_and_vmap_agree_with_the_eager_loss(random_batch):
     b = random_batch(batch=4, size=16)
     args = (jnp.asarray(b["target_position"]) + 0.1, jnp.asarray(b["orientation"]), b["target_position"],
@@ -216,6 +219,7 @@ def test_a_batch_without_points_is_a_clear_error(make_config):
         loss({}, cga.Motor(batch["motor"]), batch)
 
 
+@pytest.mark.slow
 def test_reprojection_fine_tunes_a_model_trained_with_the_motor_loss(make_config, random_batch, tiny_backbone):
     # Kendall & Cipolla's recipe: train with another loss, then continue with the reprojection loss on the
     # same state (same parameters and optimiser state; only the loss changes).

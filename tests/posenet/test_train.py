@@ -66,6 +66,7 @@ def test_adam_epsilon_is_the_configs(make_config, eps):
     np.testing.assert_allclose(update, [-1e-2 / (1.0 + eps)], rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_weight_decay_shrinks_kernels_only_by_lr_times_decay(make_config):
     params = {
         "model": {"conv": {"kernel": jnp.full((3, 3, 2, 4), 2.0)}, "bn": {"bias": jnp.full((4,), 2.0)},
@@ -102,6 +103,7 @@ def _losses_after(state, batch, steps):
     return state, history
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("loss", losses.LOSSES)
 @pytest.mark.parametrize("head", ["pooled", "baseline"])
 def test_train_steps_lower_the_loss(loss, head, make_config, random_batch, tiny_backbone):
@@ -178,6 +180,7 @@ def test_ema_update_follows_the_warmed_up_decay():
     np.testing.assert_allclose(ema_update(ema, params, 500, 0.9)["w"], [0.9 * 1 + 0.1 * 3, 0.9 * -2 + 0.1 * 4], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_train_step_keeps_the_moving_average_of_the_parameters(make_config, random_batch, tiny_backbone):
     batch = random_batch(batch=4, size=16)
     state = _tiny_state(make_config(head="pooled", ema_decay=0.5), tiny_backbone, "pooled", batch)
@@ -192,6 +195,7 @@ def test_train_step_keeps_the_moving_average_of_the_parameters(make_config, rand
     assert max(moved) > 0  # the average lags behind the trained parameters
 
 
+@pytest.mark.slow
 def test_inference_reads_the_average_when_it_is_on_and_the_parameters_otherwise(make_config, random_batch, tiny_backbone):
     batch = random_batch(batch=4, size=16)
     plain = _tiny_state(make_config(head="pooled"), tiny_backbone, "pooled", batch)

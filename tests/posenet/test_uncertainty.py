@@ -92,6 +92,7 @@ def test_ensemble_of_one_member_has_zero_sigmas_and_the_member_as_mean():
     np.testing.assert_allclose(mean, members[0], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_ensemble_sigmas_match_scipy_spread_about_the_mean_and_ignore_member_signs(x64):
     rng = np.random.default_rng(1)
     k, b = 5, 4
@@ -192,6 +193,7 @@ def _sample_errors(draws, motor):
     return metrics.position_error(t, t0), metrics.rotation_error(q, jnp.broadcast_to(q0, q.shape))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("parts", [8, 2])
 def test_propagated_sigmas_match_a_monte_carlo_estimate(x64, parts):
     rng = np.random.default_rng(6 + parts)
@@ -210,6 +212,7 @@ def test_propagated_sigmas_match_a_monte_carlo_estimate(x64, parts):
                                * predicted["rotation_sigma_deg"], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_pose_covariance_broadcasts_batch_axes_and_lam():
     rng = np.random.default_rng(7)
     motors = _encode(rng.normal(size=(2, 3, 3)), rng.normal(size=(2, 3, 4)))

@@ -105,6 +105,7 @@ def test_flax_inception_matches_keras_with_loaded_weights(keras_models, include_
     assert np.max(np.abs(ours - ref)) <= 1e-4 * np.max(np.abs(ref))
 
 
+@pytest.mark.slow
 def test_keras_layer_order_is_reproduced_from_the_architecture(keras_models):
     # Keras names the i-th Conv2D of a fresh model conv2d_i (creation order); our ConvBN_i is the same
     # layer, so map Keras' depth-sorted order onto creation indices and compare with ours.
@@ -162,6 +163,7 @@ def _rewrite_as_keras2_file(src_path, dst_path):
             group.attrs["weight_names"] = np.array([w.encode("utf8") for w in weight_names], dtype="S")
 
 
+@pytest.mark.slow
 def test_keras2_file_layout_loads_the_same_variables(keras_models, tmp_path):
     # The official files come from Keras 2: other layer names (a conv named like one of today's
     # is a different layer), other weight names, byte-string and chunked attributes. Matching by order
@@ -180,6 +182,7 @@ def test_keras2_file_layout_loads_the_same_variables(keras_models, tmp_path):
             np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_loaded_variables_have_the_structure_of_flax_init(keras_models):
     variables = load_keras_inception_v3(keras_models[False]["path"], include_top=False)
     shapes = jax.eval_shape(
@@ -207,11 +210,13 @@ def test_default_location_is_the_keras_cache(tmp_path, monkeypatch):
     assert str(tmp_path / "home" / ".keras" / "models" / WEIGHTS_FILE_NO_TOP) in str(err.value)
 
 
+@pytest.mark.slow
 def test_file_without_top_rejected_for_model_with_top(keras_models):
     with pytest.raises(ValueError, match="lack the classifier"):
         load_keras_inception_v3(keras_models[False]["path"], include_top=True)
 
 
+@pytest.mark.slow
 def test_wrong_shape_is_reported_with_layer_and_expectation(keras_models, tmp_path):
     bad = tmp_path / "bad.h5"
     with h5py.File(keras_models[False]["path"], "r") as src, h5py.File(bad, "w") as dst:

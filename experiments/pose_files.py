@@ -1,0 +1,89 @@
+"""The files of ``experiments.localize``: the images it is given and the poses it writes.
+
+:func:`expand_images` turns ``--images`` arguments (files, directories, globs) into files in natural order;
+:func:`write_poses` writes the ``--format=poses`` CSV (``image_path, x, y, z, qw, qx, qy, qz``, then the
+motor coefficients and the uncertainty columns when asked; :func:`untrusted` marks the poses over a
+threshold), :func:`write_cambridge` the layout of Cambridge Landmarks' ``dataset_*.txt``.
+"""
+
+from __future__ import annotations
+
+import csv
+import glob
+import os
+
+import numpy as np
+
+import cga
+from datasets import labels as labels_lib
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def expand_images(arguments: list[str]) -> list[str]:
+    """The image files named by ``arguments``: files as given, directories' image files and glob matches
+    sorted in natural order (``frame2`` before ``frame10``).
+
+    Raises:
+      ValueError: an argument that is neither a file, a directory nor a glob matching something.
+    """
+    files = []
+    for argument in arguments:
+        if os.path.isfile(argument):
+            files.append(argument)
+        elif os.path.isdir(argument):
+            found = [os.path.join(argument, n) for n in os.listdir(argument) if n.lower().endswith(IMAGE_SUFFIXES)]
+            if not found:
+                raise ValueError(f"--images={argument}: the directory holds no image files ({', '.join(IMAGE_SUFFIXES)})")
+            files += sorted(found, key=labels_lib.natural_key)
+        else:
+            matches = [m for m in glob.glob(argument, recursive=True) if os.path.isfile(m)]
+            if not matches:
+                raise ValueError(f"--images={argument}: no such file, and no file matches it as a glob")
+            files += sorted(matches, key=labels_lib.natural_key)
+    return files
+
+
+def write_poses(path: str, images: list[str], positions, quaternions, motors=None, sigmas=None,
+                untrusted=None) -> None:
+    """The ``--format=poses`` CSV: positions ``(N, 3)`` (world, metres), quaternions ``(N, 4)``; optionally
+    the motor coefficients ``(N, 8)``, the uncertainty ``sigmas`` (``{"position_sigma_m": (N,),
+    "rotation_sigma_deg": (N,)}``, columns of those names) and ``untrusted`` ``(N,)`` bools (a column
+    ``untrusted``, 1 for a pose over a ``--max_*_sigma`` threshold)."""
+    header = ["image_path", "x", "y", "z", "qw", "qx", "qy", "qz"]
+    columns = [positions, quaternions]
+    if motors is not None:
+        header += [f"motor_{b}" for b in cga.MOTOR_BLADE_NAMES]
+        columns.append(motors)
+    for name, values in (sigmas or {}).items():
+        header.append(name)
+        columns.append(np.asarray(values, np.float64).reshape(-1, 1))
+    if untrusted is not None:
+        header.append("untrusted")
+        columns.append(np.asarray(untrusted, np.float64).reshape(-1, 1))
+    table = np.concatenate([np.asarray(c, np.float64) for c in columns], axis=1)
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        for image, row in zip(images, table):
+            writer.writerow([image] + [f"{v:.9g}" for v in row])  # untrusted: 1 or 0
+
+
+def write_cambridge(path: str, images: list[str], positions, quaternions) -> None:
+    """Cambridge Landmarks' label layout: ``X Y Z`` camera centre, ``W P Q R`` world-to-camera quaternion."""
+    world_to_camera = labels_lib.conjugate(quaternions)
+    with open(path, "w") as f:
+        f.write("\n".join(labels_lib.CAMBRIDGE_HEADER) + "\n")
+        for image, t, q in zip(images, positions, world_to_camera):
+            f.write(" ".join([image] + [f"{v:.6f}" for v in (*t, *q)]) + "\n")
+
+
+def untrusted(sigmas: dict, max_position: float | None, max_rotation: float | None) -> np.ndarray:
+    """``(N,)`` bools: a pose whose ``position_sigma_m`` or ``rotation_sigma_deg`` exceeds its threshold
+    (None: that one is not checked)."""
+    out = np.zeros(len(sigmas["position_sigma_m"]), bool)
+    if max_position is not None:
+        out |= np.asarray(sigmas["position_sigma_m"]) > max_position
+    if max_rotation is not None:
+        out |= np.asarray(sigmas["rotation_sigma_deg"]) > max_rotation
+    return out
