@@ -103,6 +103,10 @@ def get_config() -> ml_collections.ConfigDict:
     config.reprojection_min_depth = 0.05  # "reprojection": points closer than this to the ground-truth
     #                                       camera are left out, predicted depths are clamped to it (units
     #                                       of the target space: metres when position_normalization="none").
+    config.variance_beta = 1.0  # With config.model.uncertainty = "motor_variance": the beta of beta-NLL
+    #                             (posenet.losses.motor_variance_nll). 1: the motor is trained by the motor
+    #                             MSE's gradient and the variance by the NLL; 0: the plain NLL, which left the
+    #                             courtyard's positions unlearned (8.25 m, docs/uncertainty.md).
 
     # ---- optimiser: Adam with optax.exponential_decay ----
     config.optimizer = ml_collections.ConfigDict()

@@ -132,6 +132,7 @@ RULES: dict[str, Rule] = {
     "homoscedastic_init_s_q": number(),
     "reprojection_clip_px": _POSITIVE,
     "reprojection_min_depth": _POSITIVE,
+    "variance_beta": _NON_NEGATIVE,
     "optimizer.learning_rate": _POSITIVE,
     "optimizer.decay_steps": integer(0),
     "optimizer.decay_rate": _POSITIVE,

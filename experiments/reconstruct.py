@@ -27,6 +27,8 @@ _SCALE_FROM = flags.DEFINE_string("scale_from", None, "'IMG_A IMG_B METRES': two
                                   "METRES apart (names as in --images).")
 _SCALE = flags.DEFINE_float("scale", None, "Multiply the model's coordinates by this (model units -> metres).")
 _MAX_SIZE = flags.DEFINE_integer("max_image_size", 1600, "Images are shrunk to this longer side for SIFT.")
+_TRI_ANGLE = flags.DEFINE_float("min_tri_angle", reconstruction.MIN_TRI_ANGLE_DEG, "Smallest triangulation angle "
+                                "(degrees) a 3D point is made and kept with (COLMAP's default is 1.5).")
 
 
 def main(argv):
@@ -42,7 +44,7 @@ def main(argv):
         report = reconstruction.reconstruct(
             images, _OUT.value, matcher=_MATCHER.value, camera_model=_CAMERA.value,
             scale_from=reconstruction.parse_scale_from(_SCALE_FROM.value), scale=_SCALE.value,
-            max_image_size=_MAX_SIZE.value)
+            max_image_size=_MAX_SIZE.value, min_tri_angle=_TRI_ANGLE.value)
     except (ValueError, ImportError) as err:
         print(f"experiments.reconstruct: {err}", file=sys.stderr)
         sys.exit(2)

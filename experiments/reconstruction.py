@@ -3,7 +3,7 @@
 ``reconstruct(images_dir, out_dir, ...)`` runs COLMAP through ``pycolmap``: SIFT extraction with one shared
 camera, matching (exhaustive up to ``EXHAUSTIVE_MAX`` images, else sequential with ``SEQUENTIAL_OVERLAP``
 neighbours and loop closure by quadratic overlap: measured, see ``docs/own_scene.md``), incremental
-mapping. The largest piece is kept; a camera model other than pinhole is undistorted, so the scene
+mapping with triangulation angles down to ``MIN_TRI_ANGLE_DEG`` (a walk that turns keeps little parallax). The largest piece is kept; a camera model other than pinhole is undistorted, so the scene
 directory always holds pinhole images: ``out_dir/images/`` (named as given), ``out_dir/sparse/`` and
 ``out_dir/reconstruction_report.json``. Scale: an SfM model's units are arbitrary; ``scale_from=(a, b,
 metres)`` (two images whose camera centres are that far apart) or ``scale`` rescales the model to metres.
@@ -26,8 +26,12 @@ from datasets.colmap_scene import colmap_model
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 MIN_IMAGES = 10  # fewer cannot make a model worth training on
-EXHAUSTIVE_MAX = 300  # matcher "auto": exhaustive up to this many images (all pairs), sequential above
+EXHAUSTIVE_MAX = 60  # matcher "auto": exhaustive up to this many images (all pairs), sequential above:
+#                      150 frames of one walk folded onto themselves with exhaustive matching (docs/own_scene.md)
 SEQUENTIAL_OVERLAP = 20  # sequential matching: each image against this many following ones
+MIN_TRI_ANGLE_DEG = 0.5  # the smallest triangulation angle a 3D point is made (and kept) with; COLMAP's 1.5
+#                          split a walk that turns into pieces where turning leaves little parallax
+INIT_MIN_TRI_ANGLE_DEG = 8.0  # the initial pair's smallest triangulation angle (COLMAP's 16)
 MATCHERS = ("auto", "exhaustive", "sequential")
 CAMERA_MODELS = ("PINHOLE", "SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
 
@@ -109,10 +113,23 @@ def choose_matcher(count: int, matcher: str = "auto") -> str:
     return "exhaustive" if count <= EXHAUSTIVE_MAX else "sequential"
 
 
+def mapping_options(num_threads: int, min_tri_angle: float = MIN_TRI_ANGLE_DEG,
+                    init_min_tri_angle: float = INIT_MIN_TRI_ANGLE_DEG):
+    """``pycolmap.IncrementalPipelineOptions`` with the triangulation angles (degrees) ``min_tri_angle``
+    (making a point and filtering it) and ``init_min_tri_angle`` (the initial pair)."""
+    pycolmap = colmap_model.import_pycolmap()
+    options = pycolmap.IncrementalPipelineOptions()
+    options.num_threads = int(num_threads)
+    options.triangulation.min_angle = float(min_tri_angle)
+    options.mapper.filter_min_tri_angle = float(min_tri_angle)
+    options.mapper.init_min_tri_angle = float(init_min_tri_angle)
+    return options
+
+
 def run_colmap(images_dir: str, work_dir: str, names: list[str], matcher: str, camera_model: str,
-               max_image_size: int, num_threads: int) -> tuple[dict, dict]:
-    """Extraction, matching and incremental mapping in ``work_dir``: ``(pieces {index: Reconstruction},
-    seconds {"extraction", "matching", "mapping"})``."""
+               max_image_size: int, num_threads: int, min_tri_angle: float = MIN_TRI_ANGLE_DEG) -> tuple[dict, dict]:
+    """Extraction, matching and incremental mapping (:func:`mapping_options`) in ``work_dir``: ``(pieces
+    {index: Reconstruction}, seconds {"extraction", "matching", "mapping"})``."""
     pycolmap = colmap_model.import_pycolmap()
     os.makedirs(work_dir, exist_ok=True)
     database = os.path.join(work_dir, "database.db")
@@ -141,8 +158,7 @@ def run_colmap(images_dir: str, work_dir: str, names: list[str], matcher: str, c
                                   device=pycolmap.Device.cpu)
     seconds["matching"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    options = pycolmap.IncrementalPipelineOptions()
-    options.num_threads = int(num_threads)
+    options = mapping_options(num_threads, min_tri_angle)
     pieces = pycolmap.incremental_mapping(database, images_dir, os.path.join(work_dir, "sparse"), options=options)
     seconds["mapping"] = time.perf_counter() - t0
     return dict(pieces), seconds
@@ -267,7 +283,8 @@ def _write_scene(model, images_dir: str, out_dir: str, names: list[str], camera_
 
 def reconstruct(images_dir: str, out_dir: str, *, matcher: str = "auto", camera_model: str = "SIMPLE_RADIAL",
                 scale_from: tuple[str, str, float] | None = None, scale: float | None = None,
-                max_image_size: int = 1600, num_threads: int = -1, image_names: list[str] | None = None) -> dict:
+                max_image_size: int = 1600, num_threads: int = -1, image_names: list[str] | None = None,
+                min_tri_angle: float = MIN_TRI_ANGLE_DEG) -> dict:
     """Reconstructs ``images_dir`` into the scene directory ``out_dir`` and returns the report (also
     ``out_dir/reconstruction_report.json``); see the module docstring.
 
@@ -285,7 +302,8 @@ def reconstruct(images_dir: str, out_dir: str, *, matcher: str = "auto", camera_
     work_dir = os.path.join(out_dir, "colmap")
     logging.info("reconstruct: %d images of %s, %s matching, camera %s, into %s", len(names), images_dir,
                  used_matcher, camera_model, out_dir)
-    pieces, seconds = run_colmap(images_dir, work_dir, names, used_matcher, camera_model, max_image_size, num_threads)
+    pieces, seconds = run_colmap(images_dir, work_dir, names, used_matcher, camera_model, max_image_size, num_threads,
+                                 min_tri_angle)
     if not pieces:
         raise ValueError(f"--images={images_dir}: COLMAP registered no images ({len(names)} given, {used_matcher} "
                          "matching): the photos may overlap too little or lack texture")
@@ -310,6 +328,7 @@ def reconstruct(images_dir: str, out_dir: str, *, matcher: str = "auto", camera_
         "models": len(pieces), "model_sizes": sorted(sizes.values(), reverse=True),
         "mean_reprojection_error_px": float(model.compute_mean_reprojection_error()),
         "points": int(model.num_points3D()), "matcher": used_matcher, "camera_model": camera_model,
+        "min_tri_angle_deg": float(min_tri_angle),
         "undistorted": camera_model not in colmap_model.PINHOLE_MODELS,
         "units": units, "scale": factor, "scale_from": list(scale_from) if scale_from else None,
         "point_depths": {"median": depths[0], "p90": depths[1]},
@@ -331,10 +350,13 @@ def describe(report: dict, out_dir: str) -> str:
     if report["unregistered"]:
         shown = ", ".join(report["unregistered"][:10]) + (" ..." if len(report["unregistered"]) > 10 else "")
         lines.append(f"WARNING: {len(report['unregistered'])} images are not in the model and will not be used: {shown}")
-    if report["models"] > 1:
-        hint = "" if report["matcher"] == "exhaustive" else ", or try --matcher=exhaustive"
+    if report["models"] > 1 and report["registered"] == report["images"]:
+        lines.append(f"note: COLMAP also made {report['models'] - 1} smaller piece(s), of images the model used "
+                     "already holds: nothing is left out")
+    elif report["models"] > 1:
         lines.append(f"WARNING: the images fell into {report['models']} separate pieces; only the largest is used "
-                     f"(take more photos joining the places{hint})")
+                     "(take more photos joining the places, turning slowly; --matcher=exhaustive joins more but "
+                     "can fold repeated facades onto each other: docs/own_scene.md)")
     if report["scale"] is None:
         lines.append("WARNING: the units are ARBITRARY (no --scale_from or --scale): every error reported later is "
                      "in model units, not metres")

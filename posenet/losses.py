@@ -9,8 +9,10 @@ is the mean over the 8 coefficients, then over the batch, which :func:`motor_mse
 - :func:`homoscedastic`: ``L_t exp(-s_t) + s_t + L_q exp(-s_q) + s_q`` with the two norms above and
   learned ``s_t``, ``s_q`` (Kendall & Cipolla 2017; initialised from the config).
 - :func:`motor_variance_nll`: with a learned log-variance ``s`` per coefficient (``config.model.uncertainty
-  = "motor_variance"``), the motor losses become ``mean_k (exp(-s_k) (M^_k - M_k)^2 + s_k)``, the Gaussian
-  negative log-likelihood of the coefficients over 4 (constant dropped); at ``s = 0`` it is the motor MSE.
+  = "motor_variance"``), the motor losses become ``mean_k w_k (exp(-s_k) (M^_k - M_k)^2 + s_k)``, the
+  Gaussian negative log-likelihood of the coefficients over 4 (constant dropped), each term weighted by
+  ``w_k = stop_gradient(exp(s_k))^beta`` (beta-NLL, Seitzer et al., ICLR 2022; ``config.variance_beta``).
+  At ``s = 0`` it is the motor MSE; with ``beta = 1`` the motor's gradient is the motor MSE's at any ``s``.
 - ``"reprojection"``: the mean clipped L1 pixel distance between the frame's points projected with the
   predicted and the ground-truth pose (Kendall & Cipolla 2017; formula, clipping and minimum depth in
   :mod:`posenet.reprojection`), in pixels.
@@ -25,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Mapping
 
+import jax
 import jax.numpy as jnp
 
 from posenet.model import Output, WithVariance, outputs_to_motor, outputs_to_pose, outputs_to_pose_raw
@@ -43,14 +46,22 @@ def motor_mse_sign_invariant(pred: jnp.ndarray, target: jnp.ndarray) -> jnp.ndar
     return jnp.minimum(motor_mse(pred, target), motor_mse(pred, -target))
 
 
-def motor_variance_nll(pred: jnp.ndarray, log_variance: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
-    """``mean_k (exp(-s_k) (pred_k - target_k)^2 + s_k)``: ``(*B, 8)`` each -> ``(*B,)``.
+def motor_variance_nll(pred: jnp.ndarray, log_variance: jnp.ndarray, target: jnp.ndarray,
+                       beta: float = 0.0) -> jnp.ndarray:
+    """``mean_k w_k (exp(-s_k) (pred_k - target_k)^2 + s_k)``: ``(*B, 8)`` each -> ``(*B,)``.
 
-    That is ``posenet.uncertainty.motor_gaussian_nll_per_frame / 4`` (the Gaussian NLL of the 8
-    coefficients with variances ``exp(s)``, without its constant), scaled so that at ``s = 0`` it equals
-    :func:`motor_mse` and the paper's learning rates carry over.
+    With ``beta = 0`` (``w = 1``) that is ``posenet.uncertainty.motor_gaussian_nll_per_frame / 4`` (the
+    Gaussian NLL of the 8 coefficients with variances ``exp(s)``, without its constant), scaled so that at
+    ``s = 0`` it equals :func:`motor_mse` and the paper's learning rates carry over. ``beta > 0`` weights
+    each term by ``stop_gradient(exp(s_k)) ** beta`` (beta-NLL): the plain NLL lets a network buy a lower
+    loss by calling hard coefficients uncertain instead of fitting them (measured: docs/uncertainty.md),
+    and at ``beta = 1`` the gradient with respect to ``pred`` is exactly :func:`motor_mse`'s, while ``s``
+    still moves to the log of the squared residual.
     """
-    return jnp.mean(jnp.exp(-log_variance) * jnp.square(pred - target) + log_variance, axis=-1)
+    terms = jnp.exp(-log_variance) * jnp.square(pred - target) + log_variance
+    if beta:
+        terms = terms * jax.lax.stop_gradient(jnp.exp(beta * log_variance))
+    return jnp.mean(terms, axis=-1)
 
 
 def position_distance(t_pred: jnp.ndarray, t: jnp.ndarray) -> jnp.ndarray:
@@ -97,6 +108,7 @@ class PoseLoss:
       init_s_t, init_s_q: initial log variances of ``homoscedastic``.
       reprojection_clip_px: per-point clip of ``reprojection``'s L1 pixel error (pixels, > 0).
       reprojection_min_depth: ``reprojection``'s minimum depth (target-space units, > 0).
+      variance_beta: the beta of :func:`motor_variance_nll` for a learned variance (>= 0).
 
     The values come from a run config, which ``experiments.config_check`` has validated.
 
@@ -104,8 +116,9 @@ class PoseLoss:
     per-example ``(B,)`` terms (``"position"``, ``"orientation"`` for pose losses, ``"motor_mse"`` for motor
     losses; ``"reprojection"`` (pixels), ``"reprojection_points"`` (points used) and ``"position"``,
     ``"orientation"`` for ``reprojection``). Batch keys read: ``"motor"`` ``(B, 8)`` for motor losses;
-    With :class:`posenet.heads.WithVariance` outputs a motor loss is :func:`motor_variance_nll` (the sign
-    invariant one the smaller of it against ``M`` and ``-M``), with its part ``"motor_nll"``.
+    With :class:`posenet.heads.WithVariance` outputs a motor loss is :func:`motor_variance_nll` with
+    ``variance_beta`` (the sign invariant one the smaller of it against ``M`` and ``-M``), with its part
+    ``"motor_nll"``, the plain NLL (``beta = 0``) over 4.
     ``"target_position"`` ``(B, 3)`` (normalised position) and ``"orientation"`` ``(B, 4)`` (wxyz) for pose
     losses and ``reprojection``, which also reads ``"points"`` ``(B, K, 3)`` (target space),
     ``"points_valid"`` ``(B, K)`` and ``"intrinsics"`` ``(B, 4)`` (``ValueError`` when they are missing).
@@ -118,6 +131,7 @@ class PoseLoss:
     init_s_q: float
     reprojection_clip_px: float
     reprojection_min_depth: float
+    variance_beta: float = 1.0
 
     @property
     def uses_motor(self) -> bool:
@@ -138,10 +152,12 @@ class PoseLoss:
             parts = {"motor_mse": motor_mse(pred, target)}
             if isinstance(outputs, WithVariance):
                 s = outputs.log_variance
-                per_example = motor_variance_nll(pred, s, target)
+                per_example = motor_variance_nll(pred, s, target, self.variance_beta)
+                nll = motor_variance_nll(pred, s, target)
                 if self.name == "motor_mse_sign_invariant":
-                    per_example = jnp.minimum(per_example, motor_variance_nll(pred, s, -target))
-                return per_example, {**parts, "motor_nll": per_example}
+                    per_example = jnp.minimum(per_example, motor_variance_nll(pred, s, -target, self.variance_beta))
+                    nll = jnp.minimum(nll, motor_variance_nll(pred, s, -target))
+                return per_example, {**parts, "motor_nll": nll}
             fn = motor_mse if self.name == "motor_mse" else motor_mse_sign_invariant
             return fn(pred, target), parts
         t_pred, q_pred = outputs_to_pose_raw(outputs, self.lam)
@@ -173,4 +189,5 @@ def make_loss(config: Any) -> PoseLoss:
         init_s_q=float(config.homoscedastic_init_s_q),
         reprojection_clip_px=float(config.reprojection_clip_px),
         reprojection_min_depth=float(config.reprojection_min_depth),
+        variance_beta=float(config.variance_beta),
     )

@@ -41,6 +41,7 @@ BAD_VALUES = [
     ("model.head", "mlp", r"config.model.head = 'mlp': expected one of \('paper', 'pooled', 'baseline'\)"),
     ("model.outputs", "quaternion", r"config.model.outputs = 'quaternion': expected one of \('auto', 'motor', 'pose'\)"),
     ("model.uncertainty", "dropout", r"config.model.uncertainty = 'dropout': expected one of \('none', 'motor_variance'\)"),
+    ("variance_beta", -1.0, r"config.variance_beta = -1.0: expected a finite number >= 0"),
     ("model.dropout", 1.5, r"config.model.dropout = 1.5: expected a finite number >= 0 and < 1"),
     ("model.dtype", "float16", r"config.model.dtype = 'float16': expected one of \('float32', 'bfloat16'\)"),
     ("model.conv_impl", "cudnn", r"config.model.conv_impl = 'cudnn': expected one of \('xla', 'matmul', 'auto'\)"),

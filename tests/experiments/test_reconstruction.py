@@ -39,6 +39,31 @@ def test_the_matcher_is_exhaustive_for_few_images_and_sequential_for_many():
         reconstruction.choose_matcher(20, "vocab")
 
 
+def test_mapping_triangulates_with_small_angles_as_measured():
+    options = reconstruction.mapping_options(2)
+    assert options.num_threads == 2
+    assert options.triangulation.min_angle == pytest.approx(reconstruction.MIN_TRI_ANGLE_DEG)
+    assert options.mapper.filter_min_tri_angle == pytest.approx(reconstruction.MIN_TRI_ANGLE_DEG)
+    assert options.mapper.init_min_tri_angle == pytest.approx(reconstruction.INIT_MIN_TRI_ANGLE_DEG)
+    assert reconstruction.mapping_options(1, min_tri_angle=1.5).triangulation.min_angle == pytest.approx(1.5)
+
+
+def _report(registered, models):
+    return {"images": 10, "registered": registered, "unregistered": [f"img{i}.jpg" for i in range(registered, 10)],
+            "models": models, "model_sizes": [registered] + [3] * (models - 1), "matcher": "sequential",
+            "camera_model": "PINHOLE", "undistorted": False, "points": 100, "mean_reprojection_error_px": 0.5,
+            "seconds": {"total": 1.0}, "scale": None, "lambda_analysis": {"lam": 10.0},
+            "point_depths": {"p90": 5.0}}
+
+
+def test_pieces_are_a_warning_only_when_images_are_left_out():
+    complete = reconstruction.describe(_report(10, 2), "scene")
+    assert "nothing is left out" in complete and "separate pieces" not in complete
+    split = reconstruction.describe(_report(7, 3), "scene")
+    assert "WARNING: the images fell into 3 separate pieces" in split and "img9.jpg" in split
+    assert "model units" in split and "ARBITRARY" in split
+
+
 def _photos(folder, count, size=(64, 48)):
     folder.mkdir(parents=True, exist_ok=True)
     for i in range(count):

@@ -66,13 +66,29 @@ def test_at_a_fixed_unit_variance_the_loss_is_the_papers_motor_mse():
     assert set(parts) == {"motor_mse", "motor_nll"}
 
 
+def test_with_beta_one_the_motor_is_trained_by_the_motor_mse_gradient_at_any_variance():
+    rng = np.random.default_rng(4)
+    pred, target = rng.normal(size=(5, 8)), rng.normal(size=(5, 8))
+    s = jnp.asarray(rng.normal(size=(5, 8)))
+    grad_beta = jax.grad(lambda p: jnp.sum(losses.motor_variance_nll(p, s, target, beta=1.0)))(jnp.asarray(pred))
+    grad_mse = jax.grad(lambda p: jnp.sum(losses.motor_mse(p, target)))(jnp.asarray(pred))
+    np.testing.assert_allclose(grad_beta, grad_mse, rtol=1e-5, atol=1e-7)
+    plain = jax.grad(lambda p: jnp.sum(losses.motor_variance_nll(p, s, target)))(jnp.asarray(pred))
+    assert not np.allclose(plain, grad_mse)  # the plain NLL reweights the residuals by exp(-s)
+    # the variance still moves towards the squared residual: the gradient in s vanishes at s = log r^2
+    at_residual = jnp.log(jnp.square(jnp.asarray(pred - target)))
+    grad_s = jax.grad(lambda v: jnp.sum(losses.motor_variance_nll(pred, v, target, beta=1.0)))(at_residual)
+    np.testing.assert_allclose(grad_s, 0.0, atol=1e-6)
+
+
 def test_the_sign_invariant_nll_takes_the_nearer_of_m_and_minus_m():
     rng = np.random.default_rng(3)
     target = rng.normal(size=(4, 8)).astype(np.float32)
     s = rng.normal(size=(4, 8)).astype(np.float32)
     loss = losses.make_loss(_config(loss="motor_mse_sign_invariant"))
     per_example, _ = loss({}, heads.WithVariance(cga.Motor(-target + 0.01), jnp.asarray(s)), {"motor": target})
-    np.testing.assert_allclose(per_example, losses.motor_variance_nll(-target + 0.01, s, -target), rtol=1e-5)
+    np.testing.assert_allclose(per_example, losses.motor_variance_nll(-target + 0.01, s, -target, beta=1.0),
+                               rtol=1e-5)
 
 
 def _config(loss="motor_mse"):

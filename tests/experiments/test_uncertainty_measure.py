@@ -1,0 +1,22 @@
+"""``experiments.uncertainty_measure``'s runs (``experiments.uncertainty_lib``): the loss study's network and selected motor recipe, fixed in
+advance, with the learned variance switched on for one run only."""
+
+from __future__ import annotations
+
+from configs.studies import losses as study_config
+from experiments import config_check, study_lib, uncertainty_lib
+
+
+def test_runs_are_the_studys_selected_motor_recipe(monkeypatch, tmp_path):
+    monkeypatch.setattr(study_lib.Study, "scene_lam", lambda self, scene: 100.0)
+    plain = uncertainty_lib.run_config("room", 1, 1000, False, str(tmp_path))
+    learned = uncertainty_lib.run_config("room", 0, 1000, True, str(tmp_path))
+    for config in (plain, learned):
+        config_check.validate(config)
+        assert config.dataset == study_config.SCENES["room"]["dataset"] and config.loss == "motor_mse"
+        assert (config.model.head, config.model.outputs, config.model.width) == ("baseline", "motor", 0.25)
+        assert config.lam == 10.0 and config.optimizer.learning_rate == 3e-3
+        assert config.num_train_steps == 1000 and config.optimizer.decay_steps == 750
+        assert tuple(config.validation_sequences) == study_config.SCENES["room"]["validation_sequences"]
+    assert (plain.seed, plain.model.uncertainty) == (1, "none")
+    assert (learned.seed, learned.model.uncertainty) == (0, "motor_variance")
