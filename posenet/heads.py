@@ -16,6 +16,7 @@ from typing import Any, Union
 
 import flax.linen as nn
 import flax.struct as struct
+import jax
 import jax.numpy as jnp
 
 import cga
@@ -79,7 +80,9 @@ class PoseHead(nn.Module):
     Attributes: ``dropout``, the rate on the input features (and after the baseline's hidden layer; 0
     disables; the authors used none); ``dtype``, the dense layers' compute dtype (parameters and outputs
     float32); ``uncertainty`` (``config.model.uncertainty``): ``"none"``, or ``"motor_variance"``, a
-    ``Dense(8)`` ``log_variance`` on the trunk beside the last layer (initialised as the other layers).
+    ``Dense(8)`` ``log_variance`` beside the last layer, on the trunk's features with their gradient stopped:
+    the variance learns from the features without steering them, so the pose is trained as without it
+    (sharing them cost the courtyard's test median 2.6 -> 4.6 m; docs/uncertainty.md).
 
     ``__call__(features (B, F), train)`` -> :class:`cga.Motor` with coeffs ``(B, 8)`` float32, or
     ``(t (B, 3), q (B, 4))`` float32, wrapped in :class:`WithVariance` with ``"motor_variance"``. In
@@ -116,7 +119,8 @@ class PoseHead(nn.Module):
             return out
         if self.uncertainty != "motor_variance":
             raise ValueError(f"uncertainty must be one of {UNCERTAINTIES}, got {self.uncertainty!r}")
-        return WithVariance(out, dense(MOTOR_SIZE, "log_variance")(x).astype(jnp.float32))
+        features = jax.lax.stop_gradient(x)
+        return WithVariance(out, dense(MOTOR_SIZE, "log_variance")(features).astype(jnp.float32))
 
 
 def outputs_to_motor(outputs: Output, lam) -> cga.Motor:

@@ -38,6 +38,23 @@ def test_the_variance_is_one_more_dense_layer_beside_an_unchanged_head(head, out
     assert read["pred_log_variance"].shape == (3, 8) and "pred_log_variance" not in heads.read_out(plain_out, 10.0)
 
 
+def test_the_variance_does_not_steer_the_features_or_the_pose(tiny_backbone):
+    """The log-variance layer sees the trunk's features with their gradient stopped: a loss on the variance
+    alone moves only that layer's parameters."""
+    images = jnp.asarray(np.random.default_rng(5).uniform(-1, 1, (3, 16, 16, 3)), jnp.float32)
+    model = PoseNet(backbone=tiny_backbone(features=12), head="baseline", outputs="motor", uncertainty="motor_variance")
+    variables = _variables(model, images)
+
+    def variance_only(params):
+        out = model.apply({"params": params, "batch_stats": variables["batch_stats"]}, images, train=False)
+        return jnp.sum(jnp.square(out.log_variance - 1.0))
+
+    grads = jax.grad(variance_only)(variables["params"])
+    for name, tree in grads.items():
+        moved = any(float(jnp.abs(g).max()) > 0 for g in jax.tree.leaves(tree))
+        assert moved == (name == "log_variance"), name
+
+
 def test_an_unknown_uncertainty_is_refused(tiny_backbone):
     model = PoseNet(backbone=tiny_backbone(), head="pooled", uncertainty="dropout")
     with pytest.raises(ValueError, match="uncertainty must be one of"):
