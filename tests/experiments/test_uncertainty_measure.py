@@ -3,6 +3,10 @@ advance, with the learned variance switched on for one run only."""
 
 from __future__ import annotations
 
+import numpy as np
+import pytest
+import scipy.stats
+
 from configs.studies import losses as study_config
 from experiments import config_check, study_lib, uncertainty_lib
 
@@ -20,3 +24,27 @@ def test_runs_are_the_studys_selected_motor_recipe(monkeypatch, tmp_path):
         assert tuple(config.validation_sequences) == study_config.SCENES["room"]["validation_sequences"]
     assert (plain.seed, plain.model.uncertainty) == (1, "none")
     assert (learned.seed, learned.model.uncertainty) == (0, "motor_variance")
+
+
+def _columns(sigma, error, paths):
+    return {"image_path": paths, "position_sigma": sigma, "position_error": error,
+            "rotation_sigma": sigma, "rotation_error": error}
+
+
+def test_spearman_intervals_tell_an_informative_sigma_from_noise():
+    rng = np.random.default_rng(0)
+    error = rng.exponential(size=300)
+    paths = np.array([f"f{i}" for i in range(300)])
+    columns = {"ensemble": _columns(error + rng.normal(0, 0.1, 300), error, paths),
+               "tta": _columns(rng.uniform(size=300), error, paths)}
+    out = uncertainty_lib.spearman_intervals(columns, samples=400)
+    good = out["position"]["estimators"]["ensemble"]
+    assert good["spearman"] == pytest.approx(scipy.stats.spearmanr(columns["ensemble"]["position_sigma"],
+                                                                   error).statistic)
+    assert good["ci95"][0] < good["spearman"] < good["ci95"][1]
+    (pair,) = out["rotation"]["pairs"]
+    assert (pair["a"], pair["b"]) == ("ensemble", "tta") and pair["ci95"][0] > 0 and pair["holm_significant"]
+    assert pair["p"] == pytest.approx(2 / 401)
+    columns["tta"]["image_path"] = paths[::-1]
+    with pytest.raises(ValueError, match="not over the same frames"):
+        uncertainty_lib.spearman_intervals(columns, samples=10)
