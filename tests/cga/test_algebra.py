@@ -40,6 +40,7 @@ def test_cayley_table_matches_clifford_blade_by_blade():
             np.testing.assert_array_equal(cga.CAYLEY_TABLE[i, j], expected, err_msg=f"{a} * {b}")
 
 
+@pytest.mark.slow
 def test_even_cayley_table_matches_clifford_on_the_motor_blades():
     # The motor-order table, looked up by blade name; and the product of two even blades is even.
     even = [FULL_BLADES.index(n) for n in MOTOR_BLADES]

@@ -260,6 +260,7 @@ def test_interpolate_between_aligned_rotors_is_scipys_slerp(sample):
         assert_close(out[:, k] * signs, expected, sample.dtype, ulps=256)
 
 
+@pytest.mark.slow
 @batch_shapes((), (2, 4))
 def test_align_picks_the_sign_with_the_shorter_geodesic(sample, batch_shape):
     m, reference = spin4_motor(sample, batch_shape), spin4_motor(sample, batch_shape)

@@ -115,6 +115,7 @@ def test_unknown_subset_is_an_error(pipeline_config):
         frames.select_frames(pipeline_config, "val")
 
 
+@pytest.mark.slow
 def test_dataset_is_prepared_from_the_manual_dir_on_first_use(tmp_path, pipeline_config, shop_facade_manual_dir):
     pipeline_config.data_dir = str(tmp_path)
     builder = frames.prepare(pipeline_config)

@@ -242,6 +242,7 @@ def test_eval_batches_are_padded_and_drop_no_frame(pipeline_config):
     assert_batches_equal(list(dataset), batches)  # re-iterable and deterministic (centre crop)
 
 
+@pytest.mark.slow
 def test_eval_labels_are_those_of_the_named_image(pipeline_config):
     dataset, table = streams.make_eval_dataset(pipeline_config, "test", process_index=0, process_count=1)
     by_path = {p: i for i, p in enumerate(table.image_path)}

@@ -75,6 +75,7 @@ def test_the_camera_centre_is_moved_exactly_to_the_true_camera_centre_whatever_l
     np.testing.assert_allclose(by_gt, centre, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_point_sq_error_is_the_mean_over_valid_points_and_nan_for_a_frame_without_points():
     pred, gt_rot, pred_rot = _frames()
     err = point_cloud.point_sq_errors(pred["points"], pred["points_valid"], pred["target_position"],
@@ -131,6 +132,7 @@ def test_report_takes_eval_step_values_and_draws_the_median_frame_in_metres():
     assert "seq1/frame00004.png" in figure["title"] and "1.8 m²" in figure["title"]
 
 
+@pytest.mark.slow
 def test_report_recomputes_the_error_from_averaged_motors():
     pred, gt_rot, pred_rot = _frames()
     pred["point_sq_error"] = np.full(5, 123.0)  # the single-view values: stale once motors are averaged

@@ -32,6 +32,7 @@ def _inputs(kernel_size, seed=0, shape=(2, 11, 10, 4), c_out=6):
     return x, kernel
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kernel_size,strides,padding,shift_rows", FORM_CASES)
 def test_matmul_convolution_and_its_gradients_equal_lax_conv(kernel_size, strides, padding, shift_rows):
     x, kernel = _inputs(kernel_size)
@@ -80,6 +81,7 @@ def _round_bf16(a):
     return a.astype(jnp.bfloat16).astype(jnp.float32)
 
 
+@pytest.mark.slow
 # The filter-gradient product has K = kh*kw*c_in rows and c_out columns (row-shift form: kw*c_in and
 # kh*c_out). c_out = 2 puts the columns below the rows in every im2col case and most row-shift ones: the
 # transposed product (g^T patches)^T. c_out = 40 puts them at or above for the 1x1, 3x3 and 7-tap

@@ -149,6 +149,7 @@ def test_unavailable_kernel_choices_are_refused_by_name(convolutions, dtype, bac
         folded.resolve_convolutions(convolutions, dtype, backend)
 
 
+@pytest.mark.slow
 def test_eigen_plan_keeps_ynnpack_for_products_only_and_the_others_use_the_defaults(state_of):
     params = state_of("pooled").params["backbone"]
     backbone = InceptionV3(width=0.125)

@@ -20,6 +20,7 @@ def _variables(model, images):
     return model.init({"params": jax.random.key(0), "dropout": jax.random.key(1)}, images, train=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("head, outputs", [("pooled", "auto"), ("baseline", "motor"), ("baseline", "pose")])
 def test_the_variance_is_one_more_dense_layer_beside_an_unchanged_head(head, outputs, tiny_backbone):
     images = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (3, 16, 16, 3)), jnp.float32)
@@ -38,6 +39,7 @@ def test_the_variance_is_one_more_dense_layer_beside_an_unchanged_head(head, out
     assert read["pred_log_variance"].shape == (3, 8) and "pred_log_variance" not in heads.read_out(plain_out, 10.0)
 
 
+@pytest.mark.slow
 def test_the_variance_does_not_steer_the_features_or_the_pose(tiny_backbone):
     """The log-variance layer sees the trunk's features with their gradient stopped: a loss on the variance
     alone moves only that layer's parameters."""
@@ -55,6 +57,7 @@ def test_the_variance_does_not_steer_the_features_or_the_pose(tiny_backbone):
         assert moved == (name == "log_variance"), name
 
 
+@pytest.mark.slow
 def test_an_unknown_uncertainty_is_refused(tiny_backbone):
     model = PoseNet(backbone=tiny_backbone(), head="pooled", uncertainty="dropout")
     with pytest.raises(ValueError, match="uncertainty must be one of"):

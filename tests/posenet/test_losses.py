@@ -115,6 +115,7 @@ def test_pose_loss_on_motor_output_reads_the_pose_out_of_the_motor(make_config):
     np.testing.assert_allclose(parts["orientation"], 0.0, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_motor_loss_on_pose_output_encodes_the_pose_as_a_motor(make_config):
     batch = _pose_batch()
     loss = losses.make_loss(make_config(loss="motor_mse"))

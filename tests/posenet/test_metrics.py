@@ -48,6 +48,7 @@ def test_rotation_error_is_accurate_for_tiny_angles_and_bounded_by_180():
     assert float(metrics.rotation_error(_quat_about_z(270.0), _quat_about_z(0.0))) == pytest.approx(90.0)
 
 
+@pytest.mark.slow
 def test_paper_rotation_error_of_ten_degrees_about_z_is_five_degrees():
     position = np.array([[1.0, -2.0, 3.0]])
     q = _quat_about_z(30.0)[None]

@@ -47,6 +47,7 @@ def test_inception_has_the_keras_parameter_count():
     assert sum(n.kind == "conv" for n in nodes) == 94
 
 
+@pytest.mark.slow
 def test_width_multiplier_scales_every_layer():
     variables, pooled = _shapes(InceptionV3(include_top=False, pooling="avg", width=0.25), (1, 75, 75, 3))
     assert pooled.shape == (1, 512)
@@ -161,6 +162,7 @@ def test_outputs_to_pose_normalises_and_fixes_sign():
     np.testing.assert_allclose(q, [[0.6, 0.0, 0.0, -0.8]], atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("conv_impl,head_dtype", [("matmul", jnp.float32), ("xla", jnp.bfloat16)])
 def test_bfloat16_dense_layers_compute_in_float32_with_matmul_convolutions(conv_impl, head_dtype, make_config):
     # XLA:CPU would upcast bfloat16 Dense layers after rounding their weights: with matrix-product

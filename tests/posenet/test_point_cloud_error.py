@@ -35,6 +35,7 @@ def _error(pred_t, pred_q, t, q, camera, lam, valid=None):
     return float(_point_cloud_error(pred, t, q, _world(camera, t, q), valid, lam))
 
 
+@pytest.mark.slow
 def test_moving_the_camera_frame_points_by_the_true_motor_gives_back_the_world_points(x64):
     world = _world(CAMERA, T, Q)
     camera = camera_points(jnp.asarray(world), jnp.asarray(T), jnp.asarray(Q))

@@ -80,6 +80,7 @@ def test_loss_is_zero_at_the_ground_truth_for_motor_and_pose_outputs(make_config
         np.testing.assert_allclose(value, 0.0, atol=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("axis, focal", [(0, FX), (1, FY)])
 def test_a_sideways_camera_shift_moves_every_pixel_by_focal_times_shift_over_depth(make_config, axis, focal):
     # The camera moves by d along its own x (y) axis: c^ = c - d e_x, so u (v) moves by f d / Z and the
@@ -124,6 +125,7 @@ def test_points_at_or_behind_the_true_camera_are_left_out(make_config):
     np.testing.assert_allclose(value, [np.mean(FX * 0.02 / np.array([2.0, 4.0]))], rtol=1e-3)
 
 
+@pytest.mark.slow
 def test_predicted_depth_is_clamped_at_the_minimum_depth(make_config):
     # The point (1, 0, 2) is in front of the true camera; the predicted camera, 3 forward, has it at depth
     # -1: projected as if at depth 0.05, u^ - u = 500 (1 / 0.05 - 1 / 2) px (clip far away).
@@ -161,6 +163,7 @@ def test_gradients_are_finite_at_the_ground_truth_and_away_from_it(make_config, 
     assert float(jnp.max(jnp.abs(grad(exact + 0.05, t, q)[0]))) > 0.0
 
 
+@pytest.mark.slow
 def test_loss_is_in_pixels_whatever_the_position_normalisation(make_config):
     # Points and positions normalised together, (x - mean) / scale: every projection is unchanged.
     batch, output = _frame(CAMERA), _shifted([0.03, -0.02, 0.1])

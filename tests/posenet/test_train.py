@@ -128,6 +128,7 @@ def test_train_steps_lower_the_loss(loss, head, make_config, random_batch, tiny_
         assert history[-1]["s_q"] != pytest.approx(-3.0, abs=1e-3)
 
 
+@pytest.mark.slow
 def test_padded_frames_do_not_count(make_config, random_batch, tiny_backbone):
     batch = random_batch(batch=4, size=16)
     state = _tiny_state(make_config(loss="motor_mse"), tiny_backbone, "pooled", batch)

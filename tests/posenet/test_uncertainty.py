@@ -43,6 +43,7 @@ def _motor(position, rotation: Rotation) -> np.ndarray:
 # Ensembles
 
 
+@pytest.mark.slow
 def test_ensemble_of_opposite_translations_about_the_origin_has_mean_at_the_origin_and_sigma_d(x64):
     rotation = Rotation.from_euler("xyz", [20, -35, 50], degrees=True)
     d = 0.7
