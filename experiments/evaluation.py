@@ -208,6 +208,20 @@ def write_figures(figures_dir: str, title: str, config, poses: Poses, errors: di
                     errors["position_error_m"], errors["rotation_error_deg"], cloud_figure)
 
 
+def _workdirs(workdir, output_dir: str | None) -> list[str]:
+    """``workdir`` (one or a list) as absolute paths; ValueError for several processes, no workdir, or an
+    ensemble without ``output_dir``."""
+    if jax.process_count() > 1:
+        raise ValueError("experiments.evaluate runs in one process: start it without --coordinator_address")
+    workdirs = [os.path.abspath(w) for w in ([workdir] if isinstance(workdir, (str, os.PathLike)) else workdir)]
+    if not workdirs:
+        raise ValueError("evaluate: no workdir given")
+    if len(workdirs) > 1 and not output_dir:
+        raise ValueError(f"an ensemble of {len(workdirs)} workdirs needs output_dir (--output_dir): its reports "
+                         "belong to none of the members")
+    return workdirs
+
+
 def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
              output_dir: str | None = None, title: str | None = None, tta: int = 1,
              sequence_smoothing: int = 0, retrieval: Sequence[int] = ()) -> dict:
@@ -223,11 +237,8 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
       tta: test-time views averaged on the motor manifold (``experiments.inference``; 1 = off).
       sequence_smoothing: window (frames) of the smoother over each sequence's motors, frames in
         sequence order (0 or 1 = off).
-      retrieval: neighbour counts k (e.g. ``(1, 5)``): also report retrieval in the run's feature space
-        and the nearest-training-pose oracle (``experiments.retrieval``), as ``results["retrieval"]``
-        and ``results["nearest_training_pose_oracle"]`` (standard and paper-compatible), and their per-frame
-        standard errors as ``predictions.csv`` columns ``retrieval_k<k>_position_error_m`` ... and
-        ``nearest_training_pose_oracle_*``; () = off. An ensemble's retrieval uses its first member.
+      retrieval: neighbour counts k (e.g. ``(1, 5)``; () = off): also report retrieval in the run's feature
+        space and the nearest-training-pose oracle (:func:`retrieval_results`; an ensemble's first member).
 
     Returns the results dict (also written as ``results.json``) with an extra ``table_markdown`` entry.
     With an uncertainty estimator on (an ensemble, ``tta > 1``, a learned variance) it has
@@ -239,14 +250,7 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
         training statistics no longer match the run's ``position_normalization.json``; an ensemble without
         ``output_dir`` or whose members differ.
     """
-    if jax.process_count() > 1:
-        raise ValueError("experiments.evaluate runs in one process: start it without --coordinator_address")
-    workdirs = [os.path.abspath(w) for w in ([workdir] if isinstance(workdir, (str, os.PathLike)) else workdir)]
-    if not workdirs:
-        raise ValueError("evaluate: no workdir given")
-    if len(workdirs) > 1 and not output_dir:
-        raise ValueError(f"an ensemble of {len(workdirs)} workdirs needs output_dir (--output_dir): its reports "
-                         "belong to none of the members")
+    workdirs = _workdirs(workdir, output_dir)
     runs = restore_members(workdirs, checkpoint)
     run, config = runs[0], runs[0].config
     out_dir = os.path.abspath(output_dir) if output_dir else default_output_dir(run.workdir, split)

@@ -7,15 +7,12 @@
     ensemble = experiments.load_run(["runs/kings_s0", "runs/kings_s1", "runs/kings_s2"])  # same interface
 
 ``images``: a sequence of file paths, encoded image bytes, or uint8 arrays ``(H, W)``, ``(H, W, 3)`` or
-``(H, W, 4)``, of any size. Each is prepared exactly as the evaluation pipeline prepares a stored test
-frame (``datasets.transforms.prepare_photo``: upright RGB, shorter side resized to the dataset's, the
-dataset's JPEG round trip, then the run's ``preprocessing``, ``image_size`` and centre crop or squash).
-Predictions run jitted in batches of ``batch_size`` (the last one padded, never dropped).
+``(H, W, 4)``, of any size, each prepared exactly as the evaluation prepares a stored test frame
+(``datasets.transforms.prepare_photo``); predictions run jitted in batches (the last one padded).
 
-Test-time augmentation (``tta=K``): the motors predicted for the first K views of
-``datasets.transforms.VIEW_POSITIONS`` (view 0 is the plain evaluation input; the others are crops, or
-squashed boxes, at other positions; no flips, which no camera pose produces) are averaged on the motor
-manifold with ``cga.mean``. Sequence smoothing (``sequence_smoothing=W``, frames in the order given,
+Test-time augmentation (``tta=K``): the motors of the first K views of
+``datasets.transforms.VIEW_POSITIONS`` (view 0 the plain input, the others crops or squashed boxes at
+other positions) are averaged on the motor manifold with ``cga.mean``. Sequence smoothing (``sequence_smoothing=W``, frames in the order given,
 one walk): each frame's motor is replaced by the ``cga.mean`` of the motors in a window of W frames
 centred on it (truncated at the ends). Both decode the averaged motor with ``cga.pose_from_motor``.
 

@@ -1,18 +1,14 @@
 """Pose losses: the paper's motor MSE and the PoseNet baselines' weighted losses.
 
-All losses are per example (shape ``(B,)``); the train step averages them over the batch (Keras' "mse"
-is the mean over the 8 coefficients, then over the batch, which :func:`motor_mse` reproduces).
+All losses are per example ``(B,)``; the train step averages them over the batch (Keras' "mse").
 
 - :func:`motor_mse`: ``mean_k (M^_k - M_k)^2`` over the 8 motor coefficients (CGA-PoseNet).
 - :func:`motor_mse_sign_invariant`: ``min(mse(M^, M), mse(M^, -M))``: M and -M are the same pose.
 - :func:`posenet_beta`: ``||t^ - t||_2 + beta ||q^ - q/|q| ||_2`` (Kendall et al. 2015).
 - :func:`homoscedastic`: ``L_t exp(-s_t) + s_t + L_q exp(-s_q) + s_q`` with the two norms above and
   learned ``s_t``, ``s_q`` (Kendall & Cipolla 2017; initialised from the config).
-- :func:`motor_variance_nll`: with a learned log-variance ``s`` per coefficient (``config.model.uncertainty
-  = "motor_variance"``), the motor losses become ``mean_k w_k (exp(-s_k) (M^_k - M_k)^2 + s_k)``, the
-  Gaussian negative log-likelihood of the coefficients over 4 (constant dropped), each term weighted by
-  ``w_k = stop_gradient(exp(s_k))^beta`` (beta-NLL, Seitzer et al., ICLR 2022; ``config.variance_beta``).
-  At ``s = 0`` it is the motor MSE; with ``beta = 1`` the motor's gradient is the motor MSE's at any ``s``.
+- :func:`motor_variance_nll`: with a learned log-variance per coefficient (``config.model.uncertainty``),
+  the motor losses become the coefficients' Gaussian NLL over 4, as beta-NLL (``config.variance_beta``).
 - ``"reprojection"``: the mean clipped L1 pixel distance between the frame's points projected with the
   predicted and the ground-truth pose (Kendall & Cipolla 2017; formula, clipping and minimum depth in
   :mod:`posenet.reprojection`), in pixels.
