@@ -126,16 +126,23 @@ def _retrieval_entry(study, base: dict, results_dir, scene, method, k) -> dict:
             "curve": base["curve"], "converged": base["converged"]}
 
 
-def scene_summary(study, results_dir: str, scene: str) -> dict | None:
-    """The summary of one scene, or None while any of its runs is missing."""
+def scene_summary(study, results_dir: str, scene: str, partial: bool = False) -> dict | None:
+    """The summary of one scene, or None while any of its runs is missing. ``partial``: a scene still
+    running is summarised from its finished methods (``"complete": False``, ``"pending_methods"``), or
+    None until the reference method has finished."""
     head = str(study.base.model.head)
-    methods = {}
+    methods, pending = {}, []
     for method in study.order:
         entry = _method_entry(study, results_dir, scene, method, head)
         if entry is None:
-            return None
+            if not partial:
+                return None
+            pending.append(method)
+            continue
         methods[method] = entry
-    for method in study.order:
+    if study.reference not in methods:
+        return None
+    for method in [m for m in study.order if m in methods]:
         for k in study.retrieval_k:
             name = f"retrieval_k{k}" if method == study.reference else f"retrieval_k{k}@{method}"
             methods[name] = _retrieval_entry(study, methods[method], results_dir, scene, method, k)
@@ -150,6 +157,7 @@ def scene_summary(study, results_dir: str, scene: str) -> dict | None:
                        "frames": val["num_frames"], "train_frames": first.get("train_frames"),
                        "mean_pose": val["mean_pose"]},
         "test_frames": first["test"]["num_frames"],
+        "complete": not pending, "pending_methods": pending,
         "methods": methods,
     }
 
@@ -177,7 +185,7 @@ def comparisons(study, results_dir: str, scene: str, methods: dict) -> list[dict
     """The scene's paired comparisons (see the module docstring), with Holm's correction over them."""
     pairs = [(study.reference, m) for m in methods if m != study.reference]
     for method in study.order:
-        if method != study.reference:
+        if method != study.reference and method in methods:
             pairs += [(method, f"retrieval_k{k}@{method}") for k in study.retrieval_k]
     stats = study.statistics
     out = []
@@ -193,13 +201,15 @@ def comparisons(study, results_dir: str, scene: str, methods: dict) -> list[dict
     return out
 
 
-def summary(study, results_dir: str) -> dict:
-    """The whole study's summary from ``results_dir`` (scenes with missing runs are listed as pending)."""
+def summary(study, results_dir: str, partial: bool = False) -> dict:
+    """The whole study's summary from ``results_dir``: scenes with missing runs are listed as pending, or,
+    with ``partial``, summarised from their finished methods too (see :func:`scene_summary`)."""
     scenes, comps, pending = {}, [], []
     for scene in study.scenes:
-        s = scene_summary(study, results_dir, scene)
-        if s is None:
+        s = scene_summary(study, results_dir, scene, partial)
+        if s is None or not s["complete"]:
             pending.append(scene)
+        if s is None:
             continue
         scenes[scene] = s
         comps += comparisons(study, results_dir, scene, s["methods"])
@@ -208,10 +218,10 @@ def summary(study, results_dir: str) -> dict:
                              for scene, s in scenes.items()}}
 
 
-def plot_curves(study, results_dir: str, scene: str, path: str) -> str:
+def plot_curves(study, results_dir: str, scene: str, path: str, methods=None) -> str:
     """``path``: the scene's validation median position and rotation against training step, every method
-    (seed mean, thick; each seed, thin), a fine-tune drawn after the steps of its start; the mean pose's
-    validation medians dashed."""
+    (or those of ``methods``; seed mean, thick; each seed, thin), a fine-tune drawn after the steps of its
+    start; the mean pose's validation medians dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -220,6 +230,8 @@ def plot_curves(study, results_dir: str, scene: str, path: str) -> str:
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     mean_pose = None
     for i, method in enumerate(study.order):
+        if methods is not None and method not in methods:
+            continue
         entry, colour = study.methods[method], f"C{i}"
         offset = _total_steps(study, entry.init_from) if entry.init_from else 0
         for seed in study.seeds:
@@ -253,12 +265,21 @@ def _fmt(values, digits=2) -> str:
     return f"{np.mean(values):.{digits}f} ({', '.join(f'{v:.{digits}f}' for v in values)})"
 
 
+def _ratio(method: dict) -> str:
+    ratio = method.get("validation_ratio_to_mean_pose")
+    return "-" if ratio is None else f"{ratio:.1f}"
+
+
 def markdown(out: dict) -> str:
     """The study's tables: per scene the trials, the final medians (mean over seeds, then each seed) and
     the comparisons with their intervals and Holm-adjusted p-values."""
     lines = []
     for scene, s in out["scenes"].items():
-        lines += [f"### {scene}", "", f"lam (lambda_analysis): {s['lam']}; mean pose {s['mean_pose']['median_position_m']:.2f} m "
+        if not s.get("complete", True):
+            lines += [f"### {scene} (still running: {', '.join(s['pending_methods'])} not finished)", ""]
+        else:
+            lines += [f"### {scene}", ""]
+        lines += [f"lam (lambda_analysis): {s['lam']}; mean pose {s['mean_pose']['median_position_m']:.2f} m "
                   f"/ {s['mean_pose']['median_rotation_deg']:.1f}°; oracle {s['nearest_training_pose_oracle']['median_position_m']:.2f} m "
                   f"/ {s['nearest_training_pose_oracle']['median_rotation_deg']:.1f}°; {s['test_frames']} test frames", "",
                   "Trials (tuning seed, validation medians; * selected):", "",
@@ -276,7 +297,7 @@ def markdown(out: dict) -> str:
             gain = m.get("improvement_last_quarter")
             lines.append(f"| {method} | {m['steps']} | {_fmt(m['median_position_m'])} | {_fmt(m['median_rotation_deg'])} | "
                          f"{_fmt(m['validation_median_position_m']) if 'validation_median_position_m' in m else '-'} | "
-                         f"{m.get('validation_ratio_to_mean_pose', float('nan')):.1f} | "
+                         f"{_ratio(m)} | "
                          f"{'-' if gain is None else f'{100 * gain:.1f} %'} | {m['converged']} |")
         lines += ["", "Comparisons (difference a - b of seed-mean medians, 95 % paired hierarchical bootstrap interval, "
                   "Holm over this scene):", "",
@@ -290,13 +311,13 @@ def markdown(out: dict) -> str:
     return "\n".join(lines)
 
 
-def write(study, results_dir: str, out_dir: str) -> dict:
+def write(study, results_dir: str, out_dir: str, partial: bool = False) -> dict:
     """Writes ``out_dir/summary.json``, ``out_dir/tables.md`` and ``out_dir/curves_<scene>.png`` from
-    ``results_dir``; returns the summary (with ``"markdown"``)."""
-    out = summary(study, results_dir)
+    ``results_dir`` (``partial``: see :func:`summary`); returns the summary (with ``"markdown"``)."""
+    out = summary(study, results_dir, partial)
     os.makedirs(out_dir, exist_ok=True)
-    for scene in out["scenes"]:
-        plot_curves(study, results_dir, scene, os.path.join(out_dir, f"curves_{scene}.png"))
+    for scene, s in out["scenes"].items():
+        plot_curves(study, results_dir, scene, os.path.join(out_dir, f"curves_{scene}.png"), list(s["methods"]))
     with open(os.path.join(out_dir, "summary.json"), "w") as f:
         json.dump(out, f, indent=2)
     text = markdown(out)

@@ -294,6 +294,23 @@ def test_the_summary_has_the_issue_keys_and_holm_over_the_scene(tmp_path, monkey
     assert retrieval["difference"] == pytest.approx(np.median([5 * (0.5 + k / 4) for k in range(4)]) / 2)
 
 
+@pytest.mark.slow
+def test_a_partial_report_summarises_the_finished_methods_of_a_running_scene(tmp_path, monkeypatch):
+    study = _tiny_study(tmp_path)
+    FakeRuns(monkeypatch, kill_at=7)  # motor_mse finished (4 trials, 2 seeds), killed in the fine-tune
+    with pytest.raises(KeyboardInterrupt):
+        study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    results = str(tmp_path / "results")
+    assert study_report.summary(study, results)["scenes"] == {}
+    out = study_report.write(study, results, str(tmp_path / "report"), partial=True)
+    scene = out["scenes"]["tiny"]
+    assert not scene["complete"] and scene["pending_methods"] == ["reprojection"]
+    assert set(scene["methods"]) == {"motor_mse", "retrieval_k1"} and out["pending_scenes"] == ["tiny"]
+    assert {(c["a"], c["b"]) for c in out["comparisons"]} == {("motor_mse", "retrieval_k1")}
+    assert "still running: reprojection" in out["markdown"]
+    assert os.path.exists(tmp_path / "report" / "curves_tiny.png")
+
+
 def test_a_curve_is_flat_when_its_last_quarter_improves_less_than_five_percent():
     def curve(values):
         return [{"step": 100 * (i + 1), "median_position_m": v} for i, v in enumerate(values)]
