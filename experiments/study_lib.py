@@ -37,6 +37,34 @@ from experiments import reporting, rundir
 RUN_FILE = "study_run.json"
 ERRORS_FILE = "test_errors.csv"
 LAMBDA_FILE = "lambda.json"
+BETA_FILE = "beta.json"
+FACTORS = {"lam_factor": "lam", "beta_factor": "beta"}  # grid fields that multiply a scene's own value
+
+
+def balanced_beta(position: np.ndarray, orientation: np.ndarray) -> dict:
+    """The ``beta`` at which PoseNet's two terms are equal for the mean pose of training poses.
+
+    ``beta = median_i ||t_i - t_mean|| / median_i d(q_i, q_mean)``, ``d`` the sign-invariant quaternion
+    distance ``min(||q - q_mean||, ||q + q_mean||)``, the mean pose that of ``experiments.poses.mean_pose``.
+    PoseNet asks that beta keep the expected position and orientation errors about equal; this is that
+    balance before training (at the end, rotations fall further, so a larger beta balances them).
+
+    Args:
+      position: ``(N, 3)`` camera centres in the regressed space (metres for ``"center"``).
+      orientation: ``(N, 4)`` unit quaternions ``(w, x, y, z)``.
+
+    Returns:
+      ``{"beta", "median_position", "median_quaternion_distance"}``.
+    """
+    from experiments import poses
+
+    t_mean, q_mean = poses.mean_pose(position, orientation)
+    q = np.asarray(orientation, np.float64)
+    spread = float(np.median(np.linalg.norm(np.asarray(position, np.float64) - t_mean, axis=-1)))
+    turn = float(np.median(np.minimum(np.linalg.norm(q - q_mean, axis=-1), np.linalg.norm(q + q_mean, axis=-1))))
+    if not (spread > 0 and turn > 0):
+        raise ValueError(f"balanced_beta: the training poses do not vary (median distances {spread}, {turn})")
+    return {"beta": spread / turn, "median_position": spread, "median_quaternion_distance": turn}
 
 
 def trials(study, method: str) -> list[dict]:
@@ -63,9 +91,10 @@ def check_order(study) -> list[str]:
 
 
 def run_config(study, scene: str, method: str, settings: dict, seed: int, scene_lam: float,
-               init_from: str = "") -> ml_collections.ConfigDict:
+               init_from: str = "", scene_beta: float | None = None) -> ml_collections.ConfigDict:
     """The run config of one trial or final run: ``study.base`` with the scene, the method's loss, last
-    layer and steps, ``settings`` (``lam_factor`` multiplies ``scene_lam``), the seed and the start."""
+    layer and steps, ``settings`` (``lam_factor`` multiplies ``scene_lam``, ``beta_factor``
+    ``scene_beta``), the seed and the start."""
     entry, where = study.methods[method], study.scenes[scene]
     config = ml_collections.ConfigDict(study.base.to_dict())
     config.dataset = where.dataset
@@ -83,6 +112,11 @@ def run_config(study, scene: str, method: str, settings: dict, seed: int, scene_
     for field, value in settings.items():
         if field == "lam_factor":
             config.lam = float(scene_lam) * float(value)
+            continue
+        if field == "beta_factor":
+            if scene_beta is None:
+                raise ValueError(f"study method {method!r}: beta_factor needs the scene's balanced beta")
+            config.beta = float(scene_beta) * float(value)
             continue
         *parents, leaf = field.split(".")
         target = config
@@ -164,6 +198,24 @@ class Study:
         logging.info("study: %s lam %g (%s)", scene, self._lams[scene], path)
         return self._lams[scene]
 
+    def scene_beta(self, scene: str, method: str) -> float | None:
+        """The balanced beta of the scene's training poses (:func:`balanced_beta`, kept in
+        ``results_dir/<scene>/beta.json``), or None when ``method`` does not tune ``beta_factor``."""
+        if self.study.methods[method].grid.field != "beta_factor":
+            return None
+        path = os.path.join(self.results_dir, scene, BETA_FILE)
+        if not os.path.exists(path):
+            from datasets import frames, targets
+
+            config = run_config(self.study, scene, method, {}, 0, float(self.study.base.lam))
+            train = frames.select_frames(config, "train")
+            normalization = targets.PositionNormalization.from_positions(train.position, config.position_normalization)
+            _write(path, dict(balanced_beta(normalization.encode(train.position), train.orientation),
+                              frames=len(train.position), position_normalization=config.position_normalization))
+        beta = float(_read(path)["beta"])
+        logging.info("study: %s balanced beta %g (%s)", scene, beta, path)
+        return beta
+
     def record(self, scene: str, method: str, name: str) -> dict | None:
         return read_record(self.results_dir, scene, method, name)
 
@@ -199,7 +251,7 @@ class Study:
 
     def _config(self, scene, method, settings, seed, name):
         config = run_config(self.study, scene, method, settings, seed, self.scene_lam(scene),
-                            self.start_of(scene, method, name))
+                            self.start_of(scene, method, name), self.scene_beta(scene, method))
         if not config.compilation_cache_dir:  # runs of one shape compile once for the whole study
             config.compilation_cache_dir = os.path.join(self.workdir, "xla_cache")
         return config
@@ -218,8 +270,9 @@ class Study:
 
         done = self.record(scene, method, name)
         if done is not None:
-            check_record(done, run_config(self.study, scene, method, settings, seed, self.scene_lam(scene)),
-                         self.result_dir(scene, method, name))
+            check_record(done, run_config(self.study, scene, method, settings, seed, self.scene_lam(scene),
+                                          scene_beta=self.scene_beta(scene, method)),
+                         self.result_dir(scene, method, name), settings)
             logging.info("study: %s/%s/%s finished earlier: skipped", scene, method, name)
             return done
         directory = self.run_dir(scene, method, name)
@@ -229,7 +282,8 @@ class Study:
         t0 = time.perf_counter()
         validation = evaluation.evaluate(directory, split="validation")
         record = {"scene": scene, "method": method, "name": name, "kind": "final" if name.startswith("seed_") else "trial",
-                  "settings": settings, "seed": int(seed), "lam": float(config.lam), "steps": int(config.num_train_steps),
+                  "settings": settings, "seed": int(seed), "lam": float(config.lam), "beta": float(config.beta),
+                  "steps": int(config.num_train_steps),
                   "decay_steps": int(config.optimizer.decay_steps),
                   "floor_rate": float(config.optimizer.floor_rate),
                   "init_from": config.init_from_workdir and os.path.relpath(config.init_from_workdir, self.workdir),
@@ -275,11 +329,23 @@ def _budget(config) -> dict:
             "floor_rate": float(config.optimizer.get("floor_rate", 0.0)), "lam": float(config.lam)}
 
 
-def check_record(record: dict, config, where: str) -> None:
-    """Raises when a finished run's record was made with another budget, schedule or lam than ``config``
-    (a study config changed after the run): its results must not be mixed into this study."""
+def _plain(settings: dict) -> dict:
+    """Settings with numbers as floats (a record's JSON may hold 1 where the grid says 1.0)."""
+    return {k: float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v for k, v in settings.items()}
+
+
+def check_record(record: dict, config, where: str, settings: dict | None = None) -> None:
+    """Raises when a finished run's record was made with another budget, schedule, lam or trial settings
+    than ``config`` and ``settings`` (a study config changed after the run): its results must not be mixed
+    into this study. ``beta`` is compared where the record has it (records before 2026-12-22 do not)."""
     expected = _budget(config)
+    if "beta" in record:
+        expected["beta"] = float(config.beta)
+    if settings is not None:
+        expected["settings"] = _plain(settings)
     found = {key: record.get(key) for key in expected}
+    if isinstance(found.get("settings"), dict):
+        found["settings"] = _plain(found["settings"])
     if found != expected:
         raise ValueError(f"study: {where}/{RUN_FILE} was made with {found}, but the study now asks for {expected}: "
                          "delete that directory (and the run's workdir) to rerun it, or restore the old config")

@@ -11,7 +11,8 @@ Fields of ``get_config()`` (a ConfigDict):
     ``validation_sequences`` (the held-out walks) and ``validation_rule`` (how they were chosen, words);
   ``base``: the run config every trial and final run starts from;
   ``methods``: name -> ``loss``, ``outputs`` (``config.model.outputs``), ``grid`` (own hyperparameter:
-    a run-config field, or ``lam_factor``, times the scene's recommended lam, with its values),
+    a run-config field, or ``lam_factor`` / ``beta_factor``, times the scene's recommended lam / balanced
+    beta, with its values),
     ``learning_rates`` (crossed with ``grid``), ``init_from`` (a method whose selected trial / final run
     of the same seed this one fine-tunes), ``steps`` (its training steps), ``monitor_train_frames``
     (``config.monitor_train_frames``: training frames also measured at each validation),
@@ -100,8 +101,10 @@ def methods() -> dict:
     return {
         # lam: the scene's lambda_analysis value (x1) and 10x below it (a log grid)
         "motor_mse": _method("motor_mse", "motor", ("lam_factor", (1.0, 0.1))),
-        # beta inside PoseNet's ranges (120-750 indoor, 250-2000 outdoor)
-        "posenet_beta": _method("posenet_beta", "pose", ("beta", (250.0, 1000.0))),
+        # beta: the scene's balanced beta (the mean pose's two terms equal, study_lib.balanced_beta) and 10x
+        # above it (rotations fall further than positions while training). PoseNet's published ranges
+        # (250 and 1000) left positions at the mean pose on the courtyard: withdrawn, docs/study.md.
+        "posenet_beta": _method("posenet_beta", "pose", ("beta_factor", (1.0, 10.0))),
         # initial s_q: Kendall and Cipolla's -3, and 0
         "homoscedastic": _method("homoscedastic", "pose", ("homoscedastic_init_s_q", (-3.0, 0.0))),
         # Kendall and Cipolla's fine-tune from the learned-weights model; its own hyperparameter is the rate

@@ -70,15 +70,52 @@ def test_paired_errors_must_have_one_shape_and_be_finite():
 # --- the study config ----------------------------------------------------------------------------------
 
 
-def _all_configs(study, lam=10.0):
+def _all_configs(study, lam=10.0, beta=20.0):
     """Every trial and final run config of the study on every scene (fine-tune starts left empty)."""
     out = []
     for scene, method in itertools.product(study.scenes, study.order):
         for settings in study_lib.trials(study, method):
-            out.append((scene, method, study_lib.run_config(study, scene, method, settings, study.tuning_seed, lam)))
+            out.append((scene, method, study_lib.run_config(study, scene, method, settings, study.tuning_seed, lam,
+                                                            scene_beta=beta)))
         for seed in study.seeds:
-            out.append((scene, method, study_lib.run_config(study, scene, method, {}, seed, lam)))
+            out.append((scene, method, study_lib.run_config(study, scene, method, {}, seed, lam, scene_beta=beta)))
     return out
+
+
+def test_the_balanced_beta_equals_the_mean_poses_position_over_its_quaternion_distance():
+    radius, angle = 3.0, np.deg2rad(40.0)
+    position = np.array([[radius, 0, 0], [-radius, 0, 0], [0, radius, 0], [0, -radius, 0]]) + [5.0, -2.0, 1.0]
+    half = angle / 2
+    orientation = np.array([[np.cos(half), 0, 0, s * np.sin(half)] for s in (1, -1, 1, -1)])
+    orientation[1] *= -1  # the sign of a quaternion does not matter
+    out = study_lib.balanced_beta(position, orientation)
+    assert out["median_position"] == pytest.approx(radius)
+    assert out["median_quaternion_distance"] == pytest.approx(2 * np.sin(angle / 4))  # |q - 1| for a turn
+    assert out["beta"] == pytest.approx(radius / (2 * np.sin(angle / 4)))
+    with pytest.raises(ValueError, match="do not vary"):
+        study_lib.balanced_beta(np.zeros((3, 3)), orientation[:3])
+
+
+def test_beta_factor_multiplies_the_scenes_balanced_beta_and_needs_it():
+    study = losses_study.get_config()
+    config = study_lib.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 10.0}, 0, 100.0, scene_beta=12.5)
+    assert config.beta == pytest.approx(125.0) and config.lam == 100.0 and config.loss == "posenet_beta"
+    with pytest.raises(ValueError, match="balanced beta"):
+        study_lib.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0)
+
+
+def test_a_finished_run_with_other_trial_settings_is_refused():
+    study = losses_study.get_config()
+    config = study_lib.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0, scene_beta=12.5)
+    record = {"steps": config.num_train_steps, "decay_steps": config.optimizer.decay_steps,
+              "floor_rate": config.optimizer.floor_rate, "lam": 100.0, "settings": {"beta": 250.0}}
+    with pytest.raises(ValueError, match="made with .*'beta': 250.0"):
+        study_lib.check_record(record, config, "where", {"beta_factor": 1.0})
+    record["settings"] = {"beta_factor": 1}
+    study_lib.check_record(record, config, "where", {"beta_factor": 1.0})  # 1 and 1.0 are the same setting
+    record["beta"] = 250.0
+    with pytest.raises(ValueError, match="'beta': 250.0"):
+        study_lib.check_record(record, config, "where", {"beta_factor": 1.0})
 
 
 @pytest.mark.parametrize("variant", ["", "kings"])
@@ -111,6 +148,7 @@ def test_every_method_gets_the_same_number_of_trials_and_the_same_learning_rates
     assert len({tuple(v) for v in grids.values()}) == 1
     lam = study_lib.trials(study, "motor_mse")
     assert {t["lam_factor"] for t in lam} == {1.0, 0.1}  # the rule's lam and 10x below it
+    assert {t["beta_factor"] for t in study_lib.trials(study, "posenet_beta")} == {1.0, 10.0}  # balanced, 10x
     assert study.tuning_seed not in study.seeds and len(study.seeds) >= 3
     finetune = [m for m in study.order if study.methods[m].init_from]
     assert finetune == ["reprojection"] and study.methods.reprojection.init_from == "homoscedastic"
