@@ -104,6 +104,15 @@ def test_beta_factor_multiplies_the_scenes_balanced_beta_and_needs_it():
         study_lib.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0)
 
 
+def test_the_scene_beta_is_read_from_the_results_and_only_for_a_beta_factor_grid(tmp_path):
+    study = losses_study.get_config()
+    os.makedirs(tmp_path / "courtyard")
+    json.dump({"beta": 7.5}, open(tmp_path / "courtyard" / study_lib.BETA_FILE, "w"))
+    runner = study_lib.Study(study, tmp_path / "work", tmp_path)
+    assert runner.scene_beta("courtyard", "posenet_beta") == 7.5
+    assert runner.scene_beta("courtyard", "motor_mse") is None  # no dataset is read for other methods
+
+
 def test_a_finished_run_with_other_trial_settings_is_refused():
     study = losses_study.get_config()
     config = study_lib.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0, scene_beta=12.5)
