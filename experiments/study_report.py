@@ -1,5 +1,6 @@
 """The loss study's report, made from its results directory alone (what ``experiments.study_lib`` wrote and
-the repository keeps under ``docs/study/runs``): ``summary.json``, the curves and the tables.
+the repository keeps under ``docs/study/runs``): ``summary.json``, the curves (``curves_<scene>.png``; a
+fine-tune's trials: ``<method>_<scene>.png``) and the tables.
 
 ``summary(study, results_dir)`` -> the dict of ``docs/study/summary.json``:
 ``{"scenes": {SCENE: {"mean_pose", "nearest_training_pose_oracle", "validation", "lam", "methods": {METHOD:
@@ -82,8 +83,7 @@ def flat(curve: list[dict], key: str = "median_position_m") -> dict:
 def _method_entry(study, results_dir, scene, method, head) -> dict | None:
     finals = [study_lib.read_record(results_dir, scene, method, f"seed_{int(s)}")
               for s in study.seeds]
-    trial_runs = [study_lib.read_record(results_dir, scene, method, f"trial_{i}")
-                  for i in range(len(study_lib.trials(study, method)))]
+    trial_runs = _trial_records(study, results_dir, scene, method)
     if any(r is None for r in finals) or any(r is None for r in trial_runs):
         return None
     chosen = study_lib.select(trial_runs)
@@ -260,6 +260,47 @@ def plot_curves(study, results_dir: str, scene: str, path: str, methods=None) ->
     return path
 
 
+def plot_fine_tune(study, results_dir: str, scene: str, method: str, path: str) -> str:
+    """``path``: a fine-tune's trials (one colour per setting) through its steps, validation (solid) and
+    its monitored training frames (dashed), median position and rotation, from its start's validation
+    medians at step 0 (the selected trial of the method it starts from)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    entry = study.methods[method]
+    start = study_lib.read_record(results_dir, scene, entry.init_from,
+                                  f"trial_{study_lib.select(_trial_records(study, results_dir, scene, entry.init_from))}")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for i, settings in enumerate(study_lib.trials(study, method)):
+        points = rundir.read_validation_curve(os.path.join(results_dir, scene, method, f"trial_{i}"))
+        label = ", ".join(f"{k.split('.')[-1]} {v:g}" for k, v in settings.items())
+        for ax, key in zip(axes, ("median_position_m", "median_rotation_deg")):
+            steps = [0] + [p["step"] for p in points]
+            ax.plot(steps, [start["validation"][key]] + [p[key] for p in points], color=f"C{i}", lw=1.8,
+                    label=f"{label} (validation)")
+            if points and f"train_{key}" in points[0]:
+                ax.plot(steps[1:], [p[f"train_{key}"] for p in points], color=f"C{i}", lw=1.2, ls="--",
+                        label=f"{label} (training frames)")
+    for ax, unit in zip(axes, ("position (m)", "rotation (°)")):
+        ax.set_xlabel(f"{method} step (from {entry.init_from}'s selected trial at step 0)")
+        ax.set_ylabel(f"median {unit}")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{scene}: the {method} fine-tune's trials, validation and training frames")
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _trial_records(study, results_dir: str, scene: str, method: str) -> list[dict]:
+    return [study_lib.read_record(results_dir, scene, method, f"trial_{i}")
+            for i in range(len(study_lib.trials(study, method)))]
+
+
 def _fmt(values, digits=2) -> str:
     values = [float(v) for v in values]
     return f"{np.mean(values):.{digits}f} ({', '.join(f'{v:.{digits}f}' for v in values)})"
@@ -318,6 +359,8 @@ def write(study, results_dir: str, out_dir: str, partial: bool = False) -> dict:
     os.makedirs(out_dir, exist_ok=True)
     for scene, s in out["scenes"].items():
         plot_curves(study, results_dir, scene, os.path.join(out_dir, f"curves_{scene}.png"), list(s["methods"]))
+        for method in [m for m in study.order if m in s["methods"] and study.methods[m].init_from]:
+            plot_fine_tune(study, results_dir, scene, method, os.path.join(out_dir, f"{method}_{scene}.png"))
     with open(os.path.join(out_dir, "summary.json"), "w") as f:
         json.dump(out, f, indent=2)
     text = markdown(out)

@@ -339,6 +339,9 @@ def test_the_summary_has_the_issue_keys_and_holm_over_the_scene(tmp_path, monkey
         assert set(c) >= {"scene", "a", "b", "metric", "difference", "ci95", "holm_significant"}
     retrieval = next(c for c in out["comparisons"] if c["b"] == "retrieval_k1" and c["metric"] == "position")
     assert retrieval["difference"] == pytest.approx(np.median([5 * (0.5 + k / 4) for k in range(4)]) / 2)
+    study_report.write(study, str(tmp_path / "results"), str(tmp_path / "report"))
+    assert sorted(os.listdir(tmp_path / "report")) == ["curves_tiny.png", "reprojection_tiny.png", "summary.json",
+                                                      "tables.md"]
 
 
 @pytest.mark.slow
