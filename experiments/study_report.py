@@ -96,8 +96,9 @@ def _method_entry(study, results_dir, scene, method, head) -> dict | None:
     return {
         "head": head, "steps": _total_steps(study, method),
         "selected": trial_runs[chosen]["settings"], "selected_trial": chosen, "trials": len(trial_runs),
-        "trial_results": [{"settings": r["settings"], "lam": r["lam"], "validation": r["validation"]} for r in trial_runs],
-        "seeds": [int(s) for s in study.seeds], "lam": finals[0]["lam"],
+        "trial_results": [{"settings": r["settings"], "lam": r["lam"], "beta": _beta(study, method, r),
+                           "validation": r["validation"]} for r in trial_runs],
+        "seeds": [int(s) for s in study.seeds], "lam": finals[0]["lam"], "beta": _beta(study, method, finals[0]),
         "median_position_m": [r["test"]["median_position_m"] for r in finals],
         "median_rotation_deg": [r["test"]["median_rotation_deg"] for r in finals],
         "validation_median_position_m": [v["median_position_m"] for v in val],
@@ -108,6 +109,12 @@ def _method_entry(study, results_dir, scene, method, head) -> dict | None:
         "converged": bool(shape["flat"] and val_ratio >= TARGET_RATIO),
         "train_seconds": float(sum(r["train_seconds"] + r.get("eval_seconds", 0.0) for r in finals + trial_runs)),
     }
+
+
+def _beta(study, method: str, record: dict) -> float | None:
+    """The PoseNet beta a run of ``method`` used, or None when its loss has no beta (or its record,
+    written before 2026-12-22, does not say)."""
+    return record.get("beta") if study.methods[method].loss == "posenet_beta" else None
 
 
 def _total_steps(study, method: str) -> int:
@@ -324,12 +331,14 @@ def markdown(out: dict) -> str:
                   f"/ {s['mean_pose']['median_rotation_deg']:.1f}°; oracle {s['nearest_training_pose_oracle']['median_position_m']:.2f} m "
                   f"/ {s['nearest_training_pose_oracle']['median_rotation_deg']:.1f}°; {s['test_frames']} test frames", "",
                   "Trials (tuning seed, validation medians; * selected):", "",
-                  "| method | settings | lam | validation position (m) | validation rotation (°) | score |", "|---|---|---|---|---|---|"]
+                  "| method | settings | lam | beta | validation position (m) | validation rotation (°) | score |",
+                  "|---|---|---|---|---|---|---|"]
         for method, m in s["methods"].items():
             for i, t in enumerate(m.get("trial_results", [])):
                 star = " *" if i == m["selected_trial"] else ""
                 v = t["validation"]
-                lines.append(f"| {method}{star} | {t['settings']} | {t['lam']:g} | {v['median_position_m']:.2f} | "
+                beta = "-" if t.get("beta") is None else f"{t['beta']:.3g}"
+                lines.append(f"| {method}{star} | {t['settings']} | {t['lam']:g} | {beta} | {v['median_position_m']:.2f} | "
                              f"{v['median_rotation_deg']:.2f} | {v['score']:.3f} |")
         lines += ["", "Final runs (test medians, mean over seeds and each seed):", "",
                   "| method | steps | position (m) | rotation (°) | validation position (m) | x mean pose (val) | last-quarter gain | converged |",

@@ -330,6 +330,7 @@ def test_the_summary_has_the_issue_keys_and_holm_over_the_scene(tmp_path, monkey
         assert key in motor
     assert motor["selected"] == {"optimizer.learning_rate": 3e-3, "lam_factor": 1.0} and motor["trials"] == 4
     assert motor["median_position_m"] == [5.0, 5.0] and motor["seeds"] == [0, 1]
+    assert motor["beta"] is None  # a motor loss has no PoseNet beta
     assert scene["methods"]["reprojection"]["steps"] == 2 + 5  # its own and its start's
     assert set(scene["methods"]) == {"motor_mse", "reprojection", "retrieval_k1", "retrieval_k1@reprojection"}
     pairs = {(c["a"], c["b"], c["metric"]) for c in out["comparisons"]}
