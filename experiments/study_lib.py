@@ -90,11 +90,38 @@ def check_order(study) -> list[str]:
     return names
 
 
+def steps_of(study, scene: str, method: str, final: bool) -> int:
+    """Training steps of one run of ``method`` on ``scene``: the method's ``steps``, or, for a final run
+    (``final``) of a method trained from scratch, the scene's ``final_steps`` where it sets one (trials
+    are then tuned at the shorter budget, the same for every method)."""
+    entry = study.methods[method]
+    final_steps = int(study.scenes[scene].get("final_steps", 0) or 0)
+    if final and final_steps and not entry.init_from:
+        return final_steps
+    return int(entry.steps)
+
+
+def total_steps(study, scene: str, method: str, final: bool) -> int:
+    """Steps behind a run's model: its own (:func:`steps_of`) plus those of the run it fine-tunes."""
+    entry = study.methods[method]
+    start = total_steps(study, scene, entry.init_from, final) if entry.init_from else 0
+    return steps_of(study, scene, method, final) + start
+
+
+def legacy_start_steps(study, method: str) -> int | None:
+    """The start's steps of a fine-tune record written before ``start_steps`` was recorded (2026-12-22):
+    then every start had its own method's ``steps``. None for a method trained from scratch."""
+    entry = study.methods[method]
+    if not entry.init_from:
+        return None
+    return int(study.methods[entry.init_from].steps) + (legacy_start_steps(study, entry.init_from) or 0)
+
+
 def run_config(study, scene: str, method: str, settings: dict, seed: int, scene_lam: float,
-               init_from: str = "", scene_beta: float | None = None) -> ml_collections.ConfigDict:
-    """The run config of one trial or final run: ``study.base`` with the scene, the method's loss, last
-    layer and steps, ``settings`` (``lam_factor`` multiplies ``scene_lam``, ``beta_factor``
-    ``scene_beta``), the seed and the start."""
+               init_from: str = "", scene_beta: float | None = None, final: bool = False) -> ml_collections.ConfigDict:
+    """The run config of one trial or final run (``final``): ``study.base`` with the scene, the method's
+    loss, last layer and steps (:func:`steps_of`), ``settings`` (``lam_factor`` multiplies ``scene_lam``,
+    ``beta_factor`` ``scene_beta``), the seed and the start."""
     entry, where = study.methods[method], study.scenes[scene]
     config = ml_collections.ConfigDict(study.base.to_dict())
     config.dataset = where.dataset
@@ -104,8 +131,9 @@ def run_config(study, scene: str, method: str, settings: dict, seed: int, scene_
         config.validation_sequences = tuple(where.validation_sequences)
     config.loss = entry.loss
     config.model.outputs = entry.outputs
-    config.num_train_steps = int(entry.steps)
-    config.optimizer.decay_steps = max(1, round(float(study.get("decay_fraction", 1.0)) * int(entry.steps)))
+    steps = steps_of(study, scene, method, final)
+    config.num_train_steps = steps
+    config.optimizer.decay_steps = max(1, round(float(study.get("decay_fraction", 1.0)) * steps))
     config.monitor_train_frames = int(entry.get("monitor_train_frames", 0))
     config.eval_every_epochs = int(entry.get("eval_every_epochs", config.eval_every_epochs))
     config.lam = float(scene_lam)
@@ -251,7 +279,8 @@ class Study:
 
     def _config(self, scene, method, settings, seed, name):
         config = run_config(self.study, scene, method, settings, seed, self.scene_lam(scene),
-                            self.start_of(scene, method, name), self.scene_beta(scene, method))
+                            self.start_of(scene, method, name), self.scene_beta(scene, method),
+                            final=name.startswith("seed_"))
         if not config.compilation_cache_dir:  # runs of one shape compile once for the whole study
             config.compilation_cache_dir = os.path.join(self.workdir, "xla_cache")
         return config
@@ -264,15 +293,23 @@ class Study:
         release_memory()
         return time.perf_counter() - t0
 
+    def _start_steps(self, scene: str, method: str, final: bool) -> int | None:
+        entry = self.study.methods[method]
+        return total_steps(self.study, scene, entry.init_from, final) if entry.init_from else None
+
     def run(self, scene: str, method: str, name: str, settings: dict, seed: int) -> dict:
         """Trains and evaluates one run unless its record exists; returns the record."""
         from experiments import evaluation
 
         done = self.record(scene, method, name)
+        final = name.startswith("seed_")
+        start_steps = self._start_steps(scene, method, final)
         if done is not None:
+            if start_steps is not None:
+                done = {"start_steps": legacy_start_steps(self.study, method), **done}
             check_record(done, run_config(self.study, scene, method, settings, seed, self.scene_lam(scene),
-                                          scene_beta=self.scene_beta(scene, method)),
-                         self.result_dir(scene, method, name), settings)
+                                          scene_beta=self.scene_beta(scene, method), final=final),
+                         self.result_dir(scene, method, name), settings, start_steps)
             logging.info("study: %s/%s/%s finished earlier: skipped", scene, method, name)
             return done
         directory = self.run_dir(scene, method, name)
@@ -285,7 +322,7 @@ class Study:
                   "settings": settings, "seed": int(seed), "lam": float(config.lam), "beta": float(config.beta),
                   "steps": int(config.num_train_steps),
                   "decay_steps": int(config.optimizer.decay_steps),
-                  "floor_rate": float(config.optimizer.floor_rate),
+                  "floor_rate": float(config.optimizer.floor_rate), "start_steps": start_steps,
                   "init_from": config.init_from_workdir and os.path.relpath(config.init_from_workdir, self.workdir),
                   "train_seconds": trained,
                   "validation": dict(_medians(validation), score=validation_score(validation))}
@@ -334,15 +371,19 @@ def _plain(settings: dict) -> dict:
     return {k: float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v for k, v in settings.items()}
 
 
-def check_record(record: dict, config, where: str, settings: dict | None = None) -> None:
+def check_record(record: dict, config, where: str, settings: dict | None = None,
+                 start_steps: int | None = None) -> None:
     """Raises when a finished run's record was made with another budget, schedule, lam or trial settings
-    than ``config`` and ``settings`` (a study config changed after the run): its results must not be mixed
-    into this study. ``beta`` is compared where the record has it (records before 2026-12-22 do not)."""
+    than ``config`` and ``settings``, or (a fine-tune) from a start of other than ``start_steps`` steps (a
+    study config changed after the run): its results must not be mixed into this study. ``beta`` is
+    compared where the record has it (records before 2026-12-22 do not)."""
     expected = _budget(config)
     if "beta" in record:
         expected["beta"] = float(config.beta)
     if settings is not None:
         expected["settings"] = _plain(settings)
+    if start_steps is not None:
+        expected["start_steps"] = int(start_steps)
     found = {key: record.get(key) for key in expected}
     if isinstance(found.get("settings"), dict):
         found["settings"] = _plain(found["settings"])

@@ -94,7 +94,8 @@ def _method_entry(study, results_dir, scene, method, head) -> dict | None:
     test_ratio = float(np.mean([r["test"]["mean_pose"]["median_position_m"] / r["test"]["median_position_m"]
                                 for r in finals]))
     return {
-        "head": head, "steps": _total_steps(study, method),
+        "head": head, "steps": _record_steps(study, method, finals[0]),
+        "trial_steps": _record_steps(study, method, trial_runs[0]),
         "selected": trial_runs[chosen]["settings"], "selected_trial": chosen, "trials": len(trial_runs),
         "trial_results": [{"settings": r["settings"], "lam": r["lam"], "beta": _beta(study, method, r),
                            "validation": r["validation"]} for r in trial_runs],
@@ -117,10 +118,17 @@ def _beta(study, method: str, record: dict) -> float | None:
     return record.get("beta") if study.methods[method].loss == "posenet_beta" else None
 
 
-def _total_steps(study, method: str) -> int:
-    """Training steps behind a method's model: its own, plus those of the run it fine-tunes."""
-    entry = study.methods[method]
-    return int(entry.steps) + (_total_steps(study, entry.init_from) if entry.init_from else 0)
+def _start_steps(study, method: str, record: dict) -> int:
+    """Steps behind the start a run fine-tuned (0 for a run from scratch), as its record says."""
+    if not study.methods[method].init_from:
+        return 0
+    found = record.get("start_steps")
+    return int(found) if found is not None else int(study_lib.legacy_start_steps(study, method))
+
+
+def _record_steps(study, method: str, record: dict) -> int:
+    """Training steps behind a run's model, from its record: its own plus its start's."""
+    return int(record["steps"]) + _start_steps(study, method, record)
 
 
 def _retrieval_entry(study, base: dict, results_dir, scene, method, k) -> dict:
@@ -239,15 +247,15 @@ def plot_curves(study, results_dir: str, scene: str, path: str, methods=None) ->
     for i, method in enumerate(study.order):
         if methods is not None and method not in methods:
             continue
-        entry, colour = study.methods[method], f"C{i}"
-        offset = _total_steps(study, entry.init_from) if entry.init_from else 0
+        colour, offset = f"C{i}", 0
         for seed in study.seeds:
             directory = os.path.join(results_dir, scene, method, f"seed_{int(seed)}")
+            record = study_lib.read_record(results_dir, scene, method, f"seed_{int(seed)}") or {}
+            offset = _start_steps(study, method, record) if record else offset
             points = rundir.read_validation_curve(directory)
             for ax, key in zip(axes, ("median_position_m", "median_rotation_deg")):
                 ax.plot([offset + p["step"] for p in points], [p[key] for p in points], color=colour, lw=0.6, alpha=0.5)
-            record = study_lib.read_record(results_dir, scene, method, f"seed_{int(seed)}")
-            mean_pose = mean_pose or (record or {}).get("validation", {}).get("mean_pose")
+            mean_pose = mean_pose or record.get("validation", {}).get("mean_pose")
         curve = seed_curve(results_dir, scene, method, study.seeds)
         for ax, key in zip(axes, ("median_position_m", "median_rotation_deg")):
             ax.plot([offset + p["step"] for p in curve], [p[key] for p in curve], color=colour, lw=2, label=method)

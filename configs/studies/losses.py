@@ -8,7 +8,8 @@ used in tuning. ``experiments.study_lib`` runs it; ``docs/study.md`` is the writ
 
 Fields of ``get_config()`` (a ConfigDict):
   ``scenes``: name -> ``dataset`` (TFDS), ``depths`` (lambda_analysis' distortion depths, m),
-    ``validation_sequences`` (the held-out walks) and ``validation_rule`` (how they were chosen, words);
+    ``validation_sequences`` (the held-out walks), ``validation_rule`` (how they were chosen, words) and
+    ``final_steps`` (the final runs' steps for every method trained from scratch; 0: its ``steps``);
   ``base``: the run config every trial and final run starts from;
   ``methods``: name -> ``loss``, ``outputs`` (``config.model.outputs``), ``grid`` (own hyperparameter:
     a run-config field, or ``lam_factor`` / ``beta_factor``, times the scene's recommended lam / balanced
@@ -29,7 +30,10 @@ import ml_collections
 
 from configs import synthetic
 
-STEPS = 2000  # training steps of every run trained from scratch (flat validation curves: docs/study.md)
+STEPS = 2000  # training steps of every tuning trial trained from scratch
+FINAL_STEPS = 4000  # and of every final run trained from scratch: at 2000 steps two of the courtyard's
+#                     final validation curves still fell (motor_mse 5.4 %, posenet_beta 7.9 % in the last
+#                     quarter, against the 5 % rule; docs/study.md), so the final budget was doubled for all
 DECAY_FRACTION = 0.75  # the rate falls smoothly to FLOOR_RATE of its start over this share of a run's
 #                        steps and holds there, so the last quarter asks whether more steps would help
 FLOOR_RATE = 0.1
@@ -48,10 +52,10 @@ SEEDS = (0, 1, 2)
 # neighbouring lanes 0.4-0.6 m away each way, as test does. Holding out both directions would leave a
 # gap of two lane spacings with no training view at all (extrapolation again, as the last-10 % split).
 SCENES = {
-    "courtyard": dict(dataset="synthetic_scene/courtyard", depths=(10.0, 30.0),
+    "courtyard": dict(dataset="synthetic_scene/courtyard", depths=(10.0, 30.0), final_steps=FINAL_STEPS,
                       # lanes 1/9, 4/9, 7/9 (clockwise, anticlockwise, clockwise)
                       validation_sequences=("train_01", "train_04", "train_07")),
-    "room": dict(dataset="synthetic_scene/room", depths=(1.5, 4.0),
+    "room": dict(dataset="synthetic_scene/room", depths=(1.5, 4.0), final_steps=FINAL_STEPS,
                  # lane 1/3 (train_01): inside the test lanes 1/2 and 1/6 is only the innermost lane
                  validation_sequences=("train_01",)),
 }
@@ -140,7 +144,7 @@ def _kings(study: ml_collections.ConfigDict) -> None:
     sequence 4 (the training sequences are 1, 4, 5, 6, 8; test 2, 3, 7), a whole walk; check its share and
     place (the runner logs both) before trusting it, since the synthetic rule needs lanes."""
     study.scenes = {"kings": dict(dataset="cambridge_landmarks/kings_college", depths=(10.0, 50.0),
-                                  validation_sequences=("seq4",),
+                                  validation_sequences=("seq4",), final_steps=0,
                                   validation_rule="one whole training sequence (seq4), its frames never in training")}
     config = study.base
     config.image_size = 224

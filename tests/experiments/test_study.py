@@ -78,7 +78,8 @@ def _all_configs(study, lam=10.0, beta=20.0):
             out.append((scene, method, study_lib.run_config(study, scene, method, settings, study.tuning_seed, lam,
                                                             scene_beta=beta)))
         for seed in study.seeds:
-            out.append((scene, method, study_lib.run_config(study, scene, method, {}, seed, lam, scene_beta=beta)))
+            out.append((scene, method, study_lib.run_config(study, scene, method, {}, seed, lam, scene_beta=beta,
+                                                            final=True)))
     return out
 
 
@@ -140,8 +141,13 @@ def test_every_run_of_the_study_is_the_same_network_but_for_its_output_count(var
     same = {(c.image_size, c.batch_size, c.preprocessing, c.optimizer.ema_decay, c.optimizer.decay_rate)
             for _, _, c in configs}
     assert len(same) == 1  # one input, batch and schedule shape for all
-    scratch = {c.num_train_steps for _, m, c in configs if not study.methods[m].init_from}
-    assert scratch == {int(study.base.num_train_steps)}
+    # every trial from scratch has one budget, every final run from scratch its scene's final budget
+    scratch = {(scene, c.seed == study.tuning_seed, c.num_train_steps, c.optimizer.decay_steps)
+               for scene, m, c in configs if not study.methods[m].init_from}
+    steps = int(study.base.num_train_steps)
+    assert scratch == {(scene, trial, n, round(study.decay_fraction * n))
+                       for scene in study.scenes for trial, n in
+                       ((True, steps), (False, int(study.scenes[scene].final_steps) or steps))}
     from experiments import config_check
 
     for _, _, config in configs:
@@ -314,6 +320,42 @@ def test_a_finished_run_made_with_another_budget_is_refused_not_mixed_in(tmp_pat
     study.methods.motor_mse.steps = 6  # the budget changed after the runs
     with pytest.raises(ValueError, match=r"motor_mse/trial_0/study_run.json was made with .*'steps': 5"):
         study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+
+
+@pytest.mark.slow
+def test_final_runs_train_the_scenes_final_budget_and_a_fine_tune_records_its_starts(tmp_path, monkeypatch):
+    study = _tiny_study(tmp_path)
+    study.scenes.tiny.final_steps = 8
+    fake = FakeRuns(monkeypatch)
+    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    budgets = {os.path.relpath(w, tmp_path / "work"): c.num_train_steps for w, c in fake.trained}
+    assert budgets[os.path.join("tiny", "motor_mse", "trial_0")] == 5
+    assert budgets[os.path.join("tiny", "motor_mse", "seed_1")] == 8  # tuned at 5 steps, final at 8
+    assert budgets[os.path.join("tiny", "reprojection", "seed_1")] == 2  # a fine-tune keeps its own steps
+    results = str(tmp_path / "results")
+    starts = {name: study_lib.read_record(results, "tiny", "reprojection", name)["start_steps"]
+              for name in ("trial_0", "seed_0")}
+    assert starts == {"trial_0": 5, "seed_0": 8}
+    scene = study_report.summary(study, results)["scenes"]["tiny"]
+    assert (scene["methods"]["motor_mse"]["steps"], scene["methods"]["motor_mse"]["trial_steps"]) == (8, 5)
+    assert (scene["methods"]["reprojection"]["steps"], scene["methods"]["reprojection"]["trial_steps"]) == (10, 7)
+
+
+@pytest.mark.slow
+def test_a_fine_tune_recorded_from_a_start_of_another_budget_is_refused(tmp_path, monkeypatch):
+    study = _tiny_study(tmp_path)
+    FakeRuns(monkeypatch)
+    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    path = tmp_path / "results" / "tiny" / "reprojection" / "seed_0" / study_lib.RUN_FILE
+    record = json.loads(path.read_text())
+    del record["start_steps"]  # as written before start_steps was recorded: its start had 5 steps
+    path.write_text(json.dumps(record))
+    rerun = FakeRuns(monkeypatch)
+    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    assert rerun.trained == []  # read as the legacy 5-step start: accepted, nothing retrained
+    config = study_lib.run_config(study, "tiny", "reprojection", record["settings"], 0, 10.0, final=True)
+    with pytest.raises(ValueError, match=r"reprojection/seed_0/study_run.json was made with .*'start_steps': 5"):
+        study_lib.check_record({**record, "start_steps": 5}, config, "tiny/reprojection/seed_0", record["settings"], 8)
 
 
 @pytest.mark.slow
