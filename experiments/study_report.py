@@ -4,8 +4,9 @@ fine-tune's trials: ``<method>_<scene>.png``) and the tables.
 
 ``summary(study, results_dir)`` -> the dict of ``docs/study/summary.json``:
 ``{"scenes": {SCENE: {"mean_pose", "nearest_training_pose_oracle", "validation", "lam", "methods": {METHOD:
-{"head", "steps", "selected", "trials", "trial_results", "seeds", "median_position_m", "median_rotation_deg",
-"curve", "converged", ...}}}}, "comparisons": [...], "wall_seconds"}``. Methods: the regressors of the
+{"head", "steps", "trial_steps", "selected", "trials", "trial_results", "seeds", "median_position_m",
+"median_rotation_deg", "curve", "converged", ...}}}}, "comparisons": [...], "wall_seconds"}`` (``steps``:
+behind a final run's model, a fine-tune's start included; ``trial_steps``: the same of a tuning trial). Methods: the regressors of the
 study, ``retrieval_k<k>`` (retrieval in the reference method's features) and ``retrieval_k<k>@<method>`` (in
 another regressor's). Comparisons (:mod:`experiments.study_stats`): the reference against every other
 method, and each other regressor against retrieval in its own features, per scene and metric; Holm's
