@@ -98,9 +98,10 @@ def _method_entry(study, results_dir, scene, method, head) -> dict | None:
         "head": head, "steps": _record_steps(study, method, finals[0]),
         "trial_steps": _record_steps(study, method, trial_runs[0]),
         "selected": trial_runs[chosen]["settings"], "selected_trial": chosen, "trials": len(trial_runs),
-        "trial_results": [{"settings": r["settings"], "lam": r["lam"], "beta": _beta(study, method, r),
+        "trial_results": [{"settings": r["settings"], "lam": _lam(study, method, r), "beta": _beta(study, method, r),
                            "validation": r["validation"]} for r in trial_runs],
-        "seeds": [int(s) for s in study.seeds], "lam": finals[0]["lam"], "beta": _beta(study, method, finals[0]),
+        "seeds": [int(s) for s in study.seeds], "lam": _lam(study, method, finals[0]),
+        "beta": _beta(study, method, finals[0]),
         "median_position_m": [r["test"]["median_position_m"] for r in finals],
         "median_rotation_deg": [r["test"]["median_rotation_deg"] for r in finals],
         "validation_median_position_m": [v["median_position_m"] for v in val],
@@ -111,6 +112,12 @@ def _method_entry(study, results_dir, scene, method, head) -> dict | None:
         "converged": bool(shape["flat"] and val_ratio >= TARGET_RATIO),
         "train_seconds": float(sum(r["train_seconds"] + r.get("eval_seconds", 0.0) for r in finals + trial_runs)),
     }
+
+
+def _lam(study, method: str, record: dict) -> float | None:
+    """The ``lam`` (metres) a run of ``method`` used, or None when its network does not regress a motor
+    (``outputs != "motor"``): the PoseNet losses never read ``lam``, though their configs carry one."""
+    return record["lam"] if study.methods[method].outputs == "motor" else None
 
 
 def _beta(study, method: str, record: dict) -> float | None:
@@ -347,7 +354,8 @@ def markdown(out: dict) -> str:
                 star = " *" if i == m["selected_trial"] else ""
                 v = t["validation"]
                 beta = "-" if t.get("beta") is None else f"{t['beta']:.3g}"
-                lines.append(f"| {method}{star} | {t['settings']} | {t['lam']:g} | {beta} | {v['median_position_m']:.2f} | "
+                lam = "-" if t.get("lam") is None else f"{t['lam']:g}"
+                lines.append(f"| {method}{star} | {t['settings']} | {lam} | {beta} | {v['median_position_m']:.2f} | "
                              f"{v['median_rotation_deg']:.2f} | {v['score']:.3f} |")
         lines += ["", "Final runs (test medians, mean over seeds and each seed):", "",
                   "| method | steps | position (m) | rotation (°) | validation position (m) | x mean pose (val) | last-quarter gain | converged |",

@@ -373,6 +373,9 @@ def test_the_summary_has_the_issue_keys_and_holm_over_the_scene(tmp_path, monkey
     assert motor["selected"] == {"optimizer.learning_rate": 3e-3, "lam_factor": 1.0} and motor["trials"] == 4
     assert motor["median_position_m"] == [5.0, 5.0] and motor["seeds"] == [0, 1]
     assert motor["beta"] is None  # a motor loss has no PoseNet beta
+    assert motor["lam"] is not None and all(t["lam"] is not None for t in motor["trial_results"])
+    reprojection = scene["methods"]["reprojection"]  # a pose head never reads lam
+    assert reprojection["lam"] is None and all(t["lam"] is None for t in reprojection["trial_results"])
     assert scene["methods"]["reprojection"]["steps"] == 2 + 5  # its own and its start's
     assert set(scene["methods"]) == {"motor_mse", "reprojection", "retrieval_k1", "retrieval_k1@reprojection"}
     pairs = {(c["a"], c["b"], c["metric"]) for c in out["comparisons"]}
