@@ -34,6 +34,9 @@ STEPS = 2000  # training steps of every tuning trial trained from scratch
 FINAL_STEPS = 4000  # and of every final run trained from scratch: at 2000 steps two of the courtyard's
 #                     final validation curves still fell (motor_mse 5.4 %, posenet_beta 7.9 % in the last
 #                     quarter, against the 5 % rule; docs/study.md), so the final budget was doubled for all
+COURTYARD_FINAL_STEPS = 6000  # the courtyard's: at 4000 steps posenet_beta's seed-averaged curve still
+#                               dipped 10.8 % in the last quarter (docs/study.md), so the courtyard's final
+#                               budget was raised for every method alike; the room was flat at FINAL_STEPS
 DECAY_FRACTION = 0.75  # the rate falls smoothly to FLOOR_RATE of its start over this share of a run's
 #                        steps and holds there, so the last quarter asks whether more steps would help
 FLOOR_RATE = 0.1
@@ -52,7 +55,8 @@ SEEDS = (0, 1, 2)
 # neighbouring lanes 0.4-0.6 m away each way, as test does. Holding out both directions would leave a
 # gap of two lane spacings with no training view at all (extrapolation again, as the last-10 % split).
 SCENES = {
-    "courtyard": dict(dataset="synthetic_scene/courtyard", depths=(10.0, 30.0), final_steps=FINAL_STEPS,
+    "courtyard": dict(dataset="synthetic_scene/courtyard", depths=(10.0, 30.0),
+                      final_steps=COURTYARD_FINAL_STEPS,
                       # lanes 1/9, 4/9, 7/9 (clockwise, anticlockwise, clockwise)
                       validation_sequences=("train_01", "train_04", "train_07")),
     "room": dict(dataset="synthetic_scene/room", depths=(1.5, 4.0), final_steps=FINAL_STEPS,
