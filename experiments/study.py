@@ -4,7 +4,8 @@ Runs the study's tuning trials and final runs, one scene after another (``DIR/<s
 killed study continues where it stopped, from what ``--results_dir`` holds), then writes the summary, the
 tables and the curves (:mod:`experiments.study_lib`, :mod:`experiments.study_report`). ``--report_only``
 only rewrites the report from ``--results_dir``; ``--partial`` adds the finished methods of a scene
-still running. Run it from a fixed commit (a ``git worktree``) with the
+still running; ``--block_length`` only fixes each scene's bootstrap block length from validation errors
+(before the final runs: the protocol). Run it from a fixed commit (a ``git worktree``) with the
 workdir outside the work tree, and commit ``--results_dir`` as runs finish.
 """
 
@@ -20,6 +21,9 @@ _RESULTS = flags.DEFINE_string("results_dir", "docs/study/runs", "Where each fin
 _REPORT = flags.DEFINE_string("report_dir", "docs/study", "Where summary.json, tables.md and the curves go.")
 _SCENES = flags.DEFINE_list("scenes", None, "Scenes to run (default: every scene of the study).")
 _REPORT_ONLY = flags.DEFINE_bool("report_only", False, "Only write the report from --results_dir.")
+_BLOCK_LENGTH = flags.DEFINE_bool("block_length", False, "Only fix each scene's bootstrap block length from the "
+                                  "validation errors of study.block_length_from (retrained where missing), "
+                                  "writing <results_dir>/<scene>/block_length.json.")
 _PARTIAL = flags.DEFINE_bool("partial", False, "Also report a scene still running, from its finished methods "
                              "(marked \"complete\": false in summary.json).")
 
@@ -33,7 +37,12 @@ def main(argv):
             raise app.UsageError("--workdir is required unless --report_only")
         runner = study_lib.Study(study, _WORKDIR.value, _RESULTS.value)
         for scene in _SCENES.value or list(study.scenes):
-            runner.run_scene(scene)
+            if _BLOCK_LENGTH.value:
+                print(f"{scene}: block length {runner.block_length(scene)['block']} frames")
+            else:
+                runner.run_scene(scene)
+        if _BLOCK_LENGTH.value:
+            return
     out = study_report.write(study, _RESULTS.value, _REPORT.value, _PARTIAL.value)
     print(out["markdown"])
     if out["pending_scenes"]:

@@ -9,14 +9,21 @@ retrieval in the run's features and the nearest-training-pose oracle) and on val
 ``init_from`` fine-tunes: its trials start from the selected trial of that method, its final runs from
 that method's final run of the same seed.
 
-Directories: ``workdir/<scene>/<method>/{trial_<i>,seed_<k>}`` hold the runs (checkpoints, reports);
-``results_dir/<scene>/<method>/{trial_<i>,seed_<k>}`` their small outputs, written when a run finishes and
-meant to be committed: ``study_run.json`` (settings, times, validation and test medians),
-``validation_curve.jsonl`` and, for final runs, ``test_errors.csv`` (per-frame errors of the regression,
-retrieval and the oracle). A run whose ``study_run.json`` is in ``results_dir`` is finished and skipped,
-so a study resumes from committed results on a fresh machine; a fine-tune whose start has no checkpoint
-in ``workdir`` retrains that start first (same config and seed: the same weights). ``--scenes`` runs one
-scene at a time. :mod:`experiments.study_report` turns ``results_dir`` into the summary and the plots.
+Runs are keyed by their settings, not by their place in a grid (:func:`settings_key`): a trial is
+``<scene>/<method>/trial_<key>``, the final runs of a setting ``<scene>/<method>/final_<key>/seed_<k>``; a
+fine-tune's key ends with ``_from_<its start's key>``. A grid that gains a value reuses the runs it already
+has; a run whose record holds other settings than its key says is refused; finals of a setting that is no
+longer selected stay where they are and are not read.
+
+Directories: ``workdir/<scene>/<method>/<run>`` hold the runs (checkpoints, reports);
+``results_dir/<scene>/<method>/<run>`` their small outputs, written when a run finishes and meant to be
+committed: ``study_run.json`` (settings, times, validation and test medians), ``validation_curve.jsonl``,
+``validation_errors.csv`` (per-frame validation errors) and, for final runs, ``test_errors.csv`` (per-frame
+errors of the regression, retrieval and the oracle). A run whose ``study_run.json`` is in ``results_dir``
+is finished and skipped, so a study resumes from committed results on a fresh machine; a fine-tune whose
+start has no checkpoint in ``workdir`` retrains that start first (same config and seed: the same
+weights). ``--scenes`` runs one scene at a time. :mod:`experiments.study_report` turns ``results_dir``
+into the summary and the plots.
 """
 
 from __future__ import annotations
@@ -32,13 +39,17 @@ import ml_collections
 import numpy as np
 from absl import logging
 
-from experiments import reporting, rundir
+from experiments import reporting, rundir, study_stats
 
 RUN_FILE = "study_run.json"
 ERRORS_FILE = "test_errors.csv"
+VALIDATION_ERRORS_FILE = "validation_errors.csv"
 LAMBDA_FILE = "lambda.json"
 BETA_FILE = "beta.json"
+BLOCK_LENGTH_FILE = "block_length.json"
 FACTORS = {"lam_factor": "lam", "beta_factor": "beta"}  # grid fields that multiply a scene's own value
+SHORT_NAMES = {"optimizer.learning_rate": "lr", "lam_factor": "lam_x", "beta_factor": "beta_x",
+               "homoscedastic_init_s_q": "s_q"}  # in run keys; other fields by their last part
 
 
 def balanced_beta(position: np.ndarray, orientation: np.ndarray) -> dict:
@@ -88,6 +99,54 @@ def check_order(study) -> list[str]:
         if start and start not in names[:i]:
             raise ValueError(f"study method {name!r} fine-tunes {start!r}, which must come before it in study.order")
     return names
+
+
+def _ordered(settings: dict) -> list[tuple[str, object]]:
+    """The learning rate first, then the other fields by name."""
+    rate = [(k, v) for k, v in settings.items() if k == "optimizer.learning_rate"]
+    return rate + sorted((k, v) for k, v in settings.items() if k != "optimizer.learning_rate")
+
+
+def settings_key(settings: dict) -> str:
+    """A run's settings as a directory name: ``{"optimizer.learning_rate": 0.003, "lam_factor": 0.1}`` ->
+    ``"lr0.003_lam_x0.1"`` (:data:`SHORT_NAMES`, values in ``%g``; the learning rate first)."""
+    if not settings:
+        raise ValueError("settings_key: no settings")
+    parts = []
+    for field, value in _ordered(settings):
+        name = SHORT_NAMES.get(field, field.split(".")[-1])
+        parts.append(f"{name}{float(value):g}" if isinstance(value, (int, float)) else f"{name}{value}")
+    return "_".join(parts)
+
+
+def run_key(settings: dict, start_key: str = "") -> str:
+    """The key of a run: its :func:`settings_key`, and for a fine-tune ``_from_<start_key>`` (the key of the
+    setting it starts from), so that a fine-tune of another start is another run."""
+    return settings_key(settings) + (f"_from_{start_key}" if start_key else "")
+
+
+def trial_name(key: str) -> str:
+    """A tuning trial's directory under ``<scene>/<method>``."""
+    return f"trial_{key}"
+
+
+def final_name(key: str, seed: int) -> str:
+    """A final run's directory under ``<scene>/<method>``: ``final_<key>/seed_<k>``."""
+    return os.path.join(f"final_{key}", f"seed_{int(seed)}")
+
+
+def selected_interior(study, method: str, settings: dict) -> bool:
+    """True when the selected ``settings`` lie inside the method's grid on every axis (neither its smallest
+    nor its largest value; an axis of fewer than three values has no inside)."""
+    entry = study.methods[method]
+    axes = {entry.grid.field: [float(v) for v in entry.grid.choices]}
+    if entry.learning_rates:
+        axes["optimizer.learning_rate"] = [float(v) for v in entry.learning_rates]
+    for field, values in axes.items():
+        value = float(settings[field])
+        if len(values) < 3 or value in (min(values), max(values)):
+            return False
+    return True
 
 
 def steps_of(study, scene: str, method: str, final: bool) -> int:
@@ -247,40 +306,69 @@ class Study:
     def record(self, scene: str, method: str, name: str) -> dict | None:
         return read_record(self.results_dir, scene, method, name)
 
+    def start_key(self, scene: str, method: str) -> str:
+        """The key of the setting a fine-tune starts from (the selected one of its ``init_from``), or ""."""
+        entry = self.study.methods[method]
+        return self.selected_key(scene, entry.init_from) if entry.init_from else ""
+
+    def selected_key(self, scene: str, method: str) -> str:
+        """The :func:`run_key` of the method's selected setting (its start's included)."""
+        return run_key(self.selected(scene, method)[1], self.start_key(scene, method))
+
+    def trial_names(self, scene: str, method: str) -> list[str]:
+        """The directory names of the method's trials, in grid order."""
+        start = self.start_key(scene, method)
+        return [trial_name(run_key(settings, start)) for settings in trials(self.study, method)]
+
     def trial_records(self, scene: str, method: str) -> list[dict]:
         """The method's finished trial records, in grid order (raises if one is missing)."""
-        records = [self.record(scene, method, f"trial_{i}") for i in range(len(trials(self.study, method)))]
-        missing = [i for i, r in enumerate(records) if r is None]
+        names = self.trial_names(scene, method)
+        records = [self.record(scene, method, name) for name in names]
+        missing = [name for name, r in zip(names, records) if r is None]
         if missing:
             raise ValueError(f"study: {scene}/{method} trials {missing} have not run: no selection yet")
         return records
 
     def selected(self, scene: str, method: str) -> tuple[int, dict]:
+        """``(index in the grid, settings)`` of the method's selected trial (:func:`select`)."""
         records = self.trial_records(scene, method)
         i = select(records)
-        return i, records[i]["settings"]
+        return i, trials(self.study, method)[i]
 
-    def start_of(self, scene: str, method: str, name: str) -> str:
-        """The run directory a fine-tune starts from (retrained first when it has no checkpoint)."""
+    def final_names(self, scene: str, method: str) -> list[str]:
+        """The directory names of the method's final runs (its selected setting), one per seed."""
+        key = self.selected_key(scene, method)
+        return [final_name(key, seed) for seed in self.study.seeds]
+
+    def start_name(self, scene: str, method: str, final: bool, seed: int) -> str:
+        """The run a fine-tune starts from: its start method's selected trial, or (``final``) that method's
+        final run of the same seed; "" for a method trained from scratch."""
         entry = self.study.methods[method]
         if not entry.init_from:
             return ""
-        start_name = name if name.startswith("seed_") else f"trial_{self.selected(scene, entry.init_from)[0]}"
-        directory = self.run_dir(scene, entry.init_from, start_name)
+        key = self.selected_key(scene, entry.init_from)
+        return os.path.join(scene, entry.init_from, final_name(key, seed) if final else trial_name(key))
+
+    def ensure_start(self, scene: str, method: str, final: bool, seed: int) -> str:
+        """The run directory a fine-tune starts from, retrained first when it has no checkpoint here."""
+        name = self.start_name(scene, method, final, seed)
+        if not name:
+            return ""
+        directory = os.path.join(self.workdir, name)
         if not os.path.isdir(os.path.join(directory, "checkpoints")):
-            record = self.record(scene, entry.init_from, start_name)
+            start_scene, start_method, start_run = name.split(os.sep, 2)
+            record = self.record(start_scene, start_method, start_run)
             if record is None:
-                raise ValueError(f"study: {scene}/{method}/{name} starts from {scene}/{entry.init_from}/{start_name}, "
-                                 "which has not run")
+                raise ValueError(f"study: {scene}/{method} starts from {name}, which has not run")
             logging.warning("study: %s has no checkpoint here (a fresh machine?): retraining it, same config and "
-                            "seed, for the fine-tune %s/%s/%s", directory, scene, method, name)
-            self._train(self._config(scene, entry.init_from, record["settings"], record["seed"], start_name), directory)
+                            "seed, for the fine-tune of %s/%s", directory, scene, method)
+            self._train(self._config(start_scene, start_method, record["settings"], record["seed"], final), directory)
         return directory
 
-    def _config(self, scene, method, settings, seed, name):
+    def _config(self, scene, method, settings, seed, final):
         config = run_config(self.study, scene, method, settings, seed, self.scene_lam(scene),
-                            self.start_of(scene, method, name), self.scene_beta(scene, method),
-                            final=name.startswith("seed_"))
+                            self.ensure_start(scene, method, final, seed), self.scene_beta(scene, method),
+                            final=final)
         if not config.compilation_cache_dir:  # runs of one shape compile once for the whole study
             config.compilation_cache_dir = os.path.join(self.workdir, "xla_cache")
         return config
@@ -297,38 +385,47 @@ class Study:
         entry = self.study.methods[method]
         return total_steps(self.study, scene, entry.init_from, final) if entry.init_from else None
 
-    def run(self, scene: str, method: str, name: str, settings: dict, seed: int) -> dict:
-        """Trains and evaluates one run unless its record exists; returns the record."""
+    def _check_done(self, done: dict, scene: str, method: str, name: str, settings: dict, seed: int,
+                    final: bool) -> dict:
+        start_steps = self._start_steps(scene, method, final)
+        if start_steps is not None:
+            done = {"start_steps": legacy_start_steps(self.study, method), **done}
+        check_record(done, run_config(self.study, scene, method, settings, seed, self.scene_lam(scene),
+                                      scene_beta=self.scene_beta(scene, method), final=final),
+                     os.path.join(scene, method, name), settings, start_steps,
+                     self.start_name(scene, method, final, seed) or None)
+        return done
+
+    def run(self, scene: str, method: str, name: str, settings: dict, seed: int, final: bool) -> dict:
+        """Trains and evaluates one run (``name``: :func:`trial_name` or :func:`final_name`) unless its record
+        exists (then checks that it was made with these settings); returns the record."""
         from experiments import evaluation
 
         done = self.record(scene, method, name)
-        final = name.startswith("seed_")
-        start_steps = self._start_steps(scene, method, final)
         if done is not None:
-            if start_steps is not None:
-                done = {"start_steps": legacy_start_steps(self.study, method), **done}
-            check_record(done, run_config(self.study, scene, method, settings, seed, self.scene_lam(scene),
-                                          scene_beta=self.scene_beta(scene, method), final=final),
-                         self.result_dir(scene, method, name), settings, start_steps)
+            done = self._check_done(done, scene, method, name, settings, seed, final)
             logging.info("study: %s/%s/%s finished earlier: skipped", scene, method, name)
             return done
         directory = self.run_dir(scene, method, name)
-        config = self._config(scene, method, settings, seed, name)
+        config = self._config(scene, method, settings, seed, final)
         logging.info("study: training %s/%s/%s (%s, seed %d) in %s", scene, method, name, settings, seed, directory)
         trained = self._train(config, directory)
         t0 = time.perf_counter()
         validation = evaluation.evaluate(directory, split="validation")
-        record = {"scene": scene, "method": method, "name": name, "kind": "final" if name.startswith("seed_") else "trial",
+        record = {"scene": scene, "method": method, "name": name, "kind": "final" if final else "trial",
                   "settings": settings, "seed": int(seed), "lam": float(config.lam), "beta": float(config.beta),
                   "steps": int(config.num_train_steps),
                   "decay_steps": int(config.optimizer.decay_steps),
-                  "floor_rate": float(config.optimizer.floor_rate), "start_steps": start_steps,
+                  "floor_rate": float(config.optimizer.floor_rate),
+                  "start_steps": self._start_steps(scene, method, final),
                   "init_from": config.init_from_workdir and os.path.relpath(config.init_from_workdir, self.workdir),
                   "train_seconds": trained,
                   "validation": dict(_medians(validation), score=validation_score(validation))}
         out = self.result_dir(scene, method, name)
         os.makedirs(out, exist_ok=True)
-        if record["kind"] == "final":
+        write_errors(os.path.join(evaluation.default_output_dir(directory, "validation"), reporting.PREDICTIONS_FILE),
+                     os.path.join(out, VALIDATION_ERRORS_FILE))
+        if final:
             test = evaluation.evaluate(directory, split="test", retrieval=tuple(self.study.retrieval_k))
             record["test"] = _medians(test)
             record["test"]["retrieval"] = {k: {"median_position_m": v["standard"]["median_position_m"],
@@ -352,13 +449,56 @@ class Study:
             raise ValueError(f"--scenes: {scene!r} is not a scene of the study (its scenes: {sorted(self.study.scenes)})")
         t0 = time.perf_counter()
         for method in check_order(self.study):
-            for i, settings in enumerate(trials(self.study, method)):
-                self.run(scene, method, f"trial_{i}", settings, int(self.study.tuning_seed))
+            for name, settings in zip(self.trial_names(scene, method), trials(self.study, method)):
+                self.run(scene, method, name, settings, int(self.study.tuning_seed), final=False)
             chosen, settings = self.selected(scene, method)
             logging.info("study: %s/%s selected trial %d %s on validation", scene, method, chosen, settings)
-            for seed in self.study.seeds:
-                self.run(scene, method, f"seed_{int(seed)}", settings, int(seed))
+            for name, seed in zip(self.final_names(scene, method), self.study.seeds):
+                self.run(scene, method, name, settings, int(seed), final=True)
         logging.info("study: %s finished in %.0f s (this invocation)", scene, time.perf_counter() - t0)
+
+    def block_length(self, scene: str) -> dict:
+        """The scene's bootstrap block length (:func:`experiments.study_stats.block_length`) from the
+        validation errors of the trials ``study.block_length_from`` names (``(method, settings items)``
+        pairs; :meth:`validation_errors`),
+        written to ``results_dir/<scene>/block_length.json``: ``{"block", "estimates", "series", "from"}``
+        (``series``: walk x metric per model, in ``from``'s order)."""
+        series, sources = [], {}
+        for method, settings in self.study.block_length_from:
+            path = self.validation_errors(scene, method, dict(settings))
+            found = walk_series(path)
+            series += found
+            sources[method] = {"errors": os.path.relpath(path, self.results_dir), "series": len(found)}
+        out = dict(study_stats.block_length(series), **{"from": sources, "series": len(series)})
+        _write(os.path.join(self.results_dir, scene, BLOCK_LENGTH_FILE), out)
+        logging.info("study: %s block length %d frames (estimates %s)", scene, out["block"],
+                     ", ".join(f"{e:.1f}" for e in out["estimates"]))
+        return out
+
+    def validation_errors(self, scene: str, method: str, settings: dict) -> str:
+        """The ``validation_errors.csv`` of the method's finished trial of ``settings`` (a trial trained from
+        scratch): written when missing by retraining the trial here (same config and seed) and evaluating
+        it on validation (a retrained score other than the recorded one, to 1e-4 relative, is logged)."""
+        from experiments import evaluation
+
+        name = trial_name(run_key(settings))
+        record = self.record(scene, method, name)
+        if record is None:
+            raise ValueError(f"study: {scene}/{method}/{name} has not run: no validation errors to read")
+        path = os.path.join(self.result_dir(scene, method, name), VALIDATION_ERRORS_FILE)
+        if os.path.exists(path):
+            return path
+        directory = self.run_dir(scene, method, name)
+        if not os.path.isdir(os.path.join(directory, "checkpoints")):
+            self._train(self._config(scene, method, record["settings"], record["seed"], False), directory)
+        score = validation_score(evaluation.evaluate(directory, split="validation"))
+        if not np.isclose(score, record["validation"]["score"], rtol=1e-4):
+            logging.warning("study: %s/%s/%s retrained here scores %.6f on validation, its record %.6f (another "
+                            "jax or machine): its validation errors are this run's", scene, method, name, score,
+                            record["validation"]["score"])
+        write_errors(os.path.join(evaluation.default_output_dir(directory, "validation"), reporting.PREDICTIONS_FILE),
+                     path)
+        return path
 
 
 def _budget(config) -> dict:
@@ -372,11 +512,12 @@ def _plain(settings: dict) -> dict:
 
 
 def check_record(record: dict, config, where: str, settings: dict | None = None,
-                 start_steps: int | None = None) -> None:
+                 start_steps: int | None = None, init_from: str | None = None) -> None:
     """Raises when a finished run's record was made with another budget, schedule, lam or trial settings
-    than ``config`` and ``settings``, or (a fine-tune) from a start of other than ``start_steps`` steps (a
-    study config changed after the run): its results must not be mixed into this study. ``beta`` is
-    compared where the record has it (records before 2026-12-22 do not)."""
+    than ``config`` and ``settings``, or (a fine-tune) from a start of other than ``start_steps`` steps or
+    other than the run ``init_from`` (``<scene>/<method>/<run>``) (a study config changed after the run): its
+    results must not be mixed into this study. ``beta`` is compared where the record has it (records
+    before 2026-12-22 do not)."""
     expected = _budget(config)
     if "beta" in record:
         expected["beta"] = float(config.beta)
@@ -384,6 +525,8 @@ def check_record(record: dict, config, where: str, settings: dict | None = None,
         expected["settings"] = _plain(settings)
     if start_steps is not None:
         expected["start_steps"] = int(start_steps)
+    if init_from is not None:
+        expected["init_from"] = init_from
     found = {key: record.get(key) for key in expected}
     if isinstance(found.get("settings"), dict):
         found["settings"] = _plain(found["settings"])
@@ -396,6 +539,36 @@ def read_record(results_dir: str, scene: str, method: str, name: str) -> dict | 
     """The ``study_run.json`` of ``results_dir/<scene>/<method>/<name>``, or None when it has not finished."""
     path = os.path.join(results_dir, scene, method, name, RUN_FILE)
     return _read(path) if os.path.exists(path) else None
+
+
+def read_errors(path: str) -> dict[str, np.ndarray]:
+    """An errors file (:data:`ERRORS_FILE`, :data:`VALIDATION_ERRORS_FILE`) as ``{"image_path": (N,) str,
+    column: (N,) float}``, in the file's frame order."""
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{path}: no frames")
+    return {"image_path": np.array([r["image_path"] for r in rows], object),
+            **{c: np.array([float(r[c]) for r in rows]) for c in rows[0] if c != "image_path"}}
+
+
+def walk_of(image_path: str) -> str:
+    """The walk (sequence) of a frame: its image path's folder (``test_01/frame00012.jpg`` -> ``test_01``;
+    ``seq2/frame00001.png`` -> ``seq2``); frames without a folder form one walk, ``""``."""
+    return os.path.dirname(str(image_path))
+
+
+def walk_series(path: str, columns=("position_error_m", "rotation_error_deg")) -> list[np.ndarray]:
+    """Each walk's per-frame errors of an errors file, frames in name order within the walk: one ``(n,)``
+    series per walk and column (walks in order of first appearance, then the columns)."""
+    errors = read_errors(path)
+    walks = np.array([walk_of(p) for p in errors["image_path"]], object)
+    out = []
+    for walk in dict.fromkeys(walks.tolist()):
+        index = np.flatnonzero(walks == walk)
+        index = index[np.argsort(errors["image_path"][index].astype(str), kind="stable")]
+        out += [errors[c][index] for c in columns]
+    return out
 
 
 def write_errors(predictions_csv: str, out_csv: str) -> None:

@@ -6,10 +6,37 @@ on the same data, input, budget and schedule; each is tuned with the same number
 validation split of whole training walks (never on test), then trained again with ``SEEDS``, seeds not
 used in tuning. ``experiments.study_lib`` runs it; ``docs/study.md`` is the write-up.
 
+The protocol of the third pass (written 2026-12-23, before its runs; ``docs/study.md`` states it in
+words; a change after a result is seen is a new, dated, disclosed round):
+
+- Grids, fixed in advance, no adaptive growth: every method trained from scratch, learning rates
+  ``LEARNING_RATES`` x three values of its own hyperparameter (``methods()``), 9 trials each at ``STEPS``
+  steps with ``TUNING_SEED``; the fine-tune, 5 rates. Selection: the lowest validation score
+  (``experiments.study_lib.validation_score``); a selection on an edge of its grid is reported
+  (``selected_interior`` false), not chased.
+- Budgets: final runs ``COURTYARD_FINAL_STEPS`` (courtyard) and ``FINAL_STEPS`` (room), the fine-tune
+  ``FINE_TUNE_STEPS``; no further budget rounds. Convergence (``CONVERGENCE``), position and rotation
+  alike, on the seed-averaged validation curve: the last quarter improves its best value before it by less
+  than ``flat_tolerance``; a fine-tune is judged on its own curve, its start's stated beside it.
+- Seeds ``SEEDS`` (0-4) for the final runs.
+- Statistics (``STATISTICS``): the difference of seed-averaged test medians; a hierarchical bootstrap
+  resampling seeds, then blocks of ``block_length`` consecutive test frames within each walk; its 95 %
+  interval and two-sided p. The block length of each scene (``SCENES[...]["block_length"]``) is the
+  largest Politis-White estimate over the validation walks' per-frame errors, both metrics, of the
+  previous round's selected trials (``BLOCK_LENGTH_FROM``), rounded up
+  (``experiments.study_stats.block_length``; never test errors).
+- Decision rule: the primary family (``PRIMARY``: motor_mse against posenet_beta and homoscedastic, in
+  position and rotation, 4 per scene) and the secondary family (retrieval against each regressor in its
+  own features, and the fine-tune's change to its start) are Holm-corrected per scene, each on its own;
+  a difference is called when its Holm-adjusted p is below ``alpha``. The paired t-test over the seeds'
+  median differences is reported beside it and decides nothing. A difference not called is "no
+  difference detected"; no equivalence is claimed (no margin was set).
+
 Fields of ``get_config()`` (a ConfigDict):
   ``scenes``: name -> ``dataset`` (TFDS), ``depths`` (lambda_analysis' distortion depths, m),
-    ``validation_sequences`` (the held-out walks), ``validation_rule`` (how they were chosen, words) and
-    ``final_steps`` (the final runs' steps for every method trained from scratch; 0: its ``steps``);
+    ``validation_sequences`` (the held-out walks), ``validation_rule`` (how they were chosen, words),
+    ``final_steps`` (the final runs' steps for every method trained from scratch; 0: its ``steps``) and
+    ``block_length`` (test frames per bootstrap block);
   ``base``: the run config every trial and final run starts from;
   ``methods``: name -> ``loss``, ``outputs`` (``config.model.outputs``), ``grid`` (own hyperparameter:
     a run-config field, or ``lam_factor`` / ``beta_factor``, times the scene's recommended lam / balanced
@@ -20,7 +47,10 @@ Fields of ``get_config()`` (a ConfigDict):
     ``eval_every_epochs`` (how often its curve is measured);
   ``order``: the methods in the order they run (a fine-tune after the method it starts from);
   ``decay_fraction``: each run's rate decays over this share of its steps, then holds at its floor;
-  ``tuning_seed``, ``seeds``; ``retrieval_k``; ``statistics`` (bootstrap samples, its seed, alpha).
+  ``tuning_seed``, ``seeds``; ``retrieval_k``; ``statistics`` (bootstrap samples, its seed, alpha);
+  ``primary``: the primary family's ``(a, b)`` pairs; ``convergence`` (``flat_tolerance``,
+  ``target_ratio``); ``block_length_from``: ``(method, ((field, value), ...))`` pairs, the trials whose
+  validation errors fix the block length.
 
 Compute (2-core CPU, measured 2026-12-18): see ``docs/study.md``. For a GPU and a real scene:
 ``get_config("kings")`` (``configs/studies/losses.py:kings``) keeps every rule and scales the network up.
@@ -43,9 +73,19 @@ FLOOR_RATE = 0.1
 FINE_TUNE_STEPS = 400  # the reprojection fine-tune's steps, after its start's STEPS
 MONITOR_TRAIN_FRAMES = 300  # the fine-tune also measures its training frames at every validation
 EVAL_EVERY_EPOCHS = 2  # validation (the curves) every this many epochs
-LEARNING_RATES = (1e-3, 3e-3)  # shared by every method trained from scratch (Adam's first rate)
+LEARNING_RATES = (1e-3, 3e-3, 1e-2)  # shared by every method trained from scratch (Adam's first rate); 1e-2
+#                                     added in the third pass: 3e-3, the top, was selected everywhere
 TUNING_SEED = 100  # the seed of every tuning trial; the final runs use SEEDS
-SEEDS = (0, 1, 2)
+SEEDS = (0, 1, 2, 3, 4)  # five since the third pass (three before)
+CONVERGENCE = dict(flat_tolerance=0.05,  # the last quarter may improve the best value before it by less
+                   target_ratio=3.0)  # and the validation median position is this many times the mean pose's
+STATISTICS = dict(bootstrap_samples=10_000, bootstrap_seed=0, alpha=0.05)
+PRIMARY = (("motor_mse", "posenet_beta"), ("motor_mse", "homoscedastic"))  # the primary family's pairs
+# The block length comes from the validation errors of the second pass's selected trials (tuning seed):
+BLOCK_LENGTH_FROM = {"motor_mse": {"optimizer.learning_rate": 3e-3, "lam_factor": 0.1},
+                     "posenet_beta": {"optimizer.learning_rate": 3e-3, "beta_factor": 1.0},
+                     "homoscedastic": {"optimizer.learning_rate": 3e-3, "homoscedastic_init_s_q": 0.0}}
+BLOCK_LENGTHS = {"courtyard": 0, "room": 0}  # frames per block, from BLOCK_LENGTH_FROM (docs/study.md)
 
 # Validation: whole training walks from inside the covered area. Rule: for each test lane, the training
 # lane just inside it is held out in one direction only (its reverse walk stays in training), the
@@ -56,10 +96,11 @@ SEEDS = (0, 1, 2)
 # gap of two lane spacings with no training view at all (extrapolation again, as the last-10 % split).
 SCENES = {
     "courtyard": dict(dataset="synthetic_scene/courtyard", depths=(10.0, 30.0),
-                      final_steps=COURTYARD_FINAL_STEPS,
+                      final_steps=COURTYARD_FINAL_STEPS, block_length=BLOCK_LENGTHS["courtyard"],
                       # lanes 1/9, 4/9, 7/9 (clockwise, anticlockwise, clockwise)
                       validation_sequences=("train_01", "train_04", "train_07")),
     "room": dict(dataset="synthetic_scene/room", depths=(1.5, 4.0), final_steps=FINAL_STEPS,
+                 block_length=BLOCK_LENGTHS["room"],
                  # lane 1/3 (train_01): inside the test lanes 1/2 and 1/6 is only the innermost lane
                  validation_sequences=("train_01",)),
 }
@@ -107,16 +148,19 @@ def _method(loss, outputs, grid, learning_rates=LEARNING_RATES, init_from="", st
 def methods() -> dict:
     """Each method's loss, last layer and tuning grid (learning rates x its own hyperparameter)."""
     return {
-        # lam: the scene's lambda_analysis value (x1) and 10x below it (a log grid)
-        "motor_mse": _method("motor_mse", "motor", ("lam_factor", (1.0, 0.1))),
-        # beta: the scene's balanced beta (the mean pose's two terms equal, study_lib.balanced_beta) and 10x
-        # above it (rotations fall further than positions while training). PoseNet's published ranges
-        # (250 and 1000) left positions at the mean pose on the courtyard: withdrawn, docs/study.md.
-        "posenet_beta": _method("posenet_beta", "pose", ("beta_factor", (1.0, 10.0))),
-        # initial s_q: Kendall and Cipolla's -3, and 0
-        "homoscedastic": _method("homoscedastic", "pose", ("homoscedastic_init_s_q", (-3.0, 0.0))),
+        # lam: the scene's lambda_analysis value (x1), 10x below it, and (third pass) 0.03, past the edge x0.1
+        "motor_mse": _method("motor_mse", "motor", ("lam_factor", (0.03, 0.1, 1.0))),
+        # beta: the scene's balanced beta (the mean pose's two terms equal, study_lib.balanced_beta), 10x
+        # above it (rotations fall further than positions while training), and (third pass) 0.3, past the
+        # edge x1. PoseNet's published ranges (250 and 1000) left positions at the mean pose on the
+        # courtyard: withdrawn and not counted, docs/study.md.
+        "posenet_beta": _method("posenet_beta", "pose", ("beta_factor", (0.3, 1.0, 10.0))),
+        # initial s_q: Kendall and Cipolla's -3, 0, and (third pass) +3, past the edge 0
+        "homoscedastic": _method("homoscedastic", "pose", ("homoscedastic_init_s_q", (-3.0, 0.0, 3.0))),
         # Kendall and Cipolla's fine-tune from the learned-weights model; its own hyperparameter is the rate
-        "reprojection": _method("reprojection", "pose", ("optimizer.learning_rate", (1e-5, 3e-5, 1e-4, 3e-4)),
+        # (3e-6 added in the third pass, below the edge 1e-5)
+        "reprojection": _method("reprojection", "pose",
+                                ("optimizer.learning_rate", (3e-6, 1e-5, 3e-5, 1e-4, 3e-4)),
                                 learning_rates=(), init_from="homoscedastic", steps=FINE_TUNE_STEPS,
                                 monitor_train_frames=MONITOR_TRAIN_FRAMES, eval_every_epochs=1),
     }
@@ -135,7 +179,10 @@ def get_config(arg: str = "") -> ml_collections.ConfigDict:
     study.tuning_seed = TUNING_SEED
     study.seeds = SEEDS
     study.retrieval_k = (1, 5)
-    study.statistics = dict(bootstrap_samples=10_000, bootstrap_seed=0, alpha=0.05)
+    study.statistics = dict(STATISTICS)
+    study.primary = PRIMARY
+    study.convergence = dict(CONVERGENCE)
+    study.block_length_from = tuple((method, tuple(settings.items())) for method, settings in BLOCK_LENGTH_FROM.items())
     if arg == "kings":
         _kings(study)
     elif arg:
@@ -148,7 +195,7 @@ def _kings(study: ml_collections.ConfigDict) -> None:
     sequence 4 (the training sequences are 1, 4, 5, 6, 8; test 2, 3, 7), a whole walk; check its share and
     place (the runner logs both) before trusting it, since the synthetic rule needs lanes."""
     study.scenes = {"kings": dict(dataset="cambridge_landmarks/kings_college", depths=(10.0, 50.0),
-                                  validation_sequences=("seq4",), final_steps=0,
+                                  validation_sequences=("seq4",), final_steps=0, block_length=0,
                                   validation_rule="one whole training sequence (seq4), its frames never in training")}
     config = study.base
     config.image_size = 224
@@ -163,3 +210,4 @@ def _kings(study: ml_collections.ConfigDict) -> None:
     config.checkpoint_every_steps = 2000
     for method in study.methods.values():
         method.steps = 30_000 if not method.init_from else 5_000
+    # block_length 0: fix it from the validation errors (``--block_length``) before the final runs

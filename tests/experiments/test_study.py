@@ -222,8 +222,30 @@ def _tiny_study(tmp_path) -> ml_collections.ConfigDict:
 
 # Validation scores of the tiny study's trials (position median; the mean pose is 10 m, 90 deg): motor
 # trial 2 (lr 3e-3, lam x1) and reprojection trial 1 are best on validation; on test they are the worst.
-VALIDATION = {("motor_mse", 0): 4.0, ("motor_mse", 1): 3.0, ("motor_mse", 2): 1.0, ("motor_mse", 3): 2.0,
-              ("reprojection", 0): 2.0, ("reprojection", 1): 0.5}
+MOTOR_KEYS = ["lr0.001_lam_x1", "lr0.001_lam_x0.1", "lr0.003_lam_x1", "lr0.003_lam_x0.1"]  # grid order
+FINE_TUNE_KEYS = ["lr1e-05_from_lr0.003_lam_x1", "lr0.0001_from_lr0.003_lam_x1"]
+VALIDATION = {("motor_mse", MOTOR_KEYS[0]): 4.0, ("motor_mse", MOTOR_KEYS[1]): 3.0, ("motor_mse", MOTOR_KEYS[2]): 1.0,
+              ("motor_mse", MOTOR_KEYS[3]): 2.0, ("reprojection", FINE_TUNE_KEYS[0]): 2.0,
+              ("reprojection", FINE_TUNE_KEYS[1]): 0.5}
+MOTOR_FINAL = f"final_{MOTOR_KEYS[2]}"
+FINE_TUNE_FINAL = f"final_{FINE_TUNE_KEYS[1]}"
+
+
+def _run_of(workdir: str) -> tuple[str, str]:
+    """``(method, run name)`` of a study run directory (``.../<method>/trial_<key>`` or
+    ``.../<method>/final_<key>/seed_<k>``)."""
+    parts = str(workdir).split(os.sep)
+    if parts[-1].startswith("seed_"):
+        return parts[-3], os.path.join(parts[-2], parts[-1])
+    return parts[-2], parts[-1]
+
+
+def _write_predictions(directory, errors, walks=("w0", "w0", "w1", "w1")):
+    os.makedirs(directory, exist_ok=True)
+    with open(os.path.join(directory, "predictions.csv"), "w") as f:
+        f.write("image_path,gt_x,position_error_m,rotation_error_deg,paper_position_error_m,"
+                "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg\n")
+        f.write("".join(f"{w}/f{k},0,{e},{e},{e},{e / 2},{e}\n" for k, (w, e) in enumerate(zip(walks, errors))))
 
 
 class FakeRuns:
@@ -247,23 +269,22 @@ class FakeRuns:
                                                "median_position_m": 1.0 + 4.0 / step, "median_rotation_deg": 3.0})
 
     def evaluate(self, workdir, split="test", retrieval=()):
+        from experiments import evaluation
+
         self.evaluated.append((workdir, split))
-        method, name = workdir.split(os.sep)[-2:]
+        method, name = _run_of(workdir)
         if split == "validation":
-            position = VALIDATION[(method, int(name.split("_")[1]))] if name.startswith("trial_") else 1.0
+            position = VALIDATION[(method, name[len("trial_"):])] if name.startswith("trial_") else 1.0
         else:
             position = self.test_value
         block = {"median_position_m": position, "median_rotation_deg": 5.0}
         results = {"split": split, "num_test_frames": 4, "standard": block,
                    "mean_pose_baseline": {"median_position_m": 10.0, "median_rotation_deg": 90.0}}
+        errors = [position * (0.5 + k / 4) for k in range(4)]
+        _write_predictions(evaluation.default_output_dir(workdir, split), errors)
         if split == "test":
             results["retrieval"] = {"k1": {"standard": block}}
             results["nearest_training_pose_oracle"] = {"standard": block}
-            errors = [position * (0.5 + k / 4) for k in range(4)]
-            with open(os.path.join(workdir, "predictions.csv"), "w") as f:
-                f.write("image_path,gt_x,position_error_m,rotation_error_deg,paper_position_error_m,"
-                        "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg\n")
-                f.write("".join(f"f{k},0,{e},{e},{e},{e / 2},{e}\n" for k, e in enumerate(errors)))
         return results
 
 
@@ -284,9 +305,11 @@ def test_the_selection_reads_validation_only_and_never_evaluates_a_trial_on_test
     assert [(c.lam, c.optimizer.learning_rate, c.seed) for w, c in finals if "motor_mse" in w] == [(10.0, 3e-3, 0),
                                                                                                   (10.0, 3e-3, 1)]
     # the reprojection trials fine-tune the selected motor trial, its final runs the motor run of their seed
-    starts = [(os.path.basename(w), os.path.basename(c.init_from_workdir)) for w, c in runs[5.0].trained
-              if "reprojection" in w]
-    assert starts == [("trial_0", "trial_2"), ("trial_1", "trial_2"), ("seed_0", "seed_0"), ("seed_1", "seed_1")]
+    starts = [(_run_of(w)[1], _run_of(c.init_from_workdir)[1]) for w, c in runs[5.0].trained if "reprojection" in w]
+    motor_trial = f"trial_{MOTOR_KEYS[2]}"
+    assert starts == [(f"trial_{FINE_TUNE_KEYS[0]}", motor_trial), (f"trial_{FINE_TUNE_KEYS[1]}", motor_trial),
+                      (os.path.join(FINE_TUNE_FINAL, "seed_0"), os.path.join(MOTOR_FINAL, "seed_0")),
+                      (os.path.join(FINE_TUNE_FINAL, "seed_1"), os.path.join(MOTOR_FINAL, "seed_1"))]
 
 
 @pytest.mark.slow
@@ -301,15 +324,20 @@ def test_a_killed_study_resumes_from_its_results_even_on_a_fresh_machine(tmp_pat
     names = [os.path.relpath(w, tmp_path / "new_work") for w, _ in fresh.trained]
     # the rest of motor_mse, the selected motor trial retrained for the reprojection trials' start, and the
     # finished seed_0 retrained for its fine-tune
-    assert names == [os.path.join("tiny", "motor_mse", "seed_1"), os.path.join("tiny", "motor_mse", "trial_2"),
-                     os.path.join("tiny", "reprojection", "trial_0"), os.path.join("tiny", "reprojection", "trial_1"),
-                     os.path.join("tiny", "motor_mse", "seed_0"), os.path.join("tiny", "reprojection", "seed_0"),
-                     os.path.join("tiny", "reprojection", "seed_1")]
-    record = study_lib.read_record(str(tmp_path / "results"), "tiny", "reprojection", "seed_1")
-    assert record["init_from"] == os.path.join("tiny", "motor_mse", "seed_1") and record["steps"] == 2
-    with open(tmp_path / "results" / "tiny" / "reprojection" / "seed_1" / study_lib.ERRORS_FILE) as f:
-        assert f.readline().strip() == ("image_path,position_error_m,rotation_error_deg,"
-                                        "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg")
+    motor, fine_tune = os.path.join("tiny", "motor_mse"), os.path.join("tiny", "reprojection")
+    assert names == [os.path.join(motor, MOTOR_FINAL, "seed_1"), os.path.join(motor, f"trial_{MOTOR_KEYS[2]}"),
+                     os.path.join(fine_tune, f"trial_{FINE_TUNE_KEYS[0]}"),
+                     os.path.join(fine_tune, f"trial_{FINE_TUNE_KEYS[1]}"),
+                     os.path.join(motor, MOTOR_FINAL, "seed_0"), os.path.join(fine_tune, FINE_TUNE_FINAL, "seed_0"),
+                     os.path.join(fine_tune, FINE_TUNE_FINAL, "seed_1")]
+    seed_1 = os.path.join(FINE_TUNE_FINAL, "seed_1")
+    record = study_lib.read_record(str(tmp_path / "results"), "tiny", "reprojection", seed_1)
+    assert record["init_from"] == os.path.join(motor, MOTOR_FINAL, "seed_1") and record["steps"] == 2
+    out = tmp_path / "results" / "tiny" / "reprojection" / seed_1
+    for name in (study_lib.ERRORS_FILE, study_lib.VALIDATION_ERRORS_FILE):
+        with open(out / name) as f:
+            assert f.readline().strip() == ("image_path,position_error_m,rotation_error_deg,"
+                                            "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg")
 
 
 @pytest.mark.slow
@@ -318,7 +346,7 @@ def test_a_finished_run_made_with_another_budget_is_refused_not_mixed_in(tmp_pat
     FakeRuns(monkeypatch)
     study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     study.methods.motor_mse.steps = 6  # the budget changed after the runs
-    with pytest.raises(ValueError, match=r"motor_mse/trial_0/study_run.json was made with .*'steps': 5"):
+    with pytest.raises(ValueError, match=rf"motor_mse/trial_{MOTOR_KEYS[0]}/study_run.json was made with .*'steps': 5"):
         study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
 
 
@@ -329,13 +357,13 @@ def test_final_runs_train_the_scenes_final_budget_and_a_fine_tune_records_its_st
     fake = FakeRuns(monkeypatch)
     study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     budgets = {os.path.relpath(w, tmp_path / "work"): c.num_train_steps for w, c in fake.trained}
-    assert budgets[os.path.join("tiny", "motor_mse", "trial_0")] == 5
-    assert budgets[os.path.join("tiny", "motor_mse", "seed_1")] == 8  # tuned at 5 steps, final at 8
-    assert budgets[os.path.join("tiny", "reprojection", "seed_1")] == 2  # a fine-tune keeps its own steps
+    assert budgets[os.path.join("tiny", "motor_mse", f"trial_{MOTOR_KEYS[0]}")] == 5
+    assert budgets[os.path.join("tiny", "motor_mse", MOTOR_FINAL, "seed_1")] == 8  # tuned at 5 steps, final at 8
+    assert budgets[os.path.join("tiny", "reprojection", FINE_TUNE_FINAL, "seed_1")] == 2  # a fine-tune: its own
     results = str(tmp_path / "results")
-    starts = {name: study_lib.read_record(results, "tiny", "reprojection", name)["start_steps"]
-              for name in ("trial_0", "seed_0")}
-    assert starts == {"trial_0": 5, "seed_0": 8}
+    trial, final = f"trial_{FINE_TUNE_KEYS[0]}", os.path.join(FINE_TUNE_FINAL, "seed_0")
+    starts = {name: study_lib.read_record(results, "tiny", "reprojection", name)["start_steps"] for name in (trial, final)}
+    assert starts == {trial: 5, final: 8}
     scene = study_report.summary(study, results)["scenes"]["tiny"]
     assert (scene["methods"]["motor_mse"]["steps"], scene["methods"]["motor_mse"]["trial_steps"]) == (8, 5)
     assert (scene["methods"]["reprojection"]["steps"], scene["methods"]["reprojection"]["trial_steps"]) == (10, 7)
@@ -346,7 +374,7 @@ def test_a_fine_tune_recorded_from_a_start_of_another_budget_is_refused(tmp_path
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch)
     study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
-    path = tmp_path / "results" / "tiny" / "reprojection" / "seed_0" / study_lib.RUN_FILE
+    path = tmp_path / "results" / "tiny" / "reprojection" / FINE_TUNE_FINAL / "seed_0" / study_lib.RUN_FILE
     record = json.loads(path.read_text())
     del record["start_steps"]  # as written before start_steps was recorded: its start had 5 steps
     path.write_text(json.dumps(record))
@@ -356,6 +384,9 @@ def test_a_fine_tune_recorded_from_a_start_of_another_budget_is_refused(tmp_path
     config = study_lib.run_config(study, "tiny", "reprojection", record["settings"], 0, 10.0, final=True)
     with pytest.raises(ValueError, match=r"reprojection/seed_0/study_run.json was made with .*'start_steps': 5"):
         study_lib.check_record({**record, "start_steps": 5}, config, "tiny/reprojection/seed_0", record["settings"], 8)
+    with pytest.raises(ValueError, match=r"was made with .*'init_from': 'tiny/motor_mse/"):
+        study_lib.check_record(record, config, "tiny/reprojection/seed_0", record["settings"], 8,
+                               init_from="tiny/motor_mse/final_other/seed_0")
 
 
 @pytest.mark.slow
