@@ -226,11 +226,12 @@ def validation_score(results: dict) -> float:
 
 def select(records: list[dict]) -> int:
     """Index of the selected trial: the lowest ``validation.score`` of the trial records (their
-    ``study_run.json``); only the ``validation`` block of each is read."""
-    scores = [r["validation"]["score"] for r in records]
-    if not scores or not all(np.isfinite(scores)):
+    ``study_run.json``); only the ``validation`` block of each is read. A non-finite score (a diverged
+    trial) is never selected; the first of equal scores is."""
+    scores = np.array([r["validation"]["score"] for r in records], np.float64)
+    if not len(scores) or not np.any(np.isfinite(scores)):
         raise ValueError(f"study selection: no finite validation scores among {len(scores)} trials")
-    return int(np.argmin(scores))
+    return int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
 
 
 def _read(path: str) -> dict:
@@ -406,22 +407,29 @@ class Study:
             done = self._check_done(done, scene, method, name, settings, seed, final)
             logging.info("study: %s/%s/%s finished earlier: skipped", scene, method, name)
             return done
+        from experiments import train_lib
+
         directory = self.run_dir(scene, method, name)
         config = self._config(scene, method, settings, seed, final)
         logging.info("study: training %s/%s/%s (%s, seed %d) in %s", scene, method, name, settings, seed, directory)
-        trained = self._train(config, directory)
-        t0 = time.perf_counter()
-        validation = evaluation.evaluate(directory, split="validation")
         record = {"scene": scene, "method": method, "name": name, "kind": "final" if final else "trial",
                   "settings": settings, "seed": int(seed), "lam": float(config.lam), "beta": float(config.beta),
                   "steps": int(config.num_train_steps),
                   "decay_steps": int(config.optimizer.decay_steps),
                   "floor_rate": float(config.optimizer.floor_rate),
                   "start_steps": self._start_steps(scene, method, final),
-                  "init_from": config.init_from_workdir and os.path.relpath(config.init_from_workdir, self.workdir),
-                  "train_seconds": trained,
-                  "validation": dict(_medians(validation), score=validation_score(validation))}
+                  "init_from": config.init_from_workdir and os.path.relpath(config.init_from_workdir, self.workdir)}
         out = self.result_dir(scene, method, name)
+        t0 = time.perf_counter()
+        try:
+            record["train_seconds"] = self._train(config, directory)
+        except train_lib.NonFiniteLossError as error:
+            if final:
+                raise
+            return self._diverged(record, out, str(error), time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        validation = evaluation.evaluate(directory, split="validation")
+        record["validation"] = dict(_medians(validation), score=validation_score(validation))
         os.makedirs(out, exist_ok=True)
         write_errors(os.path.join(evaluation.default_output_dir(directory, "validation"), reporting.PREDICTIONS_FILE),
                      os.path.join(out, VALIDATION_ERRORS_FILE))
@@ -439,6 +447,19 @@ class Study:
         curve = os.path.join(directory, rundir.VALIDATION_CURVE_FILE)
         if os.path.exists(curve):
             shutil.copyfile(curve, os.path.join(out, rundir.VALIDATION_CURVE_FILE))
+        _write(os.path.join(out, RUN_FILE), record)
+        release_memory()
+        return record
+
+    @staticmethod
+    def _diverged(record: dict, out: str, error: str, seconds: float) -> dict:
+        """The record of a trial whose training loss became non-finite: validation score +inf (never
+        selected), medians +inf, the error kept; written like a finished run's."""
+        logging.warning("study: %s/%s/%s diverged (%s): recorded with validation score inf", record["scene"],
+                        record["method"], record["name"], error)
+        record.update(train_seconds=seconds, eval_seconds=0.0, diverged=error,
+                      validation={"median_position_m": float("inf"), "median_rotation_deg": float("inf"),
+                                  "mean_pose": None, "num_frames": None, "score": float("inf")})
         _write(os.path.join(out, RUN_FILE), record)
         release_memory()
         return record
