@@ -19,10 +19,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 FIGURES_DIR = "figures"  # an evaluation's figures, under its output directory
 
 
-def _save(fig, path: str) -> None:
+def save_figure(fig, path: str, dpi: int = 130) -> str:
+    """Lays out ``fig``, writes it as ``path`` (its folder made when missing), closes it; returns ``path``."""
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
+    return path
 
 
 def _scatter_pair(ax, g: np.ndarray, p: np.ndarray, size: float) -> None:
@@ -52,7 +55,7 @@ def aerial_view(gt: np.ndarray, pred: np.ndarray, path: str, title: str) -> None
     ax.set_xlabel("principal axis 1 (m)")
     ax.set_ylabel("principal axis 2 (m)")
     ax.set_title(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def rotor_scatter(gt_rotor: np.ndarray, pred_rotor: np.ndarray, path: str, title: str) -> None:
@@ -70,7 +73,7 @@ def rotor_scatter(gt_rotor: np.ndarray, pred_rotor: np.ndarray, path: str, title
     ax.set_ylabel("e13")
     ax.set_zlabel("e23")
     ax.set_title(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def histograms(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: str) -> None:
@@ -86,7 +89,7 @@ def histograms(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: str) 
     b.set_xlabel("rotation error (deg)")
     b.legend()
     fig.suptitle(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def cdfs(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: str) -> None:
@@ -100,7 +103,7 @@ def cdfs(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: str) -> Non
         ax.set_ylim(0, 1)
         ax.grid(True, alpha=0.3)
     fig.suptitle(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def error_scatter(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: str) -> None:
@@ -111,7 +114,7 @@ def error_scatter(pos_err: np.ndarray, rot_err: np.ndarray, path: str, title: st
     ax.set_ylabel("rotation error (deg)")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def rejection_curves(curves: dict, fractions, path: str, title: str) -> None:
@@ -136,7 +139,7 @@ def rejection_curves(curves: dict, fractions, path: str, title: str) -> None:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def reliability(position: dict, rotation: dict, path: str, title: str) -> None:
@@ -152,7 +155,7 @@ def reliability(position: dict, rotation: dict, path: str, title: str) -> None:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 POINT_CLOUD_FIGURE = "point_cloud.png"
@@ -179,7 +182,7 @@ def point_cloud(by_gt: np.ndarray, by_pred: np.ndarray, path: str, title: str, c
     ax.set_zlabel("z (m)")
     ax.legend(fontsize=8)
     ax.set_title(title + (f"\n(every {stride}th point)" if stride > 1 else ""), fontsize=9)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def write_all(

@@ -60,6 +60,112 @@ def test_holm_on_hand_made_p_values():
         study_stats.holm([0.1, 1.5])
 
 
+def test_the_block_bootstrap_matches_the_exact_distribution_of_resampled_seeds_and_blocks():
+    """Two seeds, two walks of 3 and 2 frames, blocks of 2: a walk of 3 is rebuilt from 2 blocks (starts
+    0 or 1, the last cut), a walk of 2 is its one block; every outcome is enumerated."""
+    a = np.array([[1.0, 5.0, 2.0, 4.0, 3.0], [2.0, 6.0, 1.0, 7.0, 2.5]])
+    b = np.array([[1.5, 1.0, 3.0, 2.0, 2.0], [1.0, 2.5, 5.0, 3.0, 1.0]])
+    walks = np.array(["x", "x", "x", "y", "y"])
+    walk_x = [[s0, s0 + 1, s1][:3] for s0 in (0, 1) for s1 in (0, 1)]  # blocks (s0, s0+1), (s1, s1+1) cut to 3
+    outcomes = []
+    for seeds in itertools.product(range(2), repeat=2):
+        for frames in itertools.product(walk_x, repeat=2):
+            rows = [list(f) + [3, 4] for f in frames]
+            da = [np.median(a[s, r]) for s, r in zip(seeds, rows)]
+            db = [np.median(b[s, r]) for s, r in zip(seeds, rows)]
+            outcomes.append(np.mean(da) - np.mean(db))
+    outcomes = np.array(outcomes)
+    replicates = study_stats.block_bootstrap_differences(a, b, walks, block=2, samples=40_000, seed=3)
+    assert set(np.round(replicates, 9)) <= set(np.round(outcomes, 9))  # nothing outside the enumeration
+    for q in (2.5, 25, 50, 75, 97.5):
+        assert abs(np.percentile(replicates, q) - np.percentile(outcomes, q)) <= 0.26
+    np.testing.assert_allclose(np.mean(replicates <= 0), np.mean(outcomes <= 0), atol=0.01)
+    result = study_stats.paired_block_bootstrap(a, b, walks, 2, samples=40_000, seed=3)
+    assert result["difference"] == pytest.approx(study_stats.median_difference(a, b)) and result["block"] == 2
+
+
+def test_blocks_of_identical_frames_resample_like_independent_blocks():
+    """Errors constant over blocks of 5 frames: blocks of 5 resample like a frame-by-frame bootstrap of the
+    blocks' values (the known structure), and resampling frames one by one understates the spread."""
+    rng = np.random.default_rng(0)
+    values_a, values_b = rng.gamma(2.0, 1.0, (1, 40)), rng.gamma(2.0, 1.0, (1, 40))  # one seed: frames only
+    a, b = np.repeat(values_a, 5, axis=1), np.repeat(values_b, 5, axis=1)  # 200 frames, one walk
+    walks = np.zeros(200, int)
+    blocks = study_stats.block_bootstrap_differences(a, b, walks, block=5, samples=20_000, seed=1)
+    direct = study_stats.bootstrap_differences(values_a, values_b, samples=20_000, seed=2)
+    # the block replicate's frames start anywhere, so a block may straddle two values: close, not equal
+    np.testing.assert_allclose(np.std(blocks), np.std(direct), rtol=0.15)
+    frames = study_stats.block_bootstrap_differences(a, b, walks, block=1, samples=20_000, seed=1)
+    assert np.std(frames) < 0.7 * np.std(blocks)  # about sqrt(40 / 200) of it
+
+
+def test_the_seed_level_t_test_is_the_paired_t_test_of_the_seeds_medians():
+    a = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [1.0, 1.5, 2.0], [3.0, 3.0, 3.0], [2.0, 2.5, 9.0]])
+    b = np.array([[1.0, 1.0, 1.0], [2.0, 3.0, 4.0], [1.0, 1.2, 1.4], [2.0, 2.5, 3.0], [2.0, 2.0, 2.0]])
+    d = np.array([2.0 - 1.0, 4.0 - 3.0, 1.5 - 1.2, 3.0 - 2.5, 2.5 - 2.0])  # medians by hand
+    t = d.mean() / (d.std(ddof=1) / np.sqrt(5))
+    from scipy import stats
+
+    out = study_stats.seed_level_t_test(a, b)
+    assert out["t"] == pytest.approx(t) and out["seeds"] == 5
+    assert out["p_value"] == pytest.approx(2 * stats.t.sf(abs(t), 4))
+    assert study_stats.seed_level_t_test(a, a)["p_value"] == 1.0
+    assert study_stats.seed_level_t_test(a[:1], b[:1])["p_value"] is None
+
+
+def test_the_politis_white_block_length_of_an_ar1_series_is_its_theoretical_value():
+    """For AR(1) with coefficient phi the optimal circular-block length is
+    ``(1.5 (2 phi / (1 - phi^2))^2)^(1/3) n^(1/3)`` (G / g = 2 phi / (1 - phi^2)); white noise needs none."""
+    rng = np.random.default_rng(0)
+    n, phi = 20_000, 0.5
+    x = np.zeros(n)
+    noise = rng.normal(size=n)
+    for t in range(1, n):
+        x[t] = phi * x[t - 1] + noise[t]
+    expected = (1.5 * (2 * phi / (1 - phi ** 2)) ** 2) ** (1 / 3) * n ** (1 / 3)
+    assert study_stats.politis_white_block(x)["block"] == pytest.approx(expected, rel=0.2)
+    assert study_stats.politis_white_block(rng.normal(size=500))["block"] < 3
+    out = study_stats.block_length([rng.normal(size=500), x[:400]])
+    assert out["block"] == int(np.ceil(max(out["estimates"]))) and len(out["estimates"]) == 2
+    with pytest.raises(ValueError, match="too few"):
+        study_stats.politis_white_block(np.ones(5))
+
+
+def test_the_walks_of_an_errors_file_are_its_image_folders_in_frame_order(tmp_path):
+    path = tmp_path / "errors.csv"
+    path.write_text("image_path,position_error_m,rotation_error_deg\n"
+                    "b/f002,3,30\na/f001,2,20\nb/f001,1,10\na/f000,4,40\n")
+    series = study_lib.walk_series(str(path))
+    np.testing.assert_array_equal(series[0], [1, 3])  # walk b (first seen), position, frames in order
+    np.testing.assert_array_equal(series[1], [10, 30])
+    np.testing.assert_array_equal(series[2], [4, 2])  # walk a
+    assert study_lib.walk_of("seq2/frame00001.png") == "seq2" and study_lib.walk_of("f.png") == ""
+
+
+def test_a_selection_is_interior_only_inside_every_axis_of_its_grid():
+    study = losses_study.get_config()
+    assert study_lib.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 3e-3, "lam_factor": 0.1})
+    assert not study_lib.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 1e-2, "lam_factor": 0.1})
+    assert not study_lib.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 3e-3, "lam_factor": 0.03})
+    assert study_lib.selected_interior(study, "reprojection", {"optimizer.learning_rate": 1e-5})
+    assert not study_lib.selected_interior(study, "reprojection", {"optimizer.learning_rate": 3e-6})
+    # selected from hand-made validation scores: the best is the middle of the grid, then an edge
+    grid = study_lib.trials(study, "homoscedastic")
+    scores = [abs(t["optimizer.learning_rate"] - 3e-3) + abs(t["homoscedastic_init_s_q"]) for t in grid]
+    chosen = study_lib.select([{"validation": {"score": v}} for v in scores])
+    assert grid[chosen] == {"optimizer.learning_rate": 3e-3, "homoscedastic_init_s_q": 0.0}
+    assert study_lib.selected_interior(study, "homoscedastic", grid[chosen])
+    scores[grid.index({"optimizer.learning_rate": 1e-2, "homoscedastic_init_s_q": 3.0})] = -1.0
+    chosen = study_lib.select([{"validation": {"score": v}} for v in scores])
+    assert not study_lib.selected_interior(study, "homoscedastic", grid[chosen])
+
+
+def test_run_keys_name_the_settings_and_a_fine_tunes_start():
+    assert study_lib.settings_key({"lam_factor": 0.1, "optimizer.learning_rate": 0.003}) == "lr0.003_lam_x0.1"
+    assert study_lib.run_key({"optimizer.learning_rate": 3e-6}, "lr0.01_s_q-3") == "lr3e-06_from_lr0.01_s_q-3"
+    assert study_lib.final_name("lr0.003_s_q0", 4) == os.path.join("final_lr0.003_s_q0", "seed_4")
+
+
 def test_paired_errors_must_have_one_shape_and_be_finite():
     with pytest.raises(ValueError, match="one shape"):
         study_stats.paired_bootstrap(np.ones((3, 4)), np.ones((2, 4)))
@@ -154,19 +260,59 @@ def test_every_run_of_the_study_is_the_same_network_but_for_its_output_count(var
         config_check.validate(config)
 
 
-def test_every_method_gets_the_same_number_of_trials_and_the_same_learning_rates():
+def test_every_method_from_scratch_gets_the_same_bracketing_3x3_grid_and_the_fine_tune_five_rates():
     study = losses_study.get_config()
     counts = {m: len(study_lib.trials(study, m)) for m in study.order}
-    assert set(counts.values()) == {4}
+    assert counts == {"motor_mse": 9, "posenet_beta": 9, "homoscedastic": 9, "reprojection": 5}
     scratch = [m for m in study.order if not study.methods[m].init_from]
-    grids = {m: sorted({t["optimizer.learning_rate"] for t in study_lib.trials(study, m)}) for m in scratch}
-    assert len({tuple(v) for v in grids.values()}) == 1
-    lam = study_lib.trials(study, "motor_mse")
-    assert {t["lam_factor"] for t in lam} == {1.0, 0.1}  # the rule's lam and 10x below it
-    assert {t["beta_factor"] for t in study_lib.trials(study, "posenet_beta")} == {1.0, 10.0}  # balanced, 10x
-    assert study.tuning_seed not in study.seeds and len(study.seeds) >= 3
+    for method in scratch:
+        assert sorted({t["optimizer.learning_rate"] for t in study_lib.trials(study, method)}) == [1e-3, 3e-3, 1e-2]
+    own = {m: sorted({v for t in study_lib.trials(study, m) for k, v in t.items() if k != "optimizer.learning_rate"})
+           for m in study.order}
+    # the two values of the second pass and one past the edge each selection sat on
+    assert own["motor_mse"] == [0.03, 0.1, 1.0] and own["posenet_beta"] == [0.3, 1.0, 10.0]
+    assert own["homoscedastic"] == [-3.0, 0.0, 3.0]
+    assert [t["optimizer.learning_rate"] for t in study_lib.trials(study, "reprojection")] == [3e-6, 1e-5, 3e-5, 1e-4,
+                                                                                              3e-4]
+    assert study.tuning_seed not in study.seeds and list(study.seeds) == [0, 1, 2, 3, 4]
     finetune = [m for m in study.order if study.methods[m].init_from]
     assert finetune == ["reprojection"] and study.methods.reprojection.init_from == "homoscedastic"
+    assert [tuple(p) for p in study.primary] == [("motor_mse", "posenet_beta"), ("motor_mse", "homoscedastic")]
+
+
+def test_the_second_pass_trials_are_points_of_the_new_grids_and_are_reused():
+    """Every committed trial of the second pass has a place in the third pass's grid (its key), and its
+    record agrees with the settings and budget the study asks for now."""
+    study = losses_study.get_config()
+    results = os.path.join(os.path.dirname(__file__), "..", "..", "docs", "study", "runs")
+    runner = study_lib.Study(study, "unused", results)
+    for scene in study.scenes:
+        for method in study.order:
+            if study.methods[method].init_from:
+                continue
+            found = [(n, t) for n, t in zip(runner.trial_names(scene, method), study_lib.trials(study, method))
+                     if runner.record(scene, method, n) is not None]
+            assert len(found) >= 4, (scene, method)
+            for name, settings in found:
+                runner._check_done(runner.record(scene, method, name), scene, method, name, settings,
+                                   study.tuning_seed, final=False)
+
+
+def test_the_block_lengths_are_those_the_validation_errors_give():
+    """The protocol's block lengths (configs/studies/losses.py) against the rule applied to the committed
+    validation errors of BLOCK_LENGTH_FROM's trials (docs/study/runs/<scene>/block_length.json)."""
+    study = losses_study.get_config()
+    results = os.path.join(os.path.dirname(__file__), "..", "..", "docs", "study", "runs")
+    for scene in study.scenes:
+        series = []
+        for method, settings in study.block_length_from:
+            name = study_lib.trial_name(study_lib.run_key(dict(settings)))
+            series += study_lib.walk_series(os.path.join(results, scene, method, name,
+                                                         study_lib.VALIDATION_ERRORS_FILE))
+        assert len(series) == 2 * len(study.scenes[scene].validation_sequences) * len(study.block_length_from)
+        assert study_stats.block_length(series)["block"] == study.scenes[scene].block_length
+        with open(os.path.join(results, scene, study_lib.BLOCK_LENGTH_FILE)) as f:
+            assert json.load(f)["block"] == study.scenes[scene].block_length
 
 
 @pytest.mark.parametrize("scene", ["courtyard", "room"])
@@ -202,6 +348,7 @@ def _tiny_study(tmp_path) -> ml_collections.ConfigDict:
     study = ml_collections.ConfigDict()
     study.scenes = {"tiny": dict(dataset="tiny", depths=(1.0,), validation_sequences=(), validation_rule="last")}
     study.base = base
+    study.scenes.tiny.block_length = 2
     study.methods = {
         "motor_mse": dict(loss="motor_mse", outputs="motor", grid=dict(field="lam_factor", choices=(1.0, 0.1)),
                           learning_rates=(1e-3, 3e-3), init_from="", steps=5),
@@ -215,6 +362,9 @@ def _tiny_study(tmp_path) -> ml_collections.ConfigDict:
     study.seeds = (0, 1)
     study.retrieval_k = (1,)
     study.statistics = dict(bootstrap_samples=200, bootstrap_seed=0, alpha=0.05)
+    study.primary = ()
+    study.convergence = dict(flat_tolerance=0.05, target_ratio=3.0)
+    study.block_length_from = (("motor_mse", (("optimizer.learning_rate", 3e-3), ("lam_factor", 1.0))),)
     os.makedirs(tmp_path / "results" / "tiny", exist_ok=True)
     json.dump({"lam": 10.0}, open(tmp_path / "results" / "tiny" / study_lib.LAMBDA_FILE, "w"))
     return study
@@ -245,7 +395,7 @@ def _write_predictions(directory, errors, walks=("w0", "w0", "w1", "w1")):
     with open(os.path.join(directory, "predictions.csv"), "w") as f:
         f.write("image_path,gt_x,position_error_m,rotation_error_deg,paper_position_error_m,"
                 "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg\n")
-        f.write("".join(f"{w}/f{k},0,{e},{e},{e},{e / 2},{e}\n" for k, (w, e) in enumerate(zip(walks, errors))))
+        f.write("".join(f"{w}/f{k:03d},0,{e},{e},{e},{e / 2},{e}\n" for k, (w, e) in enumerate(zip(walks, errors))))
 
 
 class FakeRuns:
@@ -390,35 +540,137 @@ def test_a_fine_tune_recorded_from_a_start_of_another_budget_is_refused(tmp_path
 
 
 @pytest.mark.slow
-def test_the_summary_has_the_issue_keys_and_holm_over_the_scene(tmp_path, monkeypatch):
+def test_the_summary_has_the_issue_keys_families_and_block_intervals(tmp_path, monkeypatch):
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch)
     study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     out = study_report.summary(study, str(tmp_path / "results"))
     scene = out["scenes"]["tiny"]
     assert scene["mean_pose"] == {"median_position_m": 10.0, "median_rotation_deg": 90.0}
+    assert scene["block_length"] == 2
     motor = scene["methods"]["motor_mse"]
     for key in ("head", "steps", "selected", "trials", "seeds", "median_position_m", "median_rotation_deg",
-                "curve", "converged"):
+                "curve", "converged", "converged_position", "converged_rotation", "selected_interior"):
         assert key in motor
     assert motor["selected"] == {"optimizer.learning_rate": 3e-3, "lam_factor": 1.0} and motor["trials"] == 4
+    assert motor["selected_interior"] is False  # a 2 x 2 grid has no inside
     assert motor["median_position_m"] == [5.0, 5.0] and motor["seeds"] == [0, 1]
+    # the fake curve falls 1 + 4 / step: 33 % in its last quarter in position, flat in rotation
+    assert (motor["converged_position"], motor["converged_rotation"], motor["converged"]) == (False, True, False)
     assert motor["beta"] is None  # a motor loss has no PoseNet beta
     assert motor["lam"] is not None and all(t["lam"] is not None for t in motor["trial_results"])
     reprojection = scene["methods"]["reprojection"]  # a pose head never reads lam
     assert reprojection["lam"] is None and all(t["lam"] is None for t in reprojection["trial_results"])
     assert scene["methods"]["reprojection"]["steps"] == 2 + 5  # its own and its start's
-    assert set(scene["methods"]) == {"motor_mse", "reprojection", "retrieval_k1", "retrieval_k1@reprojection"}
-    pairs = {(c["a"], c["b"], c["metric"]) for c in out["comparisons"]}
-    assert ("motor_mse", "retrieval_k1", "position") in pairs and ("reprojection", "retrieval_k1@reprojection",
-                                                                    "rotation") in pairs
+    assert reprojection["start"]["method"] == "motor_mse" and reprojection["start"]["converged"] is False
+    # a fine-tune is compared with its start only, not given a retrieval or a place among the methods
+    assert set(scene["methods"]) == {"motor_mse", "reprojection", "retrieval_k1"}
+    pairs = {(c["a"], c["b"], c["metric"], c["family"]) for c in out["comparisons"]}
+    assert pairs == {(a, b, metric, "secondary") for a, b in (("motor_mse", "retrieval_k1"), ("reprojection", "motor_mse"))
+                     for metric in ("position", "rotation")}
     for c in out["comparisons"]:
-        assert set(c) >= {"scene", "a", "b", "metric", "difference", "ci95", "holm_significant"}
+        assert set(c) >= {"scene", "a", "b", "metric", "difference", "ci95", "holm_significant", "family",
+                          "seed_level_p", "block", "ci95_iid"}
+        assert c["block"] == 2
     retrieval = next(c for c in out["comparisons"] if c["b"] == "retrieval_k1" and c["metric"] == "position")
     assert retrieval["difference"] == pytest.approx(np.median([5 * (0.5 + k / 4) for k in range(4)]) / 2)
     study_report.write(study, str(tmp_path / "results"), str(tmp_path / "report"))
     assert sorted(os.listdir(tmp_path / "report")) == ["curves_tiny.png", "reprojection_tiny.png", "summary.json",
                                                       "tables.md"]
+
+
+@pytest.mark.slow
+def test_holm_runs_within_the_primary_and_the_secondary_family_each(tmp_path, monkeypatch):
+    study = _tiny_study(tmp_path)
+    study.primary = (("motor_mse", "reprojection"),)
+    FakeRuns(monkeypatch)
+    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    out = study_report.summary(study, str(tmp_path / "results"))
+    for family, size in (("primary", 2), ("secondary", 4)):
+        members = [c for c in out["comparisons"] if c["family"] == family]
+        assert len(members) == size
+        adjusted, _ = study_stats.holm([c["p_value"] for c in members])
+        np.testing.assert_allclose([c["p_holm"] for c in members], adjusted)
+
+
+@pytest.mark.slow
+def test_trials_are_keyed_by_settings_a_grown_grid_reuses_them_and_a_mismatch_is_refused(tmp_path, monkeypatch):
+    study = _tiny_study(tmp_path)
+    study.order = ("motor_mse",)
+    del study.methods["reprojection"]
+    FakeRuns(monkeypatch)
+    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    study.methods.motor_mse.grid.choices = (0.1, 1.0, 10.0)  # a value past the edge, the order changed
+    monkeypatch.setitem(VALIDATION, ("motor_mse", "lr0.001_lam_x10"), 6.0)
+    monkeypatch.setitem(VALIDATION, ("motor_mse", "lr0.003_lam_x10"), 0.2)
+    grown = FakeRuns(monkeypatch)
+    runner = study_lib.Study(study, tmp_path / "work", tmp_path / "results")
+    runner.run_scene("tiny")
+    trained = sorted(_run_of(w)[1] for w, _ in grown.trained)
+    # only the two new trials, then the finals of the newly selected setting; the old finals stay apart
+    assert trained == ["final_lr0.003_lam_x10/seed_0", "final_lr0.003_lam_x10/seed_1", "trial_lr0.001_lam_x10",
+                       "trial_lr0.003_lam_x10"]
+    assert runner.selected("tiny", "motor_mse") == (5, {"optimizer.learning_rate": 3e-3, "lam_factor": 10.0})
+    assert os.path.exists(tmp_path / "results" / "tiny" / "motor_mse" / MOTOR_FINAL / "seed_0" / study_lib.RUN_FILE)
+    path = tmp_path / "results" / "tiny" / "motor_mse" / "trial_lr0.001_lam_x1" / study_lib.RUN_FILE
+    record = json.loads(path.read_text())
+    record["settings"]["lam_factor"] = 0.1  # a record that is not what its key says
+    path.write_text(json.dumps(record))
+    with pytest.raises(ValueError, match=r"trial_lr0.001_lam_x1/study_run.json was made with .*'lam_factor': 0.1"):
+        study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+
+
+@pytest.mark.slow
+def test_a_diverged_trial_is_recorded_and_never_selected(tmp_path, monkeypatch):
+    from experiments import train_lib
+
+    study = _tiny_study(tmp_path)
+    fake = FakeRuns(monkeypatch)
+    train = fake.train
+
+    def diverging(config, workdir):
+        if _run_of(workdir)[1] == f"trial_{MOTOR_KEYS[2]}":  # validation's favourite
+            raise train_lib.NonFiniteLossError("non-finite training loss nan at step 3")
+        return train(config, workdir)
+
+    monkeypatch.setattr(train_lib, "train_and_evaluate", diverging)
+    for i, key in enumerate(("lr1e-05", "lr0.0001")):  # the fine-tune's trials now start from another trial
+        monkeypatch.setitem(VALIDATION, ("reprojection", f"{key}_from_{MOTOR_KEYS[3]}"), 1.0 + i)
+    runner = study_lib.Study(study, tmp_path / "work", tmp_path / "results")
+    runner.run_scene("tiny")
+    record = runner.record("tiny", "motor_mse", f"trial_{MOTOR_KEYS[2]}")
+    assert record["diverged"].startswith("non-finite") and record["validation"]["score"] == float("inf")
+    assert runner.selected("tiny", "motor_mse") == (3, {"optimizer.learning_rate": 3e-3, "lam_factor": 0.1})
+
+
+@pytest.mark.slow
+def test_the_block_length_is_fixed_from_retrained_validation_errors(tmp_path, monkeypatch):
+    study = _tiny_study(tmp_path)
+    FakeRuns(monkeypatch)
+    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    name = f"trial_{MOTOR_KEYS[2]}"
+    errors = tmp_path / "results" / "tiny" / "motor_mse" / name / study_lib.VALIDATION_ERRORS_FILE
+    errors.unlink()  # a second-pass trial: no validation errors were kept
+    walks = ["w0"] * 30 + ["w1"] * 40
+    values = np.repeat(np.random.default_rng(0).gamma(2.0, 1.0, 14), 5)  # constant over blocks of 5 frames
+
+    def evaluate(workdir, split="test", retrieval=()):
+        from experiments import evaluation
+
+        assert split == "validation" and _run_of(workdir) == ("motor_mse", name)
+        _write_predictions(evaluation.default_output_dir(workdir, split), values, walks)
+        return {"split": split, "standard": {"median_position_m": 1.0, "median_rotation_deg": 5.0},
+                "mean_pose_baseline": {"median_position_m": 10.0, "median_rotation_deg": 90.0}}
+
+    retrained = FakeRuns(monkeypatch)
+    from experiments import evaluation
+
+    monkeypatch.setattr(evaluation, "evaluate", evaluate)
+    out = study_lib.Study(study, tmp_path / "fresh", tmp_path / "results").block_length("tiny")
+    assert [_run_of(w)[1] for w, _ in retrained.trained] == [name]  # no checkpoint on a fresh machine
+    series = [values[:30], values[:30], values[30:], values[30:]]  # walk x metric (position, rotation)
+    assert out["block"] == study_stats.block_length(series)["block"] and out["series"] == 4
+    assert json.loads((tmp_path / "results" / "tiny" / study_lib.BLOCK_LENGTH_FILE).read_text())["block"] == out["block"]
 
 
 @pytest.mark.slow
