@@ -85,7 +85,8 @@ PRIMARY = (("motor_mse", "posenet_beta"), ("motor_mse", "homoscedastic"))  # the
 BLOCK_LENGTH_FROM = {"motor_mse": {"optimizer.learning_rate": 3e-3, "lam_factor": 0.1},
                      "posenet_beta": {"optimizer.learning_rate": 3e-3, "beta_factor": 1.0},
                      "homoscedastic": {"optimizer.learning_rate": 3e-3, "homoscedastic_init_s_q": 0.0}}
-BLOCK_LENGTHS = {"courtyard": 0, "room": 0}  # frames per block, from BLOCK_LENGTH_FROM (docs/study.md)
+BLOCK_LENGTHS = {"courtyard": 9, "room": 14}  # frames per block: the rule on BLOCK_LENGTH_FROM's validation
+#                                              errors (docs/study/runs/<scene>/block_length.json), 2026-12-23
 
 # Validation: whole training walks from inside the covered area. Rule: for each test lane, the training
 # lane just inside it is held out in one direction only (its reverse walk stays in training), the
