@@ -1,9 +1,11 @@
 """Your own scene (``experiments.reconstruct``'s scene directory), with the demo's CPU recipe.
 
 ``python -m experiments.train --config=configs/own_scene.py:SCENE_DIR --workdir=runs/own``. The dataset is
-``colmap_scene`` with ``manual_dir = SCENE_DIR`` and its own ``data_dir`` (``SCENE_DIR/tfds``, so that two
-scenes are never mixed); ``lam`` is the one ``experiments.lambda_analysis``' rule recommends for the
-scene's registered poses, as ``reconstruct`` wrote it into ``SCENE_DIR/reconstruction_report.json``. For a
+``colmap_scene`` with ``manual_dir = SCENE_DIR`` and a ``data_dir`` of its model's own,
+``SCENE_DIR/tfds/<fingerprint>`` (the model's fingerprint, from ``SCENE_DIR/reconstruction_report.json``;
+``SCENE_DIR/tfds`` for a model made elsewhere), so that two scenes, or two reconstructions of one scene,
+are never mixed; ``lam`` is the one ``experiments.lambda_analysis``' rule recommends for the scene's
+registered poses, as ``reconstruct`` wrote it into the report. For a
 GPU and full-size images, override ``--config.image_size=224 --config.model.width=1.0`` and the like.
 """
 
@@ -31,10 +33,13 @@ def get_config(scene_dir: str = ""):
     config.checkpoint_every_steps = 500
     if scene_dir:
         config.manual_dir = scene_dir
-        config.data_dir = os.path.join(scene_dir, "tfds")
-        report = os.path.join(scene_dir, "reconstruction_report.json")
-        if os.path.exists(report):
-            with open(report) as f:
-                lam = json.load(f).get("lambda_analysis", {}).get("lam")
-            config.lam = float(lam) if lam else DEFAULT_LAM
+        report = {}
+        path = os.path.join(scene_dir, "reconstruction_report.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                report = json.load(f)
+        fingerprint = report.get("fingerprint")
+        config.data_dir = os.path.join(scene_dir, "tfds", *([fingerprint] if fingerprint else []))
+        lam = report.get("lambda_analysis", {}).get("lam")
+        config.lam = float(lam) if lam else DEFAULT_LAM
     return config

@@ -35,6 +35,7 @@ from absl import logging
 
 import cga
 from datasets import sources, targets, transforms
+from datasets.colmap_scene import colmap_model
 from experiments import config_check, rundir, runtime
 from posenet import inference as posenet_inference
 from posenet import uncertainty
@@ -207,6 +208,9 @@ class Run(Localizer):
         # Folded BatchNorm and the platform's fastest kernels, same values as posenet.train.inference_step.
         self._step_fn = posenet_inference.make_inference_fn(self.state, self.convolutions)
         self._transform = transforms.eval_transform(self.config)
+        # A user's scene whose photos were undistorted: new photos are undistorted with its camera too.
+        scene = self.config.manual_dir if str(self.config.dataset).startswith("colmap_scene") else None
+        self._undistort = colmap_model.photo_undistorter(scene) if scene else None
 
     @property
     def lam(self) -> float:
@@ -235,6 +239,9 @@ class Run(Localizer):
         out = np.zeros((len(images), self.image_size, self.image_size, 3), np.float32)
         for k, image in enumerate(images):
             data, where = read_image_bytes(image)
+            if self._undistort is not None:
+                upright = np.asarray(sources.decode_image(data, where=where))
+                data = sources.png_bytes(self._undistort(upright))
             out[k] = transforms.prepare_photo(data, self._transform, where=where, view=view, **self.input_format)
         return out
 

@@ -1,7 +1,10 @@
 """Reading a COLMAP reconstruction directory (``experiments.reconstruct``'s output, or any COLMAP model).
 
-A scene directory holds ``images/`` (the photos, named as the model names them) and the sparse model in
-``sparse/`` or ``sparse/0/`` (COLMAP text or binary, read with ``pycolmap``). Conventions converted here:
+A scene directory holds the photos, named as the model names them, and the sparse model (COLMAP text or
+binary, read with ``pycolmap``): where its ``reconstruction_report.json`` says (``images_dir``,
+``model_dir``: what ``experiments.reconstruct`` writes since 2026-12-23), else in ``images/`` and
+``sparse/`` or ``sparse/0/`` (COLMAP's own layout, a model made elsewhere) (:func:`scene_paths`).
+Conventions converted here:
 
 - COLMAP's ``cam_from_world`` is world-to-camera; the label is its inverse: the camera centre
   (``projection_center``) and the camera-to-world quaternion ``(w, x, y, z)``, ``w >= 0``;
@@ -14,6 +17,8 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
+import logging
 import os
 
 import numpy as np
@@ -85,11 +90,28 @@ def pinhole(camera, where: str) -> tuple[float, float, float, float]:
     return fx, fy, cx - 0.5, cy - 0.5
 
 
-def read_frames(scene_dir: str) -> tuple[list[Frame], np.ndarray, np.ndarray]:
-    """The registered frames of the scene's model (sorted by name), its points ``(N, 3)`` and their
-    colours ``(N, 3)`` uint8."""
+def read_report(scene_dir: str) -> dict:
+    """The scene's ``reconstruction_report.json``, or ``{}`` for a model made elsewhere."""
+    path = os.path.join(scene_dir, REPORT_FILE)
+    if not os.path.exists(path):
+        return {}
+    with open(path) as f:
+        return json.load(f)
+
+
+def scene_paths(scene_dir: str) -> tuple[str, str]:
+    """``(images folder, model folder)`` of a scene directory: those its report records (relative to the
+    scene directory, or absolute), else ``images/`` and :func:`find_model`'s."""
+    report = read_report(scene_dir)
+    if report.get("model_dir") and report.get("images_dir"):
+        return (os.path.join(scene_dir, report["images_dir"]), os.path.join(scene_dir, report["model_dir"]))
+    return os.path.join(scene_dir, IMAGES_DIR), find_model(scene_dir)
+
+
+def read_model_frames(path: str) -> tuple[list[Frame], np.ndarray, np.ndarray]:
+    """The registered frames of the model in folder ``path`` (sorted by name), its points ``(N, 3)`` and
+    their colours ``(N, 3)`` uint8."""
     pycolmap = import_pycolmap()
-    path = find_model(scene_dir)
     model = pycolmap.Reconstruction(path)
     xyz = {pid: np.asarray(p.xyz, np.float64) for pid, p in model.points3D.items()}
     frames = []
@@ -111,6 +133,11 @@ def read_frames(scene_dir: str) -> tuple[list[Frame], np.ndarray, np.ndarray]:
     return frames, cloud, colors
 
 
+def read_frames(scene_dir: str) -> tuple[list[Frame], np.ndarray, np.ndarray]:
+    """:func:`read_model_frames` of the scene directory's model (:func:`scene_paths`)."""
+    return read_model_frames(scene_paths(scene_dir)[1])
+
+
 def fingerprint(frames: list[Frame]) -> str:
     """A short hash of the model's registered image names and poses (1e-6 resolution): two scenes, or two
     reconstructions of one scene, differ in it."""
@@ -119,3 +146,35 @@ def fingerprint(frames: list[Frame]) -> str:
         digest.update(frame.name.encode())
         digest.update(np.round(np.concatenate([frame.position, frame.orientation]), 6).tobytes())
     return digest.hexdigest()[:16]
+
+
+def photo_undistorter(scene_dir: str):
+    """For a scene whose photos were undistorted (its report's ``undistorted``), a function that undistorts a
+    new photo of the scene the same way: ``(H, W, 3)`` uint8 upright RGB -> the undistorted ``(H', W', 3)``,
+    with the scene's camera of the photo's size (the one of most images, when several have it; a photo of
+    no camera's size is returned as it is, with a warning). None for a pinhole scene."""
+    report = read_report(scene_dir)
+    if not report.get("undistorted"):
+        return None
+    pycolmap = import_pycolmap()
+    cameras = sorted(report.get("cameras", []), key=lambda c: -c["images"])
+    warned = set()
+
+    def undistort(image: np.ndarray) -> np.ndarray:
+        height, width = image.shape[:2]
+        camera = next((c for c in cameras if (c["width"], c["height"]) == (width, height)), None)
+        if camera is None:
+            if (width, height) not in warned:
+                warned.add((width, height))
+                sizes = ", ".join(f"{c['width']}x{c['height']}" for c in cameras)
+                logging.getLogger(__name__).warning(
+                    "%s: a %dx%d photo matches none of the scene's cameras (%s): used without undistortion",
+                    scene_dir, width, height, sizes)
+            return image
+        distorted = pycolmap.Camera.create_from_model_name(1, camera["model"], 1.0, width, height)
+        distorted.params = np.asarray(camera["params"], np.float64)
+        bitmap = pycolmap.Bitmap.from_array(np.ascontiguousarray(image, np.uint8))
+        out, _ = pycolmap.undistort_image(pycolmap.UndistortCameraOptions(), bitmap, distorted)
+        return np.asarray(out.to_array(), np.uint8)
+
+    return undistort

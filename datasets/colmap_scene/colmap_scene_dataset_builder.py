@@ -12,9 +12,10 @@ Features: the shared pose features (``datasets.features``), poses in the model's
 (:meth:`Builder._generate_examples`). Splits: the config's ``split`` rule (:func:`test_names`), recorded in
 ``info.metadata["split"]``; the two splits hold every registered image once.
 
-One data_dir, several scenes: the metadata carries the model's fingerprint and directory; preparing or
-loading a prepared ``colmap_scene`` with another ``manual_dir`` whose model differs is refused, naming both
-(use one ``data_dir`` per scene).
+One prepared dataset per model: the metadata carries the model's fingerprint and directory; preparing or
+loading a prepared ``colmap_scene`` whose model is not ``manual_dir``'s current one (another scene, or the
+same scene reconstructed again) is refused in one line with the fix. ``configs/own_scene.py`` keeps each
+model's dataset in its own folder, ``SCENE_DIR/tfds/<fingerprint>``, so a new reconstruction is built anew.
 """
 
 from __future__ import annotations
@@ -138,16 +139,16 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                                               metadata=tfds.core.MetadataDict())
 
     def check_manual_dir(self, manual_dir) -> None:
-        """Refuses a prepared dataset made from another scene than ``manual_dir``'s (see the module docstring)."""
+        """Refuses a prepared dataset made from another model than ``manual_dir``'s (see the module docstring)."""
         if not manual_dir or not self.is_prepared():
             return
         frames, _, _ = colmap_model.read_frames(os.fspath(manual_dir))
-        mine = self.info.metadata.get("fingerprint")
-        if mine != colmap_model.fingerprint(frames):
+        mine, theirs = self.info.metadata.get("fingerprint"), colmap_model.fingerprint(frames)
+        if mine != theirs:
             raise ValueError(
-                f"{self.data_dir} holds colmap_scene prepared from {self.info.metadata.get('scene_dir')} (model "
-                f"{mine}); manual_dir {manual_dir} is another model ({colmap_model.fingerprint(frames)}): use "
-                "one data_dir per scene")
+                f"colmap_scene in {self.data_dir} was prepared from model {mine} of {self.info.metadata.get('scene_dir')}, "
+                f"but {manual_dir} now holds model {theirs} (reconstructed again?): give another --config.data_dir "
+                "(configs/own_scene.py uses SCENE_DIR/tfds/<model fingerprint>), or remove that folder to rebuild")
 
     def download_and_prepare(self, *args, download_config=None, **kwargs):
         """As TFDS', after refusing a prepared dataset of another scene (:meth:`check_manual_dir`)."""
@@ -166,33 +167,34 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
         scene_dir = self._scene_dir(dl_manager)
-        frames, cloud, colors = colmap_model.read_frames(scene_dir)
+        images_dir, model_dir = colmap_model.scene_paths(scene_dir)
+        frames, cloud, colors = colmap_model.read_model_frames(model_dir)
         if not frames:
-            raise ValueError(f"{colmap_model.find_model(scene_dir)}: the model has no registered image")
+            raise ValueError(f"{model_dir}: the model has no registered image")
         names = [f.name for f in frames]
-        given = _given_names(scene_dir) or names
-        numbers = frame_numbers(given)
+        report = colmap_model.read_report(scene_dir)
+        numbers = frame_numbers(list(report.get("image_names", [])) or names)
         test, rule = test_names(self.builder_config, scene_dir, names, numbers)
-        report = _read_report(scene_dir)
         self.info.metadata.update({
-            "scene_dir": os.path.abspath(scene_dir), "model": colmap_model.find_model(scene_dir),
+            "scene_dir": os.path.abspath(scene_dir), "model": os.path.abspath(model_dir),
+            "images": os.path.abspath(images_dir),
             "fingerprint": colmap_model.fingerprint(frames), "split": rule,
             "registered": len(frames), "units": report.get("units", "model units (no scale given)"),
             "points": "colmap model"})
         points_lib.write_scene_points(self.data_path, cloud, colors)
         log.info("colmap_scene: %d registered images of %s, %d test (%s)", len(frames), scene_dir, len(test), rule)
-        return {"train": self._generate_examples(scene_dir, [f for f in frames if f.name not in test], numbers),
-                "test": self._generate_examples(scene_dir, [f for f in frames if f.name in test], numbers)}
+        return {"train": self._generate_examples(images_dir, [f for f in frames if f.name not in test], numbers),
+                "test": self._generate_examples(images_dir, [f for f in frames if f.name in test], numbers)}
 
-    def _generate_examples(self, scene_dir, frames, numbers):
+    def _generate_examples(self, images_dir, frames, numbers):
         """The examples of ``frames``: JPEG with shorter side ``short_side``, the camera centre and
         camera-to-world quaternion, ``image_path`` the name given to ``reconstruct`` (relative to
-        ``images/``), ``sequence`` its sub-folder (``images`` for a flat folder), ``frame`` its index in
+        ``images_dir``), ``sequence`` its sub-folder (``images`` for a flat folder), ``frame`` its index in
         natural order among its sequence's images (``numbers``), ``points`` a sample spread over the image
         (``points.sample_pixels``) of the 3D points the frame observes, and its ``intrinsics``."""
         config = self.builder_config
         for frame in frames:
-            path = os.path.join(scene_dir, colmap_model.IMAGES_DIR, frame.name)
+            path = os.path.join(images_dir, frame.name)
             if not os.path.exists(path):
                 raise ValueError(f"{path}: the model registers image {frame.name!r}, but the file is missing")
             with open(path, "rb") as f:
@@ -211,19 +213,3 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                 "points_valid": points_lib.pad_points(frame.points[chosen])[1],
                 "intrinsics": points_lib.scale_intrinsics(frame.intrinsics, frame.size, stored),
             }
-
-
-def _read_report(scene_dir: str) -> dict:
-    import json
-
-    path = os.path.join(scene_dir, colmap_model.REPORT_FILE)
-    if not os.path.exists(path):
-        return {}
-    with open(path) as f:
-        return json.load(f)
-
-
-def _given_names(scene_dir: str) -> list[str]:
-    """The images given to ``reconstruct`` (registered or not), from its report, for stable frame numbers."""
-    report = _read_report(scene_dir)
-    return list(report.get("image_names", []))

@@ -123,15 +123,16 @@ def test_a_second_scene_in_the_same_data_dir_is_refused_naming_the_first(tmp_pat
     make_scene(tmp_path / "one", seed=1)
     make_scene(tmp_path / "two", seed=2)
     prepare(tmp_path / "one", tmp_path / "tfds")
-    with pytest.raises(ValueError, match=r"prepared from .*one .* use one data_dir per scene"):
+    with pytest.raises(ValueError, match=r"prepared from model \w+ of .*one, but .*two now holds model \w+ .*data_dir"):
         prepare(tmp_path / "two", tmp_path / "tfds")
     from datasets import frames
     from configs import default
 
     config = default.get_config()
     config.update(dataset="colmap_scene", data_dir=str(tmp_path / "tfds"), manual_dir=str(tmp_path / "two"))
-    with pytest.raises(ValueError, match="use one data_dir per scene"):
+    with pytest.raises(ValueError, match="give another --config.data_dir") as refused:
         frames.prepare(config)
+    assert "\n" not in str(refused.value)  # one line, with the fix
     prepare(tmp_path / "one", tmp_path / "tfds")  # the same scene again is fine
 
 

@@ -1,12 +1,14 @@
-"""Your own scene: the reconstruction helpers (alignment, matcher choice, scale, bad input, video frames),
-and, slow, the whole path on rendered courtyard frames: reconstruct, align to the truth, build
-``colmap_scene``, train briefly, localize held-out frames."""
+"""Your own scene through COLMAP, on photos rendered from the synthetic courtyard: the common layout with
+the photos untouched, EXIF-rotated and mixed-camera photos, a known calibration, resume after a kill,
+re-run then rebuild, bad input in one line with status 2, a quiet terminal, new photos undistorted as the
+dataset's were, and (slowest) the whole path to a trained localizer. One 20-photo capture is rendered and
+reconstructed once for the module; the other runs copy its photos."""
 
 from __future__ import annotations
 
-import builtins
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -15,147 +17,276 @@ import pytest
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from experiments import reconstruction
+pytest.importorskip("pycolmap", reason="pycolmap is in the test extra: pip install -e '.[test]'")
+
+from datasets.colmap_scene import colmap_model  # noqa: E402
+from datasets.synthetic_scene import synthetic_scene_dataset_builder as ssb  # noqa: E402
+from experiments.own_scene import check, colmap_run, reconstruction, report, scene_dir  # noqa: E402
+from test_own_scene_inputs import hashes  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+PHOTOS = 20
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("own_scene")]  # one worker builds the module's scene
 
 
-def test_umeyama_recovers_a_known_similarity():
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """``{"photos": folder of 20 rendered photos (a walk, 0.25 m apart), "truth": poses}``."""
+    root = tmp_path_factory.mktemp("capture")
+    truth = check.render_capture(str(root / "photos"), check.Capture(frames=PHOTOS))
+    return {"photos": str(root / "photos"), "truth": truth}
+
+
+@pytest.fixture(scope="module")
+def upright(capture, tmp_path_factory):
+    """The capture in the common layout (``scene/images``, ``--out=scene``), reconstructed (PINHOLE)."""
+    scene = tmp_path_factory.mktemp("upright") / "scene"
+    shutil.copytree(capture["photos"], scene / "images")
+    before = hashes(scene / "images")
+    result = reconstruction.reconstruct(str(scene / "images"), str(scene), camera_model="PINHOLE")
+    return {"scene": str(scene), "report": result, "before": before}
+
+
+def _copy_photos(capture, target) -> str:
+    shutil.copytree(capture["photos"], target)
+    return str(target)
+
+
+def _centres(scene: str) -> dict[str, np.ndarray]:
+    frames, _, _ = colmap_model.read_frames(scene)
+    return {f.name: f for f in frames}
+
+
+def _agreement(a: dict, b: dict) -> tuple[float, float]:
+    """Median camera-centre distance (share of the extent) and rotation difference (deg) of two
+    reconstructions of the same photos: centres after the similarity that best maps ``a``'s onto ``b``'s,
+    rotations after the rotation that best maps ``a``'s orientations onto ``b``'s (centres along a walk are
+    nearly collinear and leave the similarity free to turn about the walk)."""
+    names = sorted(set(a) & set(b))
+    pa, pb = np.array([a[n].position for n in names]), np.array([b[n].position for n in names])
+    s, r, t = reconstruction.similarity(pa, pb)
+    distance = np.linalg.norm(s * pa @ r.T + t - pb, axis=1)
+    extent = float(np.linalg.norm(np.ptp(pb, axis=0)))
+
+    def rotation(q):
+        return Rotation.from_quat(np.r_[q[1:], q[:1]])
+
+    ra, rb = [rotation(a[n].orientation) for n in names], [rotation(b[n].orientation) for n in names]
+    u, _, vt = np.linalg.svd(sum(y.as_matrix() @ x.as_matrix().T for x, y in zip(ra, rb)))
+    turn = Rotation.from_matrix(u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt)
+    angles = [np.degrees(((turn * x).inv() * y).magnitude()) for x, y in zip(ra, rb)]
+    return float(np.median(distance) / extent), float(np.median(angles))
+
+
+def test_the_common_layout_reconstructs_the_walk_and_leaves_the_photos_untouched(upright, capture):
+    scene, result = upright["scene"], upright["report"]
+    assert hashes(os.path.join(scene, "images")) == upright["before"]
+    assert sorted(set(os.listdir(scene)) - {"tfds"}) == ["colmap", "colmap.log", "images", "reconstruct_state.json",
+                                                         "reconstruction_report.json", "sparse"]
+    assert result["registered"] >= PHOTOS - 1 and result["images_dir"] == "images" and result["model_dir"] == "sparse"
+    for key in ("images", "registered", "unregistered", "models", "model_sizes", "mean_reprojection_error_px", "points",
+                "matcher", "camera_model", "min_tri_angle_deg", "undistorted", "units", "scale", "scale_from",
+                "point_depths", "lambda_analysis", "image_names", "seconds"):  # the report's keys of 2026-12-22
+        assert key in result
+    assert len(result["cameras"]) == 1 and result["cameras"][0]["images"] == result["registered"]
+    errors = check.aligned_errors(scene, capture["truth"])
+    assert errors["median_position_error_fraction"] < 0.02 and errors["median_rotation_error_deg"] < 1.0
+
+
+def test_exif_rotated_photos_are_written_upright_and_give_the_upright_runs_poses(upright, capture, tmp_path):
+    photos = _copy_photos(capture, tmp_path / "scene" / "images")
+    names = sorted(upright["report"]["image_names"])
+    turned = {name: tag for name, tag in zip(names[1::3], [3, 6, 8] * PHOTOS)}
+    for name, tag in turned.items():
+        check.store_rotated(os.path.join(photos, name), tag)
+    before = hashes(photos)
+    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="PINHOLE")
+    assert hashes(photos) == before
+    assert result["exif"]["rotated"] == len(turned) and result["images_dir"] == "upright"
+    assert {c["width"] for c in result["cameras"]} == {455}  # every photo upright: one landscape camera
+    distance, angle = _agreement(_centres(str(tmp_path / "scene")), _centres(upright["scene"]))
+    assert distance < 0.01 and angle < 0.5, (distance, angle)
+    with Image.open(os.path.join(tmp_path / "scene" / "upright", names[2])) as staged:
+        assert staged.size == (455, 256)
+
+
+def test_photos_of_three_devices_and_sizes_get_three_cameras_and_register(capture, tmp_path):
+    photos = _copy_photos(capture, tmp_path / "photos")
+    names = sorted(os.path.relpath(os.path.join(r, f), photos) for r, _, fs in os.walk(photos) for f in fs)
+    sizes = {"Phone A": 1.0, "Phone B": 1.5, "Compact C": 0.75}
+    for i, name in enumerate(names):
+        device = list(sizes)[i % 3]
+        with Image.open(os.path.join(photos, name)) as image:
+            image = image.resize((round(455 * sizes[device]), round(256 * sizes[device])), Image.Resampling.BICUBIC)
+        exif = Image.Exif()
+        exif[0x010F], exif[0x0110] = device.split()
+        image.save(os.path.join(photos, name), quality=95, exif=exif.tobytes())
+    data = open(os.path.join(photos, names[0]), "rb").read()
+    with open(os.path.join(photos, "broken.jpg"), "wb") as f:
+        f.write(data[: len(data) // 3])  # truncated
+    with open(os.path.join(photos, "notes.txt"), "w") as f:
+        f.write("taken on a sunny day")
+    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="PINHOLE", skip_unreadable=True)
+    assert len(result["camera_groups"]) == 3 and len(result["cameras"]) == 3
+    assert sorted(c["width"] for c in result["cameras"]) == [341, 455, 682]
+    assert result["registered"] >= PHOTOS - 2 and result["models"] >= 1
+    assert [u["image"] for u in result["unreadable"]] == ["broken.jpg"] and result["other_files"] == ["notes.txt"]
+    import tensorflow_datasets as tfds
+
+    from configs import own_scene
+    from datasets import features, frames, sources
+
+    config = own_scene.get_config(str(tmp_path / "scene"))
+    frames.prepare(config)  # each frame keeps its own camera, scaled to its stored size
+    by_width = {c["width"]: c for c in result["cameras"]}
+    for example in tfds.builder("colmap_scene", data_dir=config.data_dir).as_data_source("train"):
+        name = example["image_path"].decode() if isinstance(example["image_path"], bytes) else example["image_path"]
+        with Image.open(os.path.join(photos, name)) as image:
+            camera = by_width[image.width]
+        stored_width, _ = sources.resized_size(camera["width"], camera["height"], features.SHORT_SIDE)
+        assert example["intrinsics"][0] == pytest.approx(camera["params"][0] * stored_width / camera["width"],
+                                                         rel=1e-3), name
+
+
+def test_a_known_calibration_is_held_fixed(capture, tmp_path):
+    k = ssb.COURTYARD.intrinsics
+    result = reconstruction.reconstruct(_copy_photos(capture, tmp_path / "photos"), str(tmp_path / "scene"),
+                                        intrinsics=f"{k.fx} {k.fy} {k.cx} {k.cy}")
+    assert result["camera_model"] == "PINHOLE" and not result["undistorted"] and len(result["cameras"]) == 1
+    np.testing.assert_allclose(result["cameras"][0]["params"], [k.fx, k.fy, k.cx + 0.5, k.cy + 0.5], rtol=1e-9)
+    assert result["registered"] >= PHOTOS - 1
+
+
+def test_a_killed_run_resumes_from_its_features_and_matches(capture, tmp_path, monkeypatch):
+    photos, scene = _copy_photos(capture, tmp_path / "photos"), str(tmp_path / "scene")
+    real_map = colmap_run.map_images
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt  # killed while mapping
+
+    monkeypatch.setattr(colmap_run, "map_images", killed)
+    with pytest.raises(KeyboardInterrupt):
+        reconstruction.reconstruct(photos, scene, camera_model="PINHOLE")
+    assert scene_dir.read_state(scene)["finished"] is False
+    monkeypatch.setattr(colmap_run, "map_images", real_map)
+    import pycolmap
+
+    calls = []
+    real_extract = pycolmap.extract_features
+    monkeypatch.setattr(pycolmap, "extract_features", lambda *a, **k: calls.append(k) or real_extract(*a, **k))
+    result = reconstruction.reconstruct(photos, scene, camera_model="PINHOLE")
+    assert calls == [] and result["reused"] == {"features": PHOTOS, "pairs": PHOTOS * (PHOTOS - 1) // 2}
+    assert "resumed: features of 20 images" in report.describe(result, scene)
+
+
+def test_a_rerun_replaces_only_its_own_outputs_and_the_dataset_is_rebuilt(upright, tmp_path):
+    import tensorflow_datasets as tfds
+
+    from configs import own_scene
+    from datasets import frames
+
+    scene = tmp_path / "scene"
+    shutil.copytree(upright["scene"], scene, ignore=shutil.ignore_patterns("tfds"))
+    (scene / "test_list.txt").write_text("\n".join(upright["report"]["image_names"][::5]) + "\n")
+    first = own_scene.get_config(str(scene))
+    frames.prepare(first)
+    photos = hashes(scene / "images")
+    result = reconstruction.reconstruct(str(scene / "images"), str(scene), camera_model="PINHOLE", scale=2.0)
+    assert result["replaced"] == ["reconstruction_report.json", "sparse"] and hashes(scene / "images") == photos
+    assert (scene / "test_list.txt").exists()  # the user's split list is kept
+    second = own_scene.get_config(str(scene))
+    assert second.data_dir != first.data_dir and os.path.isdir(first.data_dir)  # one dataset per model
+    builder = frames.prepare(second)
+    assert builder.info.metadata["fingerprint"] == result["fingerprint"]
+    first_builder = tfds.builder("colmap_scene", data_dir=first.data_dir)
+    with pytest.raises(ValueError, match=r"now holds model .*give another --config.data_dir"):
+        first_builder.check_manual_dir(str(scene))
+
+
+def test_pieces_are_joined_by_matching_the_left_out_images_against_all(capture, tmp_path, monkeypatch):
+    photos = _copy_photos(capture, tmp_path / "photos")
+    real = colmap_run.sequential_pairs
+
+    def two_halves(names, overlap, quadratic=True):  # no pair joins the walk's two halves
+        half = len(names) // 2
+        return real(names[:half], overlap, quadratic) + real(names[half:], overlap, quadratic)
+
+    monkeypatch.setattr(colmap_run, "sequential_pairs", two_halves)
+    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="PINHOLE", matcher="sequential")
+    joining = result["joining"]
+    assert joining["before"]["registered"] <= PHOTOS // 2 + 1 and len(joining["tried"]) == 1
+    assert joining["after"]["registered"] >= PHOTOS - 1 and result["registered"] == joining["after"]["registered"]
+    assert "joining pieces: matched the" in report.describe(result, str(tmp_path / "scene"))
+
+
+def test_a_model_of_too_few_images_is_refused_with_the_counts(capture, tmp_path):
+    photos = tmp_path / "photos"
+    shutil.copytree(capture["photos"], photos)
+    names = sorted(os.path.relpath(os.path.join(r, f), photos) for r, _, fs in os.walk(photos) for f in fs)
     rng = np.random.default_rng(0)
-    source = rng.normal(size=(50, 3))
-    rotation = Rotation.from_rotvec([0.3, -1.2, 0.5]).as_matrix()
-    target = 2.5 * source @ rotation.T + [1.0, -2.0, 3.0]
-    s, r, t = reconstruction.umeyama(source, target)
-    assert s == pytest.approx(2.5) and np.allclose(r, rotation) and np.allclose(t, [1.0, -2.0, 3.0])
-    mirrored = source * [1, 1, -1]  # a reflection is never returned: det(R) = +1
-    assert np.linalg.det(reconstruction.umeyama(mirrored, source)[1]) == pytest.approx(1.0)
+    for name in names[6:]:  # 6 photos of the walk and 14 that show nothing of it
+        Image.fromarray(rng.integers(0, 255, (256, 455, 3), dtype=np.uint8)).save(photos / name)
+    with pytest.raises(ValueError, match=r"the largest model holds \d of 20 images .* at least 10"):
+        reconstruction.reconstruct(str(photos), str(tmp_path / "scene"), camera_model="PINHOLE")
 
 
-def test_the_matcher_is_exhaustive_for_few_images_and_sequential_for_many():
-    assert reconstruction.choose_matcher(reconstruction.EXHAUSTIVE_MAX) == "exhaustive"
-    assert reconstruction.choose_matcher(reconstruction.EXHAUSTIVE_MAX + 1) == "sequential"
-    assert reconstruction.choose_matcher(20, "sequential") == "sequential"
-    with pytest.raises(ValueError, match="--matcher=vocab"):
-        reconstruction.choose_matcher(20, "vocab")
+def _cli(*args, cwd=REPO):
+    return subprocess.run([sys.executable, "-m", "experiments.reconstruct", *args], cwd=cwd, capture_output=True,
+                          text=True, env=dict(os.environ, PYTHONPATH=REPO))
 
 
-def test_mapping_triangulates_with_small_angles_as_measured():
-    options = reconstruction.mapping_options(2)
-    assert options.num_threads == 2
-    assert options.triangulation.min_angle == pytest.approx(reconstruction.MIN_TRI_ANGLE_DEG)
-    assert options.mapper.filter_min_tri_angle == pytest.approx(reconstruction.MIN_TRI_ANGLE_DEG)
-    assert options.mapper.init_min_tri_angle == pytest.approx(reconstruction.INIT_MIN_TRI_ANGLE_DEG)
-    assert reconstruction.mapping_options(1, min_tri_angle=1.5).triangulation.min_angle == pytest.approx(1.5)
+def test_bad_input_is_one_line_and_status_2_before_any_work(capture, tmp_path):
+    photos = _copy_photos(capture, tmp_path / "scene" / "images")
+    (tmp_path / "user").mkdir()
+    (tmp_path / "user" / "database.db").write_text("the user's own")
+    before = hashes(tmp_path)
+    cases = {
+        "inside": ([f"--images={photos}", f"--out={photos}/scene"], "is inside --images"),
+        "foreign": ([f"--images={photos}", f"--out={tmp_path / 'user'}"], "did not write (database.db)"),
+        "scale": ([f"--images={photos}", f"--out={tmp_path / 'a'}", "--scale=-2"], "--scale=-2"),
+        "scale_from": ([f"--images={photos}", f"--out={tmp_path / 'b'}", "--scale_from=nope.jpg other.jpg 2"],
+                       "'nope.jpg' is not a readable photo"),
+        "video": ([f"--video={tmp_path / 'none.mp4'}", f"--out={tmp_path / 'c'}"], "no such file"),
+    }
+    for name, (args, message) in cases.items():
+        done = _cli(*args)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1 and message in lines[0], (name, done.stderr)
+    assert hashes(tmp_path) == before  # nothing changed, nothing written
+    assert not any((tmp_path / d).exists() for d in ("a", "b", "c"))
 
 
-def _report(registered, models):
-    return {"images": 10, "registered": registered, "unregistered": [f"img{i}.jpg" for i in range(registered, 10)],
-            "models": models, "model_sizes": [registered] + [3] * (models - 1), "matcher": "sequential",
-            "camera_model": "PINHOLE", "undistorted": False, "points": 100, "mean_reprojection_error_px": 0.5,
-            "seconds": {"total": 1.0}, "scale": None, "lambda_analysis": {"lam": 10.0},
-            "point_depths": {"p90": 5.0}}
+def test_the_terminal_shows_stages_and_the_report_and_colmaps_log_goes_to_its_file(capture, tmp_path):
+    photos = _copy_photos(capture, tmp_path / "scene" / "images")
+    done = _cli(f"--images={photos}", f"--out={tmp_path / 'scene'}", "--camera_model=PINHOLE")
+    assert done.returncode == 0, done.stderr
+    shown = (done.stdout + done.stderr).replace("\r", "\n").splitlines()
+    stages = {"checking photos", "extracting features", "matching (exhaustive)", "registering images"}
+    assert all(any(line.startswith(s) for line in shown) for s in stages)
+    assert "reconstruction of 20 images" in done.stdout and "Feature extraction" not in done.stdout + done.stderr
+    assert len(done.stderr.splitlines()) <= 3
+    with open(tmp_path / "scene" / "colmap.log") as f:
+        assert len(f.readlines()) > 100  # what used to drown the terminal
 
 
-def test_pieces_are_a_warning_only_when_images_are_left_out():
-    complete = reconstruction.describe(_report(10, 2), "scene")
-    assert "nothing is left out" in complete and "separate pieces" not in complete
-    split = reconstruction.describe(_report(7, 3), "scene")
-    assert "WARNING: the images fell into 3 separate pieces" in split and "img9.jpg" in split
-    assert "model units" in split and "ARBITRARY" in split
+def test_new_photos_are_undistorted_with_the_scenes_camera_as_its_frames_were(capture, tmp_path):
+    photos = _copy_photos(capture, tmp_path / "scene" / "images")
+    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="SIMPLE_RADIAL")
+    assert result["undistorted"] and result["images_dir"] == os.path.join("undistorted", "images")
+    undistort = colmap_model.photo_undistorter(str(tmp_path / "scene"))
+    name = result["image_names"][3]
+    with Image.open(os.path.join(photos, name)) as raw:
+        mine = undistort(np.asarray(raw.convert("RGB")))
+    with Image.open(os.path.join(tmp_path / "scene", result["images_dir"], name)) as stored:
+        theirs = np.asarray(stored.convert("RGB"), np.float64)
+    assert mine.shape == theirs.shape and np.abs(mine - theirs).mean() < 2.0  # the same, up to JPEG
+    assert colmap_model.photo_undistorter(str(tmp_path / "none")) is None
 
 
-def _photos(folder, count, size=(64, 48)):
-    folder.mkdir(parents=True, exist_ok=True)
-    for i in range(count):
-        Image.fromarray(np.full((size[1], size[0], 3), 10 * i, np.uint8)).save(folder / f"img{i}.jpg")
-    return folder
-
-
-def test_too_few_images_and_unreadable_ones_are_refused_by_name(tmp_path):
-    with pytest.raises(ValueError, match=r"3 images .* at least 10"):
-        reconstruction.list_images(str(_photos(tmp_path / "few", 3)))
-    with pytest.raises(ValueError, match="not a folder"):
-        reconstruction.list_images(str(tmp_path / "missing"))
-    folder = _photos(tmp_path / "some", 12)
-    (folder / "img5.jpg").write_bytes(b"not a jpeg")
-    names = reconstruction.list_images(str(folder))
-    assert names[:3] == ["img0.jpg", "img1.jpg", "img2.jpg"] and names[-1] == "img11.jpg"  # natural order
-    with pytest.raises(ValueError, match=r"1 files are not readable images: img5.jpg"):
-        reconstruction.check_readable(str(folder), names)
-
-
-def test_scale_from_is_parsed_and_checked():
-    assert reconstruction.parse_scale_from("a.jpg b.jpg 2.5") == ("a.jpg", "b.jpg", 2.5)
-    for bad in ("a.jpg b.jpg", "a.jpg b.jpg -1", "a b c d"):
-        with pytest.raises(ValueError, match="IMG_A IMG_B METRES"):
-            reconstruction.parse_scale_from(bad)
-    with pytest.raises(ValueError, match="not both"):
-        reconstruction.scale_factor(None, [], ("a", "b", 1.0), 2.0)
-    assert reconstruction.scale_factor(None, [], None, 3.0) == 3.0 and reconstruction.scale_factor(None, [], None, None) is None
-    with pytest.raises(ValueError, match="'c.jpg' is not an image of --images"):
-        reconstruction.scale_factor(None, ["a.jpg", "b.jpg"], ("a.jpg", "c.jpg", 1.0), None)
-
-
-def test_a_missing_pycolmap_says_which_extra_to_install(monkeypatch):
-    from datasets.colmap_scene import colmap_model
-
-    real_import = builtins.__import__
-
-    def refuse(name, *args, **kwargs):
-        if name == "pycolmap":
-            raise ImportError("No module named 'pycolmap'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", refuse)
-    with pytest.raises(ImportError, match=r"pip install -e '.\[colmap\]'"):
-        colmap_model.import_pycolmap()
-
-
-def test_video_frames_are_taken_at_the_asked_rate(tmp_path):
-    av = pytest.importorskip("av")
-    path = str(tmp_path / "walk.mp4")
-    with av.open(path, "w") as container:
-        stream = container.add_stream("mpeg4", rate=10)
-        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
-        for i in range(30):  # 3 s at 10 frames a second
-            frame = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 8 * i, np.uint8), format="rgb24")
-            for packet in stream.encode(frame):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-    names = reconstruction.extract_video_frames(path, 2.0, str(tmp_path / "frames"))
-    assert names == [f"frame_{i:05d}.jpg" for i in range(6)]  # 2 a second for 3 s
-    assert Image.open(tmp_path / "frames" / names[0]).size == (64, 48)
-    (tmp_path / "notes.txt").write_text("not a video")
-    with pytest.raises(ValueError, match="not a readable video"):
-        reconstruction.extract_video_frames(str(tmp_path / "notes.txt"), 2.0, str(tmp_path / "again"))
-
-
-@pytest.mark.slow
-def test_the_cli_reports_bad_input_in_one_line_with_status_2(tmp_path):
-    folder = _photos(tmp_path / "few", 4)
-    done = subprocess.run([sys.executable, "-m", "experiments.reconstruct", f"--images={folder}",
-                           f"--out={tmp_path / 'scene'}"], cwd=REPO, capture_output=True, text=True)
-    assert done.returncode == 2 and "4 images" in done.stderr and "Traceback" not in done.stderr
-
-
-@pytest.mark.slow
-def test_rendered_photos_reconstruct_align_build_train_and_localize(tmp_path):
-    """30 courtyard frames along a walk (rendered at twice the dataset's size, 0.25 m apart): at least 27
-    registered in the piece used, the aligned camera centres lie within 2 % of the walk's extent of the truth
-    (median), rotations within 1 degree; the scene builds, trains a few steps and localizes its test frames."""
-    pytest.importorskip("pycolmap")
-    from experiments import own_scene_check
-
-    result = own_scene_check.check(str(tmp_path / "check"), frames=30, walks=1, density=3.0, upscale=2)
-    report = result["report"]
-    # COLMAP's threads make the pieces vary from run to run: the piece used holds at least 27 of the 30
-    # (all of them in the runs here), and every frame left out is named
-    assert report["images"] == 30 and report["registered"] >= 27
-    assert report["registered"] + len(report["unregistered"]) == 30
-    assert result["median_position_error_fraction"] < 0.02 and result["median_rotation_error_deg"] < 1.0
-    assert report["units"].startswith("model units") and report["lambda_analysis"]["lam"] is not None
-    scene = str(tmp_path / "check" / "scene")
+def test_rendered_photos_reconstruct_build_train_and_localize(upright, tmp_path):
+    """The whole path on the module's scene: build ``colmap_scene``, train a few steps, localize its test
+    frames, evaluate (model units: no scale was given)."""
+    scene = upright["scene"]
     overrides = ["--config.image_size=75", "--config.model.width=0.1", "--config.batch_size=4",
                  "--config.num_train_steps=4", "--config.num_workers=0", "--config.eval_every_epochs=0",
                  "--config.progress_bar=False", "--config.cache_train_images=False"]
@@ -165,24 +296,21 @@ def test_rendered_photos_reconstruct_align_build_train_and_localize(tmp_path):
                     f"--workdir={workdir}", *overrides], cwd=REPO, check=True, env=env, capture_output=True)
     with open(os.path.join(workdir, "config.json")) as f:
         config = json.load(f)
-    assert config["dataset"] == "colmap_scene" and config["lam"] == report["lambda_analysis"]["lam"]
+    assert config["dataset"] == "colmap_scene" and config["lam"] == upright["report"]["lambda_analysis"]["lam"]
     import tensorflow_datasets as tfds
 
     import datasets  # noqa: F401
 
-    test = tfds.builder("colmap_scene", data_dir=os.path.join(scene, "tfds")).as_data_source("test")
+    test = tfds.builder("colmap_scene", data_dir=config["data_dir"]).as_data_source("test")
     held_out = [os.path.join(scene, "images", t.decode() if isinstance(t, bytes) else t)
                 for t in (e["image_path"] for e in test)]
-    assert 3 <= len(held_out) <= 4  # frames 4, 12, 20, 28 of the walk, those registered
+    assert 2 <= len(held_out) <= 3  # frames 4, 12 (and 20) of the walk, those registered
     out = str(tmp_path / "poses.csv")
     subprocess.run([sys.executable, "-m", "experiments.localize", f"--workdir={workdir}",
                     *[f"--images={p}" for p in held_out], f"--out={out}"], cwd=REPO, check=True, env=env,
                    capture_output=True)
     with open(out) as f:
-        rows = f.read().strip().splitlines()
-    assert len(rows) == 1 + len(held_out)
+        assert len(f.read().strip().splitlines()) == 1 + len(held_out)
     done = subprocess.run([sys.executable, "-m", "experiments.evaluate", f"--workdir={workdir}"], cwd=REPO,
                           env=env, capture_output=True, text=True, check=True)
-    assert "Position errors (labelled m) are in model units" in done.stdout  # no scale was given
-    with open(os.path.join(workdir, "results.json")) as f:
-        assert json.load(f)["units"].startswith("model units")
+    assert "Position errors (labelled m) are in model units" in done.stdout
