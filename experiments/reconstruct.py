@@ -38,6 +38,8 @@ _TRI_ANGLE = flags.DEFINE_float("min_tri_angle", reconstruction.MIN_TRI_ANGLE_DE
                                 "(degrees) a 3D point is made and kept with (COLMAP's default is 1.5).")
 _SKIP = flags.DEFINE_bool("skip_unreadable", False, "Leave unreadable photos out (listed in the report) instead "
                           "of refusing the folder.")
+_THREADS = flags.DEFINE_integer("num_threads", -1, "COLMAP's threads (-1: every core; 1: the same photos give the "
+                                "same model).")
 _VERBOSE = flags.DEFINE_bool("verbose", False, "Show COLMAP's own log on the terminal (else SCENE_DIR/colmap.log).")
 
 
@@ -51,8 +53,8 @@ def main(argv):
             _IMAGES.value, _OUT.value, video=_VIDEO.value, fps=_FPS.value, matcher=_MATCHER.value,
             camera_model=_CAMERA.value, camera_mode=_CAMERA_MODE.value, intrinsics=_INTRINSICS.value,
             scale_from=reconstruction.parse_scale_from(_SCALE_FROM.value), scale=_SCALE.value,
-            max_image_size=_MAX_SIZE.value, min_tri_angle=_TRI_ANGLE.value, skip_unreadable=_SKIP.value,
-            verbose=_VERBOSE.value)
+            max_image_size=_MAX_SIZE.value, num_threads=_THREADS.value, min_tri_angle=_TRI_ANGLE.value,
+            skip_unreadable=_SKIP.value, verbose=_VERBOSE.value)
     except (ValueError, ImportError) as err:
         print(f"experiments.reconstruct: {err}", file=sys.stderr)
         sys.exit(2)

@@ -3,15 +3,14 @@
 - :func:`quiet_log`: COLMAP's own log (several hundred lines a run) goes to ``SCENE_DIR/colmap.log``.
 - :func:`extract`: SIFT, a chunk of images at a time (a progress bar), one camera per group of
   ``experiments.own_scene.cameras``; images already in the database are not extracted again.
-- :func:`sequential_pairs` / :func:`exhaustive_pairs` / :func:`match`: the image pairs, matched a chunk
-  at a time; pairs already matched in the database are reused.
+- :func:`match`: image pairs (``experiments.own_scene.pairs``) matched a chunk at a time; pairs already
+  matched in the database are reused.
 - :func:`map_images`: incremental mapping, a bar of the images registered.
 """
 
 from __future__ import annotations
 
 import contextlib
-import itertools
 import os
 import sqlite3
 import sys
@@ -120,39 +119,6 @@ def extract(database: str, root: str, groups: list[list[Photo]], names: dict[str
     if missing:
         raise ValueError(f"COLMAP extracted no features from {len(missing)} images (e.g. {missing[0]}): see its log")
     return {"extracted": total - reused, "reused": reused, "seconds": time.perf_counter() - t0}
-
-
-def sequential_pairs(names: list[str], overlap: int, quadratic: bool = True) -> list[tuple[str, str]]:
-    """Each image with the ``overlap`` images after it in ``names`` (and, ``quadratic``, with those
-    ``2^k`` after it for ``2^k > overlap``: loop closure along the walk), within one sequence (folder)."""
-    pairs = []
-    by_folder: dict[str, list[str]] = {}
-    for name in names:
-        by_folder.setdefault(os.path.dirname(name), []).append(name)
-    for members in by_folder.values():
-        for i in range(len(members)):
-            steps = set(range(1, overlap + 1))
-            if quadratic:
-                steps |= {2 ** k for k in range(int(overlap).bit_length(), len(members).bit_length() + 1)}
-            pairs += [(members[i], members[i + s]) for s in sorted(steps) if i + s < len(members)]
-    return pairs
-
-
-def exhaustive_pairs(names: list[str]) -> list[tuple[str, str]]:
-    """Every pair of ``names``."""
-    return list(itertools.combinations(names, 2))
-
-
-def cross_pairs(group: list[str], names: list[str]) -> list[tuple[str, str]]:
-    """Every image of ``group`` with every other image of ``names`` (each unordered pair once)."""
-    members, seen, out = set(group), set(), []
-    for a in group:
-        for b in names:
-            key = tuple(sorted((a, b)))
-            if a != b and key not in seen and not (b in members and b < a):
-                seen.add(key)
-                out.append((a, b))
-    return out
 
 
 def _matched(database: str) -> set[tuple[str, str]]:

@@ -31,7 +31,7 @@ from absl import logging
 from datasets import labels as labels_lib
 from datasets.colmap_scene import colmap_model
 from experiments.own_scene import cameras as cameras_lib
-from experiments.own_scene import colmap_run, lam_rule, scene_dir, video as video_lib
+from experiments.own_scene import colmap_run, lam_rule, pairs as pairs_lib, scene_dir, video as video_lib
 from experiments.own_scene import inputs as inputs_lib
 
 MIN_IMAGES = 10  # fewer cannot make a model worth training on (checked on the input and on the model kept)
@@ -41,9 +41,11 @@ MIN_TRI_ANGLE_DEG = 0.5  # the smallest triangulation angle a 3D point is made (
 #                          split a walk that turns into pieces where turning leaves little parallax
 INIT_MIN_TRI_ANGLE_DEG = 8.0  # the initial pair's smallest triangulation angle (COLMAP's 16)
 JOIN_WINDOW = 60  # joining pieces: each left-out image matched with this many neighbours each way in walk order
+JOIN_RETRIEVED = 10  # joining pieces: each left-out image matched with its this many most similar images
 JOIN_MAX_DRIFT = 0.02  # a new mapping may move the images the old piece held by this share of their extent
 MATCHERS = ("auto", "exhaustive", "sequential")
 CAMERA_MODELS = cameras_lib.CAMERA_MODELS
+RANDOM_SEED = 0  # COLMAP's random numbers (RANSAC, mapping): with num_threads=1 a run is then repeatable
 VERSION = 2  # of the scene directory's layout (1: before 2026-12-23, images/ copied into it)
 
 
@@ -172,19 +174,6 @@ def _pieces_summary(pieces: dict, names: list[str]) -> dict:
             "registered": len(registered), "left_out": [n for n in names if n not in registered]}
 
 
-def window_pairs(group: list[str], names: list[str], window: int) -> list[tuple[str, str]]:
-    """Each image of ``group`` with the images within ``window`` places of it in ``names`` (walk order),
-    in its own folder."""
-    index = {n: i for i, n in enumerate(names)}
-    pairs = set()
-    for a in group:
-        i = index[a]
-        for b in names[max(0, i - window):i + window + 1]:
-            if b != a and os.path.dirname(b) == os.path.dirname(a):
-                pairs.add(tuple(sorted((a, b))))
-    return sorted(pairs)
-
-
 def drift(old, new) -> float:
     """How far mapping again moved the camera centres of the images two models share: the median distance
     after the similarity that best maps ``new``'s centres onto ``old``'s, as a share of ``old``'s extent
@@ -216,21 +205,34 @@ def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarra
 
 
 def join_pieces(database: str, root: str, work: str, names: list[str], pieces: dict, options, num_threads: int):
-    """When the largest piece leaves images out, tries what joins them, in order: matching each left-out
-    image with its ``JOIN_WINDOW`` neighbours in walk order, then with every image; after each, maps again.
-    A new mapping is kept when its largest piece holds more images and moved the images the old one held by
-    less than ``JOIN_MAX_DRIFT`` of their extent (:func:`drift`: a mapping that folds the walk onto itself
-    moves them). Returns ``(pieces, {"tried": [...], "before", "after", "seconds"})``."""
+    """When the largest piece leaves images out, tries what joins them, in order, each followed by mapping
+    again: matching each left-out image with its ``JOIN_WINDOW`` neighbours in walk order; with its
+    ``JOIN_RETRIEVED`` most similar images of any walk (``pairs.retrieval_pairs``); with every image. A new
+    mapping is kept when its largest piece holds more images and moved the images the old one held by less
+    than ``JOIN_MAX_DRIFT`` of their extent (:func:`drift`: a mapping that folds the walk onto itself, as
+    repeated facades can make it, moves them). Returns ``(pieces, {"tried": [...], "before", "after",
+    "seconds"})``."""
     t0 = time.perf_counter()
     best = _pieces_summary(pieces, names)
     record = {"tried": [], "before": {k: best[k] for k in ("pieces", "sizes", "registered")}}
-    attempts = (("their neighbours in walk order", lambda left: window_pairs(left, names, JOIN_WINDOW)),
-                (f"all {len(names)} images", lambda left: colmap_run.cross_pairs(left, names)))
+    vectors = {}
+
+    def retrieved(left):
+        if not vectors:  # the vocabulary is fitted once, and only when this attempt is reached
+            vectors.update(pairs_lib.bag_of_words(pairs_lib.database_descriptors(database)))
+        return pairs_lib.retrieval_pairs(vectors, left, JOIN_RETRIEVED)
+
+    attempts = (("their neighbours in walk order", lambda left: pairs_lib.window_pairs(left, names, JOIN_WINDOW)),
+                (f"their {JOIN_RETRIEVED} most similar images (bag of visual words)", retrieved),
+                (f"all {len(names)} images", lambda left: pairs_lib.cross_pairs(left, names)))
     for k, (what, make_pairs) in enumerate(attempts):
         left = best["left_out"]
         if not left:
             break
         matched = colmap_run.match(database, make_pairs(left), work, num_threads, f"joining: {len(left)} left-out images")
+        if not matched["matched"]:
+            record["tried"].append(f"matched the {len(left)} images outside the largest piece with {what}: no new pairs")
+            continue
         again, _ = colmap_run.map_images(database, root, os.path.join(work, f"sparse_joined_{k}"), options, len(names),
                                          "registering images again")
         after = _pieces_summary(again, names)
@@ -318,6 +320,8 @@ def reconstruct(images_dir: str | None, out_dir: str, *, video: str | None = Non
     """Reconstructs ``images_dir`` (or ``video``'s frames, ``fps`` a second) into the scene directory
     ``out_dir`` and returns the report (also ``out_dir/reconstruction_report.json``); see the module
     docstring. ``intrinsics``: ``"fx fy cx cy [k1 k2 p1 p2]"`` (``experiments.own_scene.cameras``).
+    ``num_threads``: COLMAP's threads (-1: every core); with 1 the same photos give the same model
+    (COLMAP's random numbers are seeded with ``RANDOM_SEED``; several threads make them in another order).
 
     Raises:
       ValueError: any bad argument or photo, an ``out_dir`` that is not reconstruct's to write (all before
@@ -360,10 +364,11 @@ def reconstruct(images_dir: str | None, out_dir: str, *, video: str | None = Non
     os.makedirs(work, exist_ok=True)
     database = os.path.join(work, "database.db")
     used_matcher = choose_matcher(len(model_names), matcher)
-    pairs = (colmap_run.exhaustive_pairs(model_names) if used_matcher == "exhaustive"
-             else colmap_run.sequential_pairs(model_names, SEQUENTIAL_OVERLAP))
+    pairs = (pairs_lib.exhaustive_pairs(model_names) if used_matcher == "exhaustive"
+             else pairs_lib.sequential_pairs(model_names, SEQUENTIAL_OVERLAP))
     options = mapping_options(num_threads, min_tri_angle, fixed_intrinsics=known is not None)
     seconds = {}
+    colmap_model.import_pycolmap().set_random_seed(RANDOM_SEED)
     with colmap_run.quiet_log(os.path.join(out_dir, scene_dir.LOG_FILE), verbose):
         extracted = colmap_run.extract(database, root, groups, names, camera_model=camera_model, intrinsics=known,
                                        max_image_size=max_image_size, num_threads=num_threads)

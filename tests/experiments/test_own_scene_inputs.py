@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from experiments.own_scene import cameras, inputs, reconstruction, scene_dir
+from experiments.own_scene import cameras, inputs, pairs as pairs_lib, reconstruction, scene_dir
 from experiments.own_scene.check import store_rotated
 
 
@@ -268,7 +268,7 @@ def test_the_similarity_recovers_a_known_one_and_never_a_reflection():
 
 def test_window_pairs_reach_their_neighbours_in_walk_order_within_a_folder():
     names = [f"a/{i:02d}.jpg" for i in range(10)] + ["b/00.jpg"]
-    pairs = reconstruction.window_pairs(["a/05.jpg"], names, 2)
+    pairs = pairs_lib.window_pairs(["a/05.jpg"], names, 2)
     assert pairs == [("a/03.jpg", "a/05.jpg"), ("a/04.jpg", "a/05.jpg"), ("a/05.jpg", "a/06.jpg"), ("a/05.jpg", "a/07.jpg")]
 
 
@@ -279,15 +279,13 @@ def test_the_matcher_is_exhaustive_for_few_images_and_sequential_for_many():
 
 
 def test_sequential_pairs_stay_in_their_sequence_and_reach_back_quadratically():
-    from experiments.own_scene import colmap_run
-
     names = [f"a/{i:02d}.jpg" for i in range(40)] + ["b/00.jpg", "b/01.jpg"]
-    pairs = colmap_run.sequential_pairs(names, overlap=3)
+    pairs = pairs_lib.sequential_pairs(names, overlap=3)
     assert ("a/00.jpg", "a/03.jpg") in pairs and ("a/00.jpg", "a/04.jpg") in pairs  # 4 = 2^2 > 3
     assert ("a/00.jpg", "a/32.jpg") in pairs and ("a/00.jpg", "a/05.jpg") not in pairs
     assert ("b/00.jpg", "b/01.jpg") in pairs and not any(a[0] != b[0] for a, b in pairs)
-    assert len(colmap_run.exhaustive_pairs(names)) == 42 * 41 // 2
-    cross = colmap_run.cross_pairs(["a/00.jpg", "a/01.jpg"], names)
+    assert len(pairs_lib.exhaustive_pairs(names)) == 42 * 41 // 2
+    cross = pairs_lib.cross_pairs(["a/00.jpg", "a/01.jpg"], names)
     assert len(cross) == 41 + 40 and len({tuple(sorted(p)) for p in cross}) == len(cross)
 
 
@@ -389,6 +387,23 @@ def test_a_join_that_moves_the_piece_it_grew_from_is_not_kept(monkeypatch):
         pose = image.cam_from_world() if callable(image.cam_from_world) else image.cam_from_world
         bent.frames[image.frame_id].rig_from_world = pycolmap.Rigid3d(pose.rotation, pose.translation + 5.0)
     monkeypatch.setattr(colmap_run, "map_images", lambda *a, **k: ({0: bent}, 0.0))
+    rng = np.random.default_rng(0)
+    monkeypatch.setattr(pairs_lib, "database_descriptors",
+                        lambda database: {n: rng.integers(0, 255, (40, 128)).astype(np.uint8) for n in names})
     pieces, record = reconstruction.join_pieces("db", "root", "work", names, {0: piece}, None, 1)
     assert pieces[0] is piece and record["after"]["registered"] == len(names) - 4
-    assert len(record["tried"]) == 2 and all(t.endswith("not kept") for t in record["tried"])
+    assert len(record["tried"]) == 3 and all(t.endswith("not kept") for t in record["tried"])
+    assert "most similar images" in record["tried"][1]
+
+
+def test_retrieval_pairs_images_that_share_visual_words():
+    rng = np.random.default_rng(1)
+    places = rng.normal(0, 60, (4, 8, 128)) + 128  # 4 places, 8 visual patterns each
+    descriptors = {}
+    for place in range(4):
+        for view in range(3):  # three views of each place, in different walks
+            noisy = places[place][rng.integers(0, 8, 120)] + rng.normal(0, 3, (120, 128))
+            descriptors[f"walk{view}/place{place}.jpg"] = noisy.clip(0, 255).astype(np.uint8)
+    vectors = pairs_lib.bag_of_words(descriptors, words=32, sample=2000)
+    found = pairs_lib.retrieval_pairs(vectors, ["walk0/place2.jpg"], k=2)
+    assert found == [("walk0/place2.jpg", "walk1/place2.jpg"), ("walk0/place2.jpg", "walk2/place2.jpg")]

@@ -2,7 +2,8 @@
 the photos untouched, EXIF-rotated and mixed-camera photos, a known calibration, resume after a kill,
 re-run then rebuild, bad input in one line with status 2, a quiet terminal, new photos undistorted as the
 dataset's were, and (slowest) the whole path to a trained localizer. One 20-photo capture is rendered and
-reconstructed once for the module; the other runs copy its photos."""
+reconstructed once for the module; the other runs copy its photos. Every run uses one COLMAP thread, so
+that its model is the same on every run (COLMAP's seed is fixed)."""
 
 from __future__ import annotations
 
@@ -43,7 +44,7 @@ def upright(capture, tmp_path_factory):
     scene = tmp_path_factory.mktemp("upright") / "scene"
     shutil.copytree(capture["photos"], scene / "images")
     before = hashes(scene / "images")
-    result = reconstruction.reconstruct(str(scene / "images"), str(scene), camera_model="PINHOLE")
+    result = reconstruction.reconstruct(str(scene / "images"), str(scene), camera_model="PINHOLE", num_threads=1)
     return {"scene": str(scene), "report": result, "before": before}
 
 
@@ -100,12 +101,12 @@ def test_exif_rotated_photos_are_written_upright_and_give_the_upright_runs_poses
     for name, tag in turned.items():
         check.store_rotated(os.path.join(photos, name), tag)
     before = hashes(photos)
-    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="PINHOLE")
+    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="PINHOLE", num_threads=1)
     assert hashes(photos) == before
     assert result["exif"]["rotated"] == len(turned) and result["images_dir"] == "upright"
     assert {c["width"] for c in result["cameras"]} == {455}  # every photo upright: one landscape camera
     distance, angle = _agreement(_centres(str(tmp_path / "scene")), _centres(upright["scene"]))
-    assert distance < 0.01 and angle < 0.5, (distance, angle)
+    assert distance < 0.01 and angle < 0.5, (distance, angle)  # repeatable: one thread, COLMAP's seed fixed
     with Image.open(os.path.join(tmp_path / "scene" / "upright", names[2])) as staged:
         assert staged.size == (455, 256)
 
@@ -126,7 +127,8 @@ def test_photos_of_three_devices_and_sizes_get_three_cameras_and_register(captur
         f.write(data[: len(data) // 3])  # truncated
     with open(os.path.join(photos, "notes.txt"), "w") as f:
         f.write("taken on a sunny day")
-    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="PINHOLE", skip_unreadable=True)
+    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="PINHOLE", skip_unreadable=True,
+                                        num_threads=1)
     assert len(result["camera_groups"]) == 3 and len(result["cameras"]) == 3
     assert sorted(c["width"] for c in result["cameras"]) == [341, 455, 682]
     assert result["registered"] >= PHOTOS - 2 and result["models"] >= 1
@@ -151,13 +153,13 @@ def test_photos_of_three_devices_and_sizes_get_three_cameras_and_register(captur
 def test_a_known_calibration_is_held_fixed(capture, tmp_path):
     k = ssb.COURTYARD.intrinsics
     result = reconstruction.reconstruct(_copy_photos(capture, tmp_path / "photos"), str(tmp_path / "scene"),
-                                        intrinsics=f"{k.fx} {k.fy} {k.cx} {k.cy}")
+                                        intrinsics=f"{k.fx} {k.fy} {k.cx} {k.cy}", num_threads=1)
     assert result["camera_model"] == "PINHOLE" and not result["undistorted"] and len(result["cameras"]) == 1
     np.testing.assert_allclose(result["cameras"][0]["params"], [k.fx, k.fy, k.cx + 0.5, k.cy + 0.5], rtol=1e-9)
     assert result["registered"] >= PHOTOS - 1
 
 
-def test_a_killed_run_resumes_from_its_features_and_matches(capture, tmp_path, monkeypatch):
+def test_a_killed_run_resumes_from_its_features_and_matches(capture, tmp_path, monkeypatch, capfd):
     photos, scene = _copy_photos(capture, tmp_path / "photos"), str(tmp_path / "scene")
     real_map = colmap_run.map_images
 
@@ -166,7 +168,7 @@ def test_a_killed_run_resumes_from_its_features_and_matches(capture, tmp_path, m
 
     monkeypatch.setattr(colmap_run, "map_images", killed)
     with pytest.raises(KeyboardInterrupt):
-        reconstruction.reconstruct(photos, scene, camera_model="PINHOLE")
+        reconstruction.reconstruct(photos, scene, camera_model="PINHOLE", num_threads=1)
     assert scene_dir.read_state(scene)["finished"] is False
     monkeypatch.setattr(colmap_run, "map_images", real_map)
     import pycolmap
@@ -174,8 +176,10 @@ def test_a_killed_run_resumes_from_its_features_and_matches(capture, tmp_path, m
     calls = []
     real_extract = pycolmap.extract_features
     monkeypatch.setattr(pycolmap, "extract_features", lambda *a, **k: calls.append(k) or real_extract(*a, **k))
-    result = reconstruction.reconstruct(photos, scene, camera_model="PINHOLE")
+    capfd.readouterr()
+    result = reconstruction.reconstruct(photos, scene, camera_model="PINHOLE", num_threads=1, verbose=True)
     assert calls == [] and result["reused"] == {"features": PHOTOS, "pairs": PHOTOS * (PHOTOS - 1) // 2}
+    assert "Registering image" in capfd.readouterr().err  # --verbose: COLMAP's log on the terminal
     assert "resumed: features of 20 images" in report.describe(result, scene)
 
 
@@ -191,7 +195,8 @@ def test_a_rerun_replaces_only_its_own_outputs_and_the_dataset_is_rebuilt(uprigh
     first = own_scene.get_config(str(scene))
     frames.prepare(first)
     photos = hashes(scene / "images")
-    result = reconstruction.reconstruct(str(scene / "images"), str(scene), camera_model="PINHOLE", scale=2.0)
+    result = reconstruction.reconstruct(str(scene / "images"), str(scene), camera_model="PINHOLE", scale=2.0,
+                                        num_threads=1)
     assert result["replaced"] == ["reconstruction_report.json", "sparse"] and hashes(scene / "images") == photos
     assert (scene / "test_list.txt").exists()  # the user's split list is kept
     second = own_scene.get_config(str(scene))
@@ -205,14 +210,17 @@ def test_a_rerun_replaces_only_its_own_outputs_and_the_dataset_is_rebuilt(uprigh
 
 def test_pieces_are_joined_by_matching_the_left_out_images_against_all(capture, tmp_path, monkeypatch):
     photos = _copy_photos(capture, tmp_path / "photos")
-    real = colmap_run.sequential_pairs
+    from experiments.own_scene import pairs
+
+    real = pairs.sequential_pairs
 
     def two_halves(names, overlap, quadratic=True):  # no pair joins the walk's two halves
         half = len(names) // 2
         return real(names[:half], overlap, quadratic) + real(names[half:], overlap, quadratic)
 
-    monkeypatch.setattr(colmap_run, "sequential_pairs", two_halves)
-    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="PINHOLE", matcher="sequential")
+    monkeypatch.setattr(pairs, "sequential_pairs", two_halves)
+    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="PINHOLE", matcher="sequential",
+                                        num_threads=1)
     joining = result["joining"]
     assert joining["before"]["registered"] <= PHOTOS // 2 + 1 and len(joining["tried"]) == 1
     assert joining["after"]["registered"] >= PHOTOS - 1 and result["registered"] == joining["after"]["registered"]
@@ -227,7 +235,7 @@ def test_a_model_of_too_few_images_is_refused_with_the_counts(capture, tmp_path)
     for name in names[6:]:  # 6 photos of the walk and 14 that show nothing of it
         Image.fromarray(rng.integers(0, 255, (256, 455, 3), dtype=np.uint8)).save(photos / name)
     with pytest.raises(ValueError, match=r"the largest model holds \d of 20 images .* at least 10"):
-        reconstruction.reconstruct(str(photos), str(tmp_path / "scene"), camera_model="PINHOLE")
+        reconstruction.reconstruct(str(photos), str(tmp_path / "scene"), camera_model="PINHOLE", num_threads=1)
 
 
 def _cli(*args, cwd=REPO):
@@ -258,7 +266,7 @@ def test_bad_input_is_one_line_and_status_2_before_any_work(capture, tmp_path):
 
 def test_the_terminal_shows_stages_and_the_report_and_colmaps_log_goes_to_its_file(capture, tmp_path):
     photos = _copy_photos(capture, tmp_path / "scene" / "images")
-    done = _cli(f"--images={photos}", f"--out={tmp_path / 'scene'}", "--camera_model=PINHOLE")
+    done = _cli(f"--images={photos}", f"--out={tmp_path / 'scene'}", "--camera_model=PINHOLE", "--num_threads=1")
     assert done.returncode == 0, done.stderr
     shown = (done.stdout + done.stderr).replace("\r", "\n").splitlines()
     stages = {"checking photos", "extracting features", "matching (exhaustive)", "registering images"}
@@ -271,7 +279,7 @@ def test_the_terminal_shows_stages_and_the_report_and_colmaps_log_goes_to_its_fi
 
 def test_new_photos_are_undistorted_with_the_scenes_camera_as_its_frames_were(capture, tmp_path):
     photos = _copy_photos(capture, tmp_path / "scene" / "images")
-    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="SIMPLE_RADIAL")
+    result = reconstruction.reconstruct(photos, str(tmp_path / "scene"), camera_model="SIMPLE_RADIAL", num_threads=1)
     assert result["undistorted"] and result["images_dir"] == os.path.join("undistorted", "images")
     undistort = colmap_model.photo_undistorter(str(tmp_path / "scene"))
     name = result["image_names"][3]
