@@ -50,17 +50,16 @@ CAPTURES = {
 }
 
 
-def render_capture(out_dir: str, capture: Capture) -> dict[str, dict]:
-    """Renders the photos; returns ``{name: {"position", "orientation"}}`` (camera-to-world, wxyz, metres)."""
-    config = dataclasses.replace(ssb.COURTYARD, width=ssb.COURTYARD.width * capture.upscale,
-                                 height=ssb.COURTYARD.height * capture.upscale)
-    base = config.trajectory
+def capture_poses(capture: Capture) -> dict[str, dict]:
+    """The capture's photos and their true poses: ``{name: {"position", "orientation"}}`` (camera-to-world,
+    ``(w, x, y, z)``, metres), names ``<walk>/frameNNNNN.jpg`` in walk order."""
+    base = ssb.COURTYARD.trajectory
     walk = dataclasses.replace(base, train_frames=int(base.train_frames * capture.density),
                                yaw_amp=tuple(a * capture.look_around for a in base.yaw_amp))
     sequences = {s.name: s for s in trajectories.make_sequences(walk)["train"]}
     per_walk = capture.frames // len(capture.walks)
     stretch = sequences[capture.walks[0]].positions[:per_walk]
-    truth, positions, rotations, files = {}, [], [], []
+    truth = {}
     for k, name in enumerate(capture.walks):
         seq = sequences[name]
         chosen = range(min(per_walk, len(seq.positions)))
@@ -68,12 +67,21 @@ def render_capture(out_dir: str, capture: Capture) -> dict[str, dict]:
             distance = np.min(np.linalg.norm(seq.positions[:, None, :2] - stretch[None, :, :2], axis=-1), axis=1)
             chosen = sorted(np.argsort(distance, kind="stable")[:per_walk])
         for i in chosen:
-            file = f"{name}/frame{i:05d}.jpg"
-            truth[file] = {"position": seq.positions[i].tolist(), "orientation": seq.quaternions[i].tolist()}
-            positions.append(seq.positions[i])
-            rotations.append(seq.rotations[i])
-            files.append(file)
-    for file, image in zip(files, ssb.render_frames(config, np.array(positions), np.array(rotations))):
+            truth[f"{name}/frame{i:05d}.jpg"] = {"position": seq.positions[i].tolist(),
+                                                 "orientation": seq.quaternions[i].tolist(),
+                                                 "rotation": seq.rotations[i]}
+    return truth
+
+
+def render_capture(out_dir: str, capture: Capture) -> dict[str, dict]:
+    """Renders the photos into ``out_dir``; returns their true poses (:func:`capture_poses`, without the
+    rotation matrices)."""
+    config = dataclasses.replace(ssb.COURTYARD, width=ssb.COURTYARD.width * capture.upscale,
+                                 height=ssb.COURTYARD.height * capture.upscale)
+    truth = capture_poses(capture)
+    positions = np.array([t["position"] for t in truth.values()])
+    rotations = np.array([t.pop("rotation") for t in truth.values()])
+    for file, image in zip(truth, ssb.render_frames(config, positions, rotations)):
         path = os.path.join(out_dir, file)
         os.makedirs(os.path.dirname(path), exist_ok=True)
         buffer = io.BytesIO()
