@@ -160,8 +160,8 @@ def scan(images_dir: str, *, skip_unreadable: bool = False, min_images: int = 1,
     for i, name in enumerate(names):
         try:
             photos.append(read_photo(os.path.join(images_dir, name), name))
-        except ValueError as err:
-            unreadable.append((name, str(err).split(": ", 1)[-1]))
+        except ValueError as err:  # "<path>: not a readable image (<PIL's reason>)" -> "<PIL's reason>"
+            unreadable.append((name, str(err).split(": not a readable image (", 1)[-1].removesuffix(")")))
         if progress is not None:
             progress(i + 1)
     if unreadable and not skip_unreadable:
