@@ -1,8 +1,8 @@
-"""Inference throughput: ``experiments.inference.Run.predict`` against the authors' Keras model's ``predict``.
+"""Inference throughput: ``experiments.inference.localizer.Run.predict`` against the authors' Keras model's ``predict``.
 
 Both sides run the paper's network (Inception v3 from scratch, weights=None; head on the 1000 logits:
 Dense(2048) -> Dense(8)) on one prepared batch of ``--batch`` float32 images of ``--resolution`` (224)
-squared. Ours is :meth:`experiments.inference.Run.predict` (what ``experiments.localize`` calls on prepared
+squared. Ours is :meth:`experiments.inference.localizer.Run.predict` (what ``experiments.localize`` calls on prepared
 images: :func:`posenet.inference.make_inference_fn`, the fetch to the host, the position normalisation
 undone) on a random-weight state of ``configs.default`` with the scene configs' model (width 1.0, "paper"
 head, ``--dtype``); Keras' is ``model.predict`` in a spawned process (default malloc settings) driven over
@@ -95,12 +95,12 @@ def _images(args) -> np.ndarray:
 
 
 class FlaxSide:
-    """:meth:`experiments.inference.Run.predict` on a random-weight run, compiled and warmed up on
+    """:meth:`experiments.inference.localizer.Run.predict` on a random-weight run, compiled and warmed up on
     construction."""
 
     def __init__(self, args, images, plain=False, convolutions=None):
         from datasets.targets import PositionNormalization
-        from experiments.inference import Run
+        from experiments.inference.localizer import Run
         from posenet.train import create_train_state
 
         t0 = time.perf_counter()

@@ -4,7 +4,7 @@ Scene configs (``configs/kings.py`` ...) start from :func:`get_config` and chang
 changes per scene (the dataset and ``lam``, paper Table 2). Any field can be overridden on the command
 line, e.g. ``--config.batch_size=32 --config.optimizer.learning_rate=3e-4``; a field that is not here is an
 error. This file is the only place a default is written: library code reads every field directly, and
-``experiments.config_check`` validates a whole config at the start of every entry point.
+``experiments.core.config_check`` validates a whole config at the start of every entry point.
 
 Units: positions in metres, angles in degrees, learning rates per optimiser step.
 """
@@ -56,7 +56,7 @@ def get_config() -> ml_collections.ConfigDict:
     #                                    (floor(N/B) steps, every batch full).
     config.training_sessions = 1  # Train this many sessions one after another (the paper: 3), each
     #                               num_epochs long, early stopping only in the last; results are the
-    #                               weights after the last session (see experiments/train_lib.py).
+    #                               weights after the last session (see experiments/training/loop.py).
     config.init_from_workdir = ""  # Start from the final weights of another run's directory (e.g. the
     #                                reprojection loss fine-tuned from a motor run, as Kendall and Cipolla
     #                                2017); "" = from config.model.pretrained_weights / random init.

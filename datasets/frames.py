@@ -180,7 +180,7 @@ def load_poses(location: DatasetLocation, split: str) -> PoseTable:
 
 def stored_image_format(where) -> dict[str, int]:
     """``features.stored_image_format`` of the prepared dataset of ``where`` (a run config or a
-    :class:`DatasetLocation`); kept here for ``experiments.train_lib``."""
+    :class:`DatasetLocation`); kept here for ``experiments.training.loop``."""
     return features_lib.stored_image_format(prepare(where))
 
 
@@ -228,7 +228,7 @@ _VALIDATION_ROWS = {"last_fraction": _last_fraction, "sequences": _named_sequenc
 
 def validation_rows(config, train: PoseTable) -> np.ndarray:
     """Bool ``(N,)``: which rows of the (canonically ordered) training split form the validation set, by
-    ``config.validation_mode`` (checked by ``experiments.config_check``)."""
+    ``config.validation_mode`` (checked by ``experiments.core.config_check``)."""
     return _VALIDATION_ROWS[config.validation_mode](config, train)
 
 

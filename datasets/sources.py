@@ -207,7 +207,7 @@ def decode_image(data: bytes, *, where: str) -> Image.Image:
 
 def encode_frame(data: bytes, *, where: str, short_side: int, jpeg_quality: int) -> bytes:
     """Decodes an image file (:func:`decode_image`), resizes it so its shorter side is ``short_side`` px,
-    returns JPEG bytes: what the builders store for a frame, and what ``experiments.inference`` makes of
+    returns JPEG bytes: what the builders store for a frame, and what ``experiments.inference.localizer`` makes of
     a user's photo before the evaluation transform.
 
     Args:

@@ -113,7 +113,7 @@ class _TrainFrames(_FrameReader):
 
     With ``cache_images`` the preprocessed image of each row is kept after its first use (in the process
     that computes it: the main process, or each grain worker), so later epochs skip decoding and resizing;
-    meant for a deterministic transform (``ImageTransform.deterministic``, what ``experiments.config_check``
+    meant for a deterministic transform (``ImageTransform.deterministic``, what ``experiments.core.config_check``
     requires of ``config.cache_train_images``), so the stream is the same bit for bit. (Read threads
     working on two batches at once may both miss the cache for one frame and decode it twice, with the
     same result.)

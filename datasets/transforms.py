@@ -42,7 +42,7 @@ class ImageTransform:
       channel_order: one of :data:`CHANNEL_ORDERS`, ``"rgb"`` or ``"bgr"`` (the channels reversed last, as
         the notebook's ``cv2.imread``).
 
-    The values come from a run config, which ``experiments.config_check`` has validated.
+    The values come from a run config, which ``experiments.core.config_check`` has validated.
     """
 
     image_size: int

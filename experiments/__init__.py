@@ -35,9 +35,9 @@ check_datasets_package()
 
 
 def __getattr__(name: str):
-    """``experiments.load_run`` and ``experiments.Run`` (``experiments.inference``), imported on first use."""
+    """``experiments.load_run`` and ``experiments.Run`` (``experiments.inference.localizer``), imported on first use."""
     if name in ("load_run", "Run"):
-        from experiments import inference
+        from experiments.inference import localizer
 
         return getattr(inference, name)
     raise AttributeError(f"module 'experiments' has no attribute {name!r}")

@@ -16,7 +16,9 @@ import time
 import ml_collections
 from absl import app, flags, logging
 
-from experiments import cli, evaluation, train_lib
+from experiments.core import cli
+from experiments.evaluation import pipeline
+from experiments.training import loop
 
 _CONFIG = cli.define_config_file(
     "config", os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "synthetic.py"),
@@ -44,9 +46,9 @@ def run(config: ml_collections.ConfigDict, workdir: str, min_position_ratio: flo
     if not config.compilation_cache_dir:  # a rerun of the demo then skips compilation
         config.compilation_cache_dir = os.path.join(os.path.abspath(workdir), "xla_cache")
     t0 = time.perf_counter()
-    train_lib.train_and_evaluate(config, workdir)
+    loop.train_and_evaluate(config, workdir)
     t1 = time.perf_counter()
-    results = evaluation.evaluate(workdir)
+    results = pipeline.evaluate(workdir)
     t2 = time.perf_counter()
     ours, base = results["standard"], results["mean_pose_baseline"]
     ok, pos_ratio, rot_ratio = bar(results, min_position_ratio, min_rotation_ratio)
@@ -59,7 +61,7 @@ def run(config: ml_collections.ConfigDict, workdir: str, min_position_ratio: flo
     print(f"test frames: {results['num_test_frames']}; checkpoint step {results['checkpoint_step']}; "
           f"training {t1 - t0:.0f} s, evaluation {t2 - t1:.0f} s")
     print(f"results: {os.path.join(workdir, 'results.json')}, per-frame: {os.path.join(workdir, 'predictions.csv')}")
-    print(f"figures: {os.path.join(workdir, evaluation.FIGURES_DIR)}/  (TensorBoard: tensorboard --logdir {workdir})")
+    print(f"figures: {os.path.join(workdir, pipeline.FIGURES_DIR)}/  (TensorBoard: tensorboard --logdir {workdir})")
     print("demo bar: " + ("PASSED" if ok else "NOT MET"))
     logging.info("demo finished in %.0f s", t2 - t0)
     return 0 if ok else 1

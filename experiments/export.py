@@ -1,8 +1,8 @@
 """``python -m experiments.export --workdir=DIR --out=model.jaxexport [--checkpoint=best|latest|STEP]
 [--platforms=cpu,cuda] [--saved_model=DIR]``: a trained run as one file that runs without this project.
 
-What the file holds, its ``.json`` companion and the SavedModel: :mod:`experiments.exporting`, which does
-the work (:func:`experiments.exporting.export_workdir`).
+What the file holds, its ``.json`` companion and the SavedModel: :mod:`experiments.inference.exporter`, which does
+the work (:func:`experiments.inference.exporter.export_workdir`).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import os
 
 from absl import app, flags
 
-from experiments.exporting import PLATFORMS, export_workdir, metadata_path
+from experiments.inference.exporter import PLATFORMS, export_workdir, metadata_path
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory of an experiments.train run.")
 _OUT = flags.DEFINE_string("out", None, "File to write the exported function to (and <out>.json beside it).")

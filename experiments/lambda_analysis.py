@@ -230,7 +230,8 @@ def run(config, output_dir: str, poses_file: str | None = None) -> dict:
     analyses them and writes the JSON, the plot and Figure 2 (``result["figure2"]``: its lams and data)
     into ``output_dir``; returns the result dict."""
     from datasets import frames, targets
-    from experiments import config_check, poses as poses_lib
+    from experiments.core import config_check
+    from experiments.evaluation import baselines as poses_lib
 
     config_check.validate(config)
     if poses_file:
@@ -284,7 +285,7 @@ def main(argv):
 
 if __name__ == "__main__":
     from absl import app, flags
-    from experiments import cli
+    from experiments.core import cli
 
     cli.define_config_file("config", None, "Config file (e.g. configs/kings.py).", lock_config=True)
     flags.DEFINE_string("output_dir", None, "Where to write the JSON and PNG (default lambda_analysis/<dataset>).")

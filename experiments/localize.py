@@ -1,7 +1,7 @@
 """``python -m experiments.localize --workdir=DIR [--workdir=DIR2 ...] --images=GLOB [--images=...] --out=poses.csv``.
 
 Camera poses of photos from a trained run: each image is prepared exactly as the evaluation prepares a
-stored test frame of the run's dataset (``experiments.inference``), the network runs jitted in batches
+stored test frame of the run's dataset (``experiments.inference.localizer``), the network runs jitted in batches
 (the last padded), and one CSV row per image is written, in the order of the ``--images`` arguments
 (glob matches sorted). ``--format=poses`` (default): ``image_path, x, y, z, qw, qx, qy, qz``: camera centre
 (world, metres) and camera-to-world quaternion; ``--motors`` adds the network's 8 motor coefficients
@@ -23,7 +23,8 @@ import os
 
 from absl import app, flags, logging
 
-from experiments import inference, pose_files
+from experiments.inference import localizer
+from experiments.inference import pose_files
 
 _WORKDIR = flags.DEFINE_multi_string("workdir", None, "Directory of an experiments.train run (repeatable: an "
                                      "ensemble of runs of one config, with its spread as the uncertainty).")
@@ -50,7 +51,7 @@ def main(argv):
         raise app.UsageError("--motors and --max_*_sigma add columns, which the Cambridge layout does not have: "
                              "use --format=poses")
     images = pose_files.expand_images(_IMAGES.value)
-    run = inference.load_run(list(_WORKDIR.value), _CHECKPOINT.value, _BATCH.value)
+    run = localizer.load_run(list(_WORKDIR.value), _CHECKPOINT.value, _BATCH.value)
     estimator = run.estimator(_TTA.value)
     if thresholds and (estimator is None or _SMOOTHING.value > 1):
         raise app.UsageError("--max_position_sigma / --max_rotation_sigma need an uncertainty estimator on "
@@ -59,7 +60,7 @@ def main(argv):
     with_sigmas = estimator is not None and _FORMAT.value == "poses"
     if with_sigmas and _SMOOTHING.value > 1:
         logging.warning("--sequence_smoothing=%d: smoothed poses have no uncertainty estimator, so the %s "
-                        "columns are not written", _SMOOTHING.value, " and ".join(inference.SIGMAS))
+                        "columns are not written", _SMOOTHING.value, " and ".join(localizer.SIGMAS))
         with_sigmas = False
     out = run.localize_files(images, _TTA.value, _SMOOTHING.value, skip_unreadable=_SKIP.value, progress=True,
                              uncertainty=with_sigmas)

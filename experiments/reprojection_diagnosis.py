@@ -1,5 +1,5 @@
 """``python -m experiments.reprojection_diagnosis --scene=courtyard --out=FILE.json``: where the
-reprojection loss puts a camera whose rotation is off (:mod:`experiments.reprojection_probe`), on the loss
+reprojection loss puts a camera whose rotation is off (:mod:`experiments.studies.reprojection.probe`), on the loss
 study's training frames of a synthetic scene (``configs/studies/losses.py``: its validation walks left out,
 its clip and minimum depth). Writes ``FILE.json`` and prints one line per angle (docs/study.md).
 """
@@ -12,7 +12,8 @@ import os
 from absl import app, flags
 
 from configs.studies import losses as study_config
-from experiments import reprojection_probe, study_lib
+from experiments.studies.reprojection import probe as reprojection_probe
+from experiments.studies.losses import runner
 
 _SCENE = flags.DEFINE_enum("scene", "courtyard", sorted(study_config.SCENES), "Synthetic scene of the study.")
 _OUT = flags.DEFINE_string("out", None, "JSON file to write.")
@@ -26,7 +27,7 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
     study = study_config.get_config()
-    config = study_lib.run_config(study, _SCENE.value, "reprojection", {}, 0, float(study.base.lam))
+    config = runner.run_config(study, _SCENE.value, "reprojection", {}, 0, float(study.base.lam))
     out = reprojection_probe.measure(config, [float(a) for a in _ANGLES.value], _FRAMES.value, _STEPS.value,
                                      _SEED.value)
     os.makedirs(os.path.dirname(os.path.abspath(_OUT.value)), exist_ok=True)

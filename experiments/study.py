@@ -2,7 +2,7 @@
 
 Runs the study's tuning trials and final runs, one scene after another (``DIR/<scene>/<method>/...``; a
 killed study continues where it stopped, from what ``--results_dir`` holds), then writes the summary, the
-tables and the curves (:mod:`experiments.study_lib`, :mod:`experiments.study_report`). ``--report_only``
+tables and the curves (:mod:`experiments.studies.losses.runner`, :mod:`experiments.studies.losses.report`). ``--report_only``
 only rewrites the report from ``--results_dir``; ``--partial`` adds the finished methods of a scene
 still running; ``--block_length`` only fixes each scene's bootstrap block length from validation errors
 (before the final runs: the protocol). Run it from a fixed commit (a ``git worktree``) with the
@@ -13,7 +13,9 @@ from __future__ import annotations
 
 from absl import app, flags
 
-from experiments import cli, study_lib, study_report
+from experiments.core import cli
+from experiments.studies.losses import runner
+from experiments.studies.losses import report as study_report
 
 _STUDY = cli.define_config_file("study", None, "Study config file (configs/studies/*.py).", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory of the study's runs (checkpoints, reports).")
@@ -35,12 +37,12 @@ def main(argv):
     if not _REPORT_ONLY.value:
         if not _WORKDIR.value:
             raise app.UsageError("--workdir is required unless --report_only")
-        runner = study_lib.Study(study, _WORKDIR.value, _RESULTS.value)
+        runs = runner.Study(study, _WORKDIR.value, _RESULTS.value)
         for scene in _SCENES.value or list(study.scenes):
             if _BLOCK_LENGTH.value:
-                print(f"{scene}: block length {runner.block_length(scene)['block']} frames")
+                print(f"{scene}: block length {runs.block_length(scene)['block']} frames")
             else:
-                runner.run_scene(scene)
+                runs.run_scene(scene)
         if _BLOCK_LENGTH.value:
             return
     out = study_report.write(study, _RESULTS.value, _REPORT.value, _PARTIAL.value)

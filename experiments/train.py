@@ -12,7 +12,10 @@ import jax
 from absl import app, flags, logging
 
 from configs import scenes
-from experiments import cli, evaluation, sharding, train_lib
+from experiments.core import cli
+from experiments.evaluation import pipeline
+from experiments.core import sharding
+from experiments.training import loop
 
 _CONFIG = cli.define_config_file("config", None, "Training config file.", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and results.")
@@ -30,11 +33,11 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
     sharding.initialize_distributed(_COORDINATOR.value, _NUM_PROCESSES.value, _PROCESS_ID.value, _DISTRIBUTED.value)
     config = _CONFIG.value
-    train_lib.train_and_evaluate(config, _WORKDIR.value)
+    loop.train_and_evaluate(config, _WORKDIR.value)
     if _EVALUATE.value and jax.process_count() > 1:
         logging.warning("--evaluate skipped in a multi-process run: run experiments.evaluate in one process")
     elif _EVALUATE.value:
-        results = evaluation.evaluate(_WORKDIR.value, title=scenes.title(config.dataset))
+        results = pipeline.evaluate(_WORKDIR.value, title=scenes.title(config.dataset))
         print(results["table_markdown"])
     logging.info("done: %s", _WORKDIR.value)
 

@@ -9,7 +9,7 @@ ensemble's members; the first also gives test-time views) and one run of the fir
 ``config.model.uncertainty = "motor_variance"``. Evaluated on the test split: the ensemble (mean motor,
 members' spread), ``--tta`` views of the first member, and the learned variance. Finished runs are reused.
 ``FILE.json`` holds, per estimator, the evaluated poses' standard medians and the ``"uncertainty"`` entry
-of ``experiments.uncertainty_eval`` (reliability bins included), and the seconds each step took.
+of ``experiments.evaluation.uncertainty_metrics`` (reliability bins included), and the seconds each step took.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import os
 from absl import app, flags, logging
 
 from configs.studies import losses as study_config
-from experiments import uncertainty_lib
+from experiments.studies.uncertainty import runs as uncertainty_runs
 
 _SCENE = flags.DEFINE_enum("scene", "courtyard", sorted(study_config.SCENES), "Synthetic scene.")
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for the runs and their evaluations.")
@@ -33,7 +33,7 @@ _TTA = flags.DEFINE_integer("tta", 5, "Test-time views of the first member.")
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
-    summary = uncertainty_lib.measure(_SCENE.value, os.path.abspath(_WORKDIR.value), _STEPS.value, [int(s) for s in _SEEDS.value],
+    summary = uncertainty_runs.measure(_SCENE.value, os.path.abspath(_WORKDIR.value), _STEPS.value, [int(s) for s in _SEEDS.value],
                       _TTA.value)
     os.makedirs(os.path.dirname(os.path.abspath(_OUT.value)), exist_ok=True)
     with open(_OUT.value, "w") as f:

@@ -106,7 +106,7 @@ class PoseLoss:
       reprojection_min_depth: ``reprojection``'s minimum depth (target-space units, > 0).
       variance_beta: the beta of :func:`motor_variance_nll` for a learned variance (>= 0).
 
-    The values come from a run config, which ``experiments.config_check`` has validated.
+    The values come from a run config, which ``experiments.core.config_check`` has validated.
 
     ``loss(loss_params, outputs, batch)`` -> ``(per_example (B,), parts)``: ``parts`` maps names to
     per-example ``(B,)`` terms (``"position"``, ``"orientation"`` for pose losses, ``"motor_mse"`` for motor

@@ -154,7 +154,7 @@ def load_pretrained_backbone(config: Any, variables: dict) -> dict:
     ``config.model.pretrained_weights`` (a path, a directory, or ``"imagenet"`` for ``~/.keras/models``).
 
     The paper head uses the file with the classifier, the others the ``_notop`` file. Needs width 1.0
-    (``experiments.config_check`` refuses pretrained weights with another width).
+    (``experiments.core.config_check`` refuses pretrained weights with another width).
     """
     model_cfg = config.model
     include_top = model_cfg.head == "paper"

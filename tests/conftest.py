@@ -13,7 +13,7 @@ REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 FIXTURES = REPO_ROOT / "tests" / "fixtures"
 
 
-# Process-wide JAX options that experiments.runtime.configure_jax sets for a run.
+# Process-wide JAX options that experiments.core.runtime.configure_jax sets for a run.
 _RUN_OPTIONS = ("jax_disable_most_optimizations", "jax_compilation_cache_dir",
                 "jax_persistent_cache_min_compile_time_secs", "jax_persistent_cache_min_entry_size_bytes")
 

@@ -4,7 +4,7 @@ Does the paper's plain motor MSE do as well as PoseNet's weighted losses? Every 
 network (``MODEL``: one trunk, only the last layer's output count differs: 8 motor coefficients, or 3 + 4),
 on the same data, input, budget and schedule; each is tuned with the same number of trials, on a
 validation split of whole training walks (never on test), then trained again with ``SEEDS``, seeds not
-used in tuning. ``experiments.study_lib`` runs it; ``docs/study.md`` is the write-up.
+used in tuning. ``experiments.studies.losses.runner`` runs it; ``docs/study.md`` is the write-up.
 
 The protocol of the third pass (written 2026-12-23, before its runs; ``docs/study.md`` states it in
 words; a change after a result is seen is a new, dated, disclosed round):
@@ -12,7 +12,7 @@ words; a change after a result is seen is a new, dated, disclosed round):
 - Grids, fixed in advance, no adaptive growth: every method trained from scratch, learning rates
   ``LEARNING_RATES`` x three values of its own hyperparameter (``methods()``), 9 trials each at ``STEPS``
   steps with ``TUNING_SEED``; the fine-tune, 5 rates. Selection: the lowest validation score
-  (``experiments.study_lib.validation_score``); a selection on an edge of its grid is reported
+  (``experiments.studies.losses.runner.validation_score``); a selection on an edge of its grid is reported
   (``selected_interior`` false), not chased.
 - Budgets: final runs ``COURTYARD_FINAL_STEPS`` (courtyard) and ``FINAL_STEPS`` (room), the fine-tune
   ``FINE_TUNE_STEPS``; no further budget rounds. Convergence (``CONVERGENCE``), position and rotation
@@ -24,7 +24,7 @@ words; a change after a result is seen is a new, dated, disclosed round):
   interval and two-sided p. The block length of each scene (``SCENES[...]["block_length"]``) is the
   largest Politis-White estimate over the validation walks' per-frame errors, both metrics, of the
   previous round's selected trials (``BLOCK_LENGTH_FROM``), rounded up
-  (``experiments.study_stats.block_length``; never test errors).
+  (``experiments.studies.statistics.block_length``; never test errors).
 - Decision rule: the primary family (``PRIMARY``: motor_mse against posenet_beta and homoscedastic, in
   position and rotation, 4 per scene) and the secondary family (retrieval against each regressor in its
   own features, and the fine-tune's change to its start) are Holm-corrected per scene, each on its own;

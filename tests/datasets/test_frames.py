@@ -12,7 +12,7 @@ from configs import default
 from datasets import frames, sources
 from datasets.cambridge_landmarks import dummy_data_generation
 from datasets.seven_scenes import dummy_data_generation as seven_scenes_dummy
-from experiments import config_check
+from experiments.core import config_check
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "cambridge_landmarks" / "ShopFacade"
 

@@ -14,7 +14,7 @@ import motor_oracle
 from configs import default
 from datasets import features, frames, sources, streams, targets, transforms
 from datasets.cambridge_landmarks import dummy_data_generation
-from experiments import config_check
+from experiments.core import config_check
 
 TRAIN_KEYS = {"image", "motor", "target_position", "position", "orientation", "points", "points_valid", "intrinsics"}
 K = features.POINTS_PER_FRAME

@@ -10,7 +10,7 @@ from PIL import Image
 
 from configs import default
 from datasets import transforms
-from experiments import config_check
+from experiments.core import config_check
 
 
 def _stored_jpeg(size=(455, 256)) -> bytes:

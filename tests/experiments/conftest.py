@@ -25,9 +25,9 @@ sys.path.insert(0, HERE)
 FOUR_DEVICES_CHILD = """
 import json, sys, jax, ml_collections
 import tiny_config
-from experiments import train_lib
+from experiments.training import loop
 assert jax.device_count() == 4, jax.devices()
-train_lib.train_and_evaluate(ml_collections.ConfigDict(json.loads(sys.argv[1])), sys.argv[2])
+loop.train_and_evaluate(ml_collections.ConfigDict(json.loads(sys.argv[1])), sys.argv[2])
 print("devices", jax.device_count())
 """
 
@@ -81,13 +81,13 @@ def background_runs(tiny_env, tmp_path_factory):
 def uninterrupted(tiny_env, tmp_path_factory):
     """Absolute workdir of one uninterrupted 12-step run of the tiny config, trained with a relative
     ``--workdir`` (as ``make demo`` passes ``runs/demo``). Tests that change it work on a copy."""
-    from experiments import train_lib
+    from experiments.training import loop
 
     parent = tmp_path_factory.mktemp("uninterrupted")
     cwd = os.getcwd()
     os.chdir(parent)
     try:
-        train_lib.train_and_evaluate(make_config(tiny_env), "run")
+        loop.train_and_evaluate(make_config(tiny_env), "run")
     finally:
         os.chdir(cwd)
     return str(parent / "run")

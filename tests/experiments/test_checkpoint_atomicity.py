@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from experiments import checkpointing
+from experiments.core import checkpointing
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -23,7 +23,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 CHILD = textwrap.dedent(
     """
     import sys, numpy as np
-    from experiments import checkpointing
+    from experiments.core import checkpointing
     ckpt = checkpointing.Checkpointer(sys.argv[1], keep=2)
     step = 0
     while True:

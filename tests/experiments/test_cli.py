@@ -1,4 +1,4 @@
-"""experiments.cli: an override of a field the config does not have is one line and exit status 2."""
+"""experiments.core.cli: an override of a field the config does not have is one line and exit status 2."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from configs import synthetic
-from experiments import cli
+from experiments.core import cli
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SYNTHETIC = os.path.join(REPO, "configs", "synthetic.py")

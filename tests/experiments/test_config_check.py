@@ -1,4 +1,4 @@
-"""experiments.config_check: every field validated, with a message naming field, value and what is allowed."""
+"""experiments.core.config_check: every field validated, with a message naming field, value and what is allowed."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import os
 import pytest
 
 from configs import default, homoscedastic, posenet_beta, scenes, synthetic
-from experiments import config_check
+from experiments.core import config_check
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 

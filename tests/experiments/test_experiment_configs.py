@@ -9,7 +9,7 @@ import re
 import pytest
 
 from configs import default, homoscedastic, notebook, posenet_beta, reprojection, scenes, synthetic
-from experiments import config_check
+from experiments.core import config_check
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -102,9 +102,9 @@ def test_both_learning_rate_schedules_are_expressible():
     config = default.get_config()
     config.optimizer.decay_rate = 0.99
     config.optimizer.decay_steps = 0  # per epoch, resolved by the training loop
-    from experiments import train_lib
+    from experiments.training import loop
 
-    resolved = train_lib.resolve_config(config, steps_per_epoch=17)
+    resolved = loop.resolve_config(config, steps_per_epoch=17)
     assert (resolved.optimizer.decay_steps, resolved.optimizer.decay_rate) == (17, 0.99)
     assert config.optimizer.decay_steps == 0  # the caller's config is not modified
 
@@ -130,10 +130,10 @@ def test_command_line_overrides_apply(tmp_path):
 
 
 def test_checkpoints_follow_epochs_by_default_and_steps_when_asked():
-    from experiments import train_lib
+    from experiments.training import loop
 
     # 10 steps of 3 an epoch: every epoch end and the last step
-    assert train_lib.checkpoint_steps(10, 3, 0, {6}) == {3, 6, 9, 10}
+    assert loop.checkpoint_steps(10, 3, 0, {6}) == {3, 6, 9, 10}
     # a tiny scene (3 steps an epoch) with checkpoint_every_steps=4: never at mere epoch ends
-    assert train_lib.checkpoint_steps(10, 3, 4, {6}) == {4, 6, 8, 10}
-    assert train_lib.checkpoint_steps(10, 3, 4, set()) == {4, 8, 10}
+    assert loop.checkpoint_steps(10, 3, 4, {6}) == {4, 6, 8, 10}
+    assert loop.checkpoint_steps(10, 3, 4, set()) == {4, 8, 10}

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from conftest import REPO, subprocess_env
-from experiments import exporting, inference, rundir
+from experiments.inference import exporter
+from experiments.inference import localizer
+from experiments.core import rundir
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]  # uses the trained tiny run
 
@@ -74,7 +76,7 @@ def _assert_predicts_like(results: dict, index: int, want: dict, batches=tuple(B
     """``results`` of exported file ``index`` on ``batches`` equal ``want`` (``Run.predict`` of all 8)."""
     for key in batches:
         rows = BATCHES[key]
-        for name in exporting.OUTPUT_SIZES:
+        for name in exporter.OUTPUT_SIZES:
             got = results[f"{index}-{key}-{name}"]
             assert got.shape == want[name][rows].shape and got.dtype == np.float32, (key, name, got.shape)
             # Positions decode small, untrained motors: float32 rounding of a few 1e-6 m at ~10 m.
@@ -95,14 +97,14 @@ def exported(uninterrupted, tmp_path_factory):
          "--checkpoint=latest", f"--saved_model={paths['saved_model']}"],
         cwd=REPO, env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        best = inference.load_run(uninterrupted, "best", batch_size=8)
-        exporting.write_export(best, paths["inproc"], platforms="cpu,cuda")
+        best = localizer.load_run(uninterrupted, "best", batch_size=8)
+        exporter.write_export(best, paths["inproc"], platforms="cpu,cuda")
         rng = np.random.default_rng(7)
         photos = [rng.integers(0, 256, (90 + 5 * k, 120 - 3 * k, 3), dtype=np.uint8) for k in range(8)]
         prepared = best.prepare(photos)
         inputs = str(root / "inputs.npz")
         np.savez(inputs, **{key: prepared[rows] for key, rows in BATCHES.items()})
-        latest = inference.load_run(uninterrupted, "latest", batch_size=8)
+        latest = localizer.load_run(uninterrupted, "latest", batch_size=8)
         want = {"best": best.predict(prepared), "latest": latest.predict(prepared),
                 "steps": {"best": best.step, "latest": latest.step}}
         _, stderr = cli.communicate(timeout=180)
@@ -157,10 +159,10 @@ def test_a_missing_run_or_checkpoint_raises_what_load_run_raises(uninterrupted, 
     out = tmp_path / "model.jaxexport"
     for workdir, checkpoint in [(str(tmp_path / "no_run"), None), (uninterrupted, 999)]:
         with pytest.raises(ValueError) as expected:
-            inference.load_run(workdir, checkpoint)
+            localizer.load_run(workdir, checkpoint)
         with pytest.raises(ValueError) as got:
-            exporting.export_workdir(workdir, str(out), checkpoint)
+            exporter.export_workdir(workdir, str(out), checkpoint)
         assert str(got.value) == str(expected.value)
     with pytest.raises(ValueError, match="--platforms"):
-        exporting.export_workdir(uninterrupted, str(out), platforms="cpu,gpu")
+        exporter.export_workdir(uninterrupted, str(out), platforms="cpu,gpu")
     assert not out.exists()

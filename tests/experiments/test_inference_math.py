@@ -1,4 +1,4 @@
-"""The sequence smoother and the view average of experiments.inference, on hand-made motors."""
+"""The sequence smoother and the view average of experiments.inference.localizer, on hand-made motors."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import cga
-from experiments import inference
+from experiments.inference import localizer
 
 
 def _walk(n: int, noise: float, seed: int = 0):
@@ -33,7 +33,7 @@ def _position_errors(motors, true):
 @pytest.mark.slow
 def test_smoothing_a_noisy_walk_brings_it_closer_to_the_truth():
     true, noisy = _walk(60, 0.01)
-    smoothed = inference.smooth_sequence(noisy, 5)
+    smoothed = localizer.smooth_sequence(noisy, 5)
     assert smoothed.shape == noisy.shape
     assert np.median(_position_errors(smoothed, true)) < 0.7 * np.median(_position_errors(noisy, true))
 
@@ -41,15 +41,15 @@ def test_smoothing_a_noisy_walk_brings_it_closer_to_the_truth():
 @pytest.mark.slow
 def test_a_window_of_one_or_a_constant_walk_is_left_as_it_is():
     _, noisy = _walk(10, 0.01)
-    np.testing.assert_array_equal(inference.smooth_sequence(noisy, 1), noisy)
+    np.testing.assert_array_equal(localizer.smooth_sequence(noisy, 1), noisy)
     constant = np.tile(noisy[4], (7, 1))
-    np.testing.assert_allclose(np.abs(inference.smooth_sequence(constant, 5)), np.abs(constant), atol=1e-6)
+    np.testing.assert_allclose(np.abs(localizer.smooth_sequence(constant, 5)), np.abs(constant), atol=1e-6)
 
 
 @pytest.mark.slow
 def test_the_window_is_centred_and_truncated_at_the_ends():
     _, noisy = _walk(9, 0.05, seed=3)
-    smoothed = inference.smooth_sequence(noisy, 3)
+    smoothed = localizer.smooth_sequence(noisy, 3)
     np.testing.assert_allclose(smoothed[4], np.asarray(cga.mean(noisy[3:6]).coeffs), atol=1e-6)
     np.testing.assert_allclose(smoothed[0], np.asarray(cga.mean(noisy[0:2]).coeffs), atol=1e-6)
     np.testing.assert_allclose(smoothed[-1], np.asarray(cga.mean(noisy[-2:]).coeffs), atol=1e-6)
@@ -59,6 +59,6 @@ def test_the_window_is_centred_and_truncated_at_the_ends():
 def test_views_are_averaged_per_image():
     _, noisy = _walk(8, 0.02)
     views = np.stack([noisy[:4], noisy[4:]])  # two "views" of four images
-    averaged = inference.average_views(views)
+    averaged = localizer.average_views(views)
     for k in range(4):
         np.testing.assert_allclose(averaged[k], np.asarray(cga.mean(views[:, k]).coeffs), atol=1e-6)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from configs import shop
-from experiments import lambda_analysis, poses
+from experiments import lambda_analysis
+from experiments.evaluation import baselines
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SHOP_TRAIN = os.path.join(REPO, "tests", "fixtures", "cambridge_landmarks", "ShopFacade", "dataset_train.txt")
@@ -52,7 +53,7 @@ def test_shop_labels_distortion_matches_the_issue_scale_and_falls_with_lam(tmp_p
     i = lams.index(rec["lam"])
     assert at30[i] <= 0.05 * 30.0 and (i == 0 or at30[i - 1] > 0.05 * 30.0)
     with open(tmp_path / "lambda_analysis.json") as f:
-        assert json.load(f)["num_poses"] == len(poses.read_cambridge_labels(SHOP_TRAIN)["position"]) == 231
+        assert json.load(f)["num_poses"] == len(baselines.read_cambridge_labels(SHOP_TRAIN)["position"]) == 231
     assert (tmp_path / "lambda_analysis.png").stat().st_size > 10_000
 
 

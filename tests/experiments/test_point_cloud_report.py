@@ -11,7 +11,8 @@ from scipy.spatial.transform import Rotation
 
 import cga
 from datasets import targets
-from experiments import plots, point_cloud
+from experiments.evaluation import plots
+from experiments.evaluation import point_cloud
 
 
 def _wxyz(rotation: Rotation) -> np.ndarray:

@@ -10,7 +10,9 @@ import json
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from experiments import plots, poses, reporting
+from experiments.evaluation import plots
+from experiments.evaluation import baselines
+from experiments.evaluation import reporting
 
 
 def test_mean_pose_recovers_the_mean_rotation_whatever_the_quaternion_signs():
@@ -21,7 +23,7 @@ def test_mean_pose_recovers_the_mean_rotation_whatever_the_quaternion_signs():
     wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
     wxyz[::2] *= -1  # q and -q are the same rotation
     t = rng.normal(loc=[1.0, 2.0, 3.0], size=(200, 3))
-    mean_t, mean_q = poses.mean_pose(t, wxyz)
+    mean_t, mean_q = baselines.mean_pose(t, wxyz)
     np.testing.assert_allclose(mean_t, t.mean(0))
     est = Rotation.from_quat(np.r_[mean_q[1:], mean_q[0]])
     assert np.degrees((est.inv() * centre).magnitude()) < 1.0

@@ -1,4 +1,4 @@
-"""The reprojection probe (experiments.reprojection_probe) against the geometry of a fronto-parallel patch:
+"""The reprojection probe (experiments.studies.reprojection.probe) against the geometry of a fronto-parallel patch:
 with the rotation held off by theta, the loss is lowest with the camera moved sideways by depth tan(theta)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from experiments import reprojection_probe
+from experiments.studies.reprojection import probe as reprojection_probe
 
 
 def _patch(depth: float, frames: int = 3) -> dict:

@@ -1,4 +1,4 @@
-"""``experiments.retrieval`` on hand-made features and poses: cosine neighbours, the retrieved motors
+"""``experiments.evaluation.retrieval`` on hand-made features and poses: cosine neighbours, the retrieved motors
 (nearest, and the cga.mean of the k nearest), and the nearest-training-pose oracle."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import cga
-from experiments import retrieval
+from experiments.evaluation import retrieval
 
 
 def test_neighbours_are_ranked_by_cosine_similarity_not_by_length():

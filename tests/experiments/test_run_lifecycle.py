@@ -13,7 +13,11 @@ import numpy as np
 import pytest
 
 from conftest import REPO, copy_run, make_config, subprocess_env, config_flags
-from experiments import checkpointing, demo, evaluation, rundir, train_lib
+from experiments import demo
+from experiments.core import checkpointing
+from experiments.evaluation import pipeline
+from experiments.core import rundir
+from experiments.training import loop
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]  # trains the tiny scene
 
@@ -37,11 +41,11 @@ def stopped_early(tiny_env, tmp_path_factory):
         asked.append(int(jax.device_get(state.step)))
         return {"loss": next(values), "median_position_m": 1.0, "median_rotation_deg": 1.0}
 
-    monkeypatch.setattr(train_lib, "validation_measures", validation_measures)
+    monkeypatch.setattr(loop, "validation_measures", validation_measures)
     workdir = str(tmp_path_factory.mktemp("stopped") / "run")
     config = make_config(tiny_env, **STOPPED)
     try:
-        final = train_lib.train_and_evaluate(config, workdir)
+        final = loop.train_and_evaluate(config, workdir)
     finally:
         monkeypatch.undo()
     return workdir, asked, final
@@ -77,7 +81,7 @@ def test_resuming_with_another_config_warns_naming_the_file(tiny_env, stopped_ea
     handler.emit = records.append
     logging.getLogger("absl").addHandler(handler)
     try:
-        again = train_lib.train_and_evaluate(make_config(tiny_env, **STOPPED, log_every_steps=3), workdir)
+        again = loop.train_and_evaluate(make_config(tiny_env, **STOPPED, log_every_steps=3), workdir)
     finally:
         logging.getLogger("absl").removeHandler(handler)
     warnings = [r.getMessage() for r in records if r.levelno == logging.WARNING]
@@ -96,7 +100,7 @@ def test_evaluate_refuses_a_run_whose_normalisation_no_longer_matches_the_data(s
         json.dump(saved, f)
     with pytest.raises(ValueError, match=r"position_normalization.json \(mean .*\) differs from the training "
                                          r"split's statistics .*was the dataset rebuilt"):
-        evaluation.evaluate(workdir)
+        pipeline.evaluate(workdir)
 
 
 def test_evaluating_best_falls_back_to_the_latest_checkpoint_when_there_is_no_best(stopped_early, tmp_path,
@@ -106,19 +110,19 @@ def test_evaluating_best_falls_back_to_the_latest_checkpoint_when_there_is_no_be
 
     shutil.rmtree(os.path.join(workdir, checkpointing.BEST_DIR))
     with caplog.at_level(logging.WARNING):
-        results = evaluation.evaluate(workdir, checkpoint="best", output_dir=str(tmp_path / "out"))
+        results = pipeline.evaluate(workdir, checkpoint="best", output_dir=str(tmp_path / "out"))
     assert results["checkpoint_step"] == 8 and results["checkpoint"] == "latest"
     assert "has no best-validation checkpoint (trained without validation): using the latest" in caplog.text
 
 
 def test_evaluate_restores_the_checkpoint_of_a_given_step(stopped_early, tmp_path):
     workdir = stopped_early[0]
-    results = evaluation.evaluate(workdir, checkpoint=2, output_dir=str(tmp_path / "step2"))
+    results = pipeline.evaluate(workdir, checkpoint=2, output_dir=str(tmp_path / "step2"))
     assert results["checkpoint_step"] == 2 and results["checkpoint"] == "2"
-    later = evaluation.evaluate(workdir, checkpoint="6", output_dir=str(tmp_path / "step6"))
+    later = pipeline.evaluate(workdir, checkpoint="6", output_dir=str(tmp_path / "step6"))
     assert later["checkpoint_step"] == 6 and later["mean_eval_loss"] != results["mean_eval_loss"]
     with pytest.raises(ValueError, match=r"no checkpoint at step 5 in .*latest steps \[2, 4, 6, 8\], best step 4"):
-        evaluation.evaluate(workdir, checkpoint=5, output_dir=str(tmp_path / "step5"))
+        pipeline.evaluate(workdir, checkpoint=5, output_dir=str(tmp_path / "step5"))
 
 
 def test_demo_exits_non_zero_when_its_bar_is_not_met(tiny_env, stopped_early, tmp_path, capsys):
@@ -157,8 +161,8 @@ def test_baseline_configs_train_and_evaluate(tiny_env, tmp_path, baseline):
     config.model.width = tiny.model.width
     config.model.pretrained_weights = ""
     workdir = str(tmp_path / baseline)
-    train_lib.train_and_evaluate(config, workdir)
-    results = evaluation.evaluate(workdir)
+    loop.train_and_evaluate(config, workdir)
+    results = pipeline.evaluate(workdir)
     assert results["loss"] == baseline and rundir.read_config(workdir).model.head == "baseline"
     assert results["num_test_frames"] == 12 and np.isfinite(results["standard"]["median_position_m"])
     assert np.isfinite(results["mean_eval_loss"]) and np.isfinite(results["paper"]["median_rotation_deg"])

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from conftest import make_config
-from experiments import rundir, train_lib
+from experiments.core import rundir
+from experiments.training import loop
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]  # trains the tiny scene
 
@@ -35,7 +36,7 @@ def test_three_sessions_are_the_uninterrupted_run_of_their_epochs(tiny_env, unin
     """The ``uninterrupted`` fixture is 3 epochs in one session; the same config as 3 sessions of 1 epoch
     ends (its latest checkpoint, step 12) bitwise where it ended."""
     sessions = str(tmp_path / "sessions")
-    train_lib.train_and_evaluate(make_config(tiny_env, training_sessions=3, num_epochs=1), sessions)
+    loop.train_and_evaluate(make_config(tiny_env, training_sessions=3, num_epochs=1), sessions)
     latest = [rundir.restore(d, rundir.template_state(rundir.read_config(d)), "latest", 10)
               for d in (sessions, uninterrupted)]
     assert latest[0][2] == latest[1][2] == 12
@@ -50,17 +51,17 @@ def test_early_stopping_counts_only_the_last_sessions_validations(tiny_env, tmp_
         asked.append(int(jax.device_get(state.step)))
         return {"loss": next(values), "median_position_m": 1.0, "median_rotation_deg": 1.0}
 
-    monkeypatch.setattr(train_lib, "validation_measures", validation_measures)
+    monkeypatch.setattr(loop, "validation_measures", validation_measures)
     config = make_config(tiny_env, training_sessions=2, num_epochs=3, early_stopping_patience=1, **SMALL)
-    final = train_lib.train_and_evaluate(config, str(tmp_path / "run"))
+    final = loop.train_and_evaluate(config, str(tmp_path / "run"))
     # 2 steps an epoch. Session 1 (steps 1-6) validates at 2, 4, 6 with rising losses and does not stop; session 2's first validation (step 8)
     # is its best, the next (step 10) does not improve: patience 1 stops there.
     assert asked == [2, 4, 6, 8, 10] and int(final.step) == 10
 
 
 def test_the_trainer_counts_the_kept_partial_batch_in_every_epoch(tiny_env):
-    kept = train_lib.prepare_inputs(make_config(tiny_env, max_train_frames=12, keep_partial_batch=True))
-    dropped = train_lib.prepare_inputs(make_config(tiny_env, max_train_frames=12))
+    kept = loop.prepare_inputs(make_config(tiny_env, max_train_frames=12, keep_partial_batch=True))
+    dropped = loop.prepare_inputs(make_config(tiny_env, max_train_frames=12))
     assert (kept.steps_per_epoch, dropped.steps_per_epoch) == (2, 1)  # 12 frames, batch 8: 8 + 4, or 8
     assert [len(b["image"]) for b in _take(iter(kept.train), 4)] == [8, 4, 8, 4]
 

@@ -13,7 +13,10 @@ import numpy as np
 import pytest
 
 from configs.studies import losses as losses_study
-from experiments import rundir, study_lib, study_report, study_stats
+from experiments.core import rundir
+from experiments.studies.losses import runner
+from experiments.studies.losses import report as study_report
+from experiments.studies import statistics
 
 # --- statistics ----------------------------------------------------------------------------------------
 
@@ -30,11 +33,11 @@ def test_the_bootstrap_matches_the_exact_distribution_of_resampled_seeds_and_fra
             db = [np.median(b[s, list(f)]) for s, f in zip(seeds, frames)]
             outcomes.append(np.mean(da) - np.mean(db))
     outcomes = np.array(outcomes)
-    replicates = study_stats.bootstrap_differences(a, b, samples=40_000, seed=1)
+    replicates = statistics.bootstrap_differences(a, b, samples=40_000, seed=1)
     for q in (2.5, 25, 50, 75, 97.5):
         assert abs(np.percentile(replicates, q) - np.percentile(outcomes, q)) <= 0.26  # the medians' grid is 0.5
     np.testing.assert_allclose(np.mean(replicates <= 0), np.mean(outcomes <= 0), atol=0.01)
-    result = study_stats.paired_bootstrap(a, b, samples=40_000, seed=1)
+    result = statistics.paired_bootstrap(a, b, samples=40_000, seed=1)
     assert result["difference"] == pytest.approx((2.0 + 3.0) / 2 - (1.5 + 2.5) / 2)
     expected_p = min(1.0, 2 * min(np.mean(outcomes <= 0), np.mean(outcomes >= 0)))
     assert result["p_value"] == pytest.approx(expected_p, abs=0.02)
@@ -44,20 +47,20 @@ def test_a_clear_paired_difference_is_significant_and_a_null_one_is_not():
     rng = np.random.default_rng(0)
     base = rng.gamma(2.0, 1.0, size=(3, 200))
     worse = base * 1.5 + 0.5
-    clear = study_stats.paired_bootstrap(worse, base, samples=2000)
+    clear = statistics.paired_bootstrap(worse, base, samples=2000)
     assert clear["p_value"] < 0.01 and clear["ci95"][0] > 0
-    same = study_stats.paired_bootstrap(base, base.copy(), samples=2000)
+    same = statistics.paired_bootstrap(base, base.copy(), samples=2000)
     assert same["difference"] == 0 and same["p_value"] == 1.0 and same["ci95"] == [0.0, 0.0]
 
 
 def test_holm_on_hand_made_p_values():
     # sorted 0.005, 0.01, 0.03, 0.04 -> 4x, 3x, 2x, 1x = 0.02, 0.03, 0.06, 0.04 -> running max 0.06
-    adjusted, significant = study_stats.holm([0.01, 0.04, 0.03, 0.005])
+    adjusted, significant = statistics.holm([0.01, 0.04, 0.03, 0.005])
     np.testing.assert_allclose(adjusted, [0.03, 0.06, 0.06, 0.02])
     assert list(significant) == [True, False, False, True]
-    np.testing.assert_allclose(study_stats.holm([0.5, 0.9])[0], [1.0, 1.0])  # capped at 1
+    np.testing.assert_allclose(statistics.holm([0.5, 0.9])[0], [1.0, 1.0])  # capped at 1
     with pytest.raises(ValueError, match="p-values"):
-        study_stats.holm([0.1, 1.5])
+        statistics.holm([0.1, 1.5])
 
 
 def test_the_block_bootstrap_matches_the_exact_distribution_of_resampled_seeds_and_blocks():
@@ -75,13 +78,13 @@ def test_the_block_bootstrap_matches_the_exact_distribution_of_resampled_seeds_a
             db = [np.median(b[s, r]) for s, r in zip(seeds, rows)]
             outcomes.append(np.mean(da) - np.mean(db))
     outcomes = np.array(outcomes)
-    replicates = study_stats.block_bootstrap_differences(a, b, walks, block=2, samples=40_000, seed=3)
+    replicates = statistics.block_bootstrap_differences(a, b, walks, block=2, samples=40_000, seed=3)
     assert set(np.round(replicates, 9)) <= set(np.round(outcomes, 9))  # nothing outside the enumeration
     for q in (2.5, 25, 50, 75, 97.5):
         assert abs(np.percentile(replicates, q) - np.percentile(outcomes, q)) <= 0.26
     np.testing.assert_allclose(np.mean(replicates <= 0), np.mean(outcomes <= 0), atol=0.01)
-    result = study_stats.paired_block_bootstrap(a, b, walks, 2, samples=40_000, seed=3)
-    assert result["difference"] == pytest.approx(study_stats.median_difference(a, b)) and result["block"] == 2
+    result = statistics.paired_block_bootstrap(a, b, walks, 2, samples=40_000, seed=3)
+    assert result["difference"] == pytest.approx(statistics.median_difference(a, b)) and result["block"] == 2
 
 
 def test_blocks_of_identical_frames_resample_like_independent_blocks():
@@ -91,11 +94,11 @@ def test_blocks_of_identical_frames_resample_like_independent_blocks():
     values_a, values_b = rng.gamma(2.0, 1.0, (1, 40)), rng.gamma(2.0, 1.0, (1, 40))  # one seed: frames only
     a, b = np.repeat(values_a, 5, axis=1), np.repeat(values_b, 5, axis=1)  # 200 frames, one walk
     walks = np.zeros(200, int)
-    blocks = study_stats.block_bootstrap_differences(a, b, walks, block=5, samples=20_000, seed=1)
-    direct = study_stats.bootstrap_differences(values_a, values_b, samples=20_000, seed=2)
+    blocks = statistics.block_bootstrap_differences(a, b, walks, block=5, samples=20_000, seed=1)
+    direct = statistics.bootstrap_differences(values_a, values_b, samples=20_000, seed=2)
     # the block replicate's frames start anywhere, so a block may straddle two values: close, not equal
     np.testing.assert_allclose(np.std(blocks), np.std(direct), rtol=0.15)
-    frames = study_stats.block_bootstrap_differences(a, b, walks, block=1, samples=20_000, seed=1)
+    frames = statistics.block_bootstrap_differences(a, b, walks, block=1, samples=20_000, seed=1)
     assert np.std(frames) < 0.7 * np.std(blocks)  # about sqrt(40 / 200) of it
 
 
@@ -106,11 +109,11 @@ def test_the_seed_level_t_test_is_the_paired_t_test_of_the_seeds_medians():
     t = d.mean() / (d.std(ddof=1) / np.sqrt(5))
     from scipy import stats
 
-    out = study_stats.seed_level_t_test(a, b)
+    out = statistics.seed_level_t_test(a, b)
     assert out["t"] == pytest.approx(t) and out["seeds"] == 5
     assert out["p_value"] == pytest.approx(2 * stats.t.sf(abs(t), 4))
-    assert study_stats.seed_level_t_test(a, a)["p_value"] == 1.0
-    assert study_stats.seed_level_t_test(a[:1], b[:1])["p_value"] is None
+    assert statistics.seed_level_t_test(a, a)["p_value"] == 1.0
+    assert statistics.seed_level_t_test(a[:1], b[:1])["p_value"] is None
 
 
 def test_the_politis_white_block_length_of_an_ar1_series_is_its_theoretical_value():
@@ -123,54 +126,54 @@ def test_the_politis_white_block_length_of_an_ar1_series_is_its_theoretical_valu
     for t in range(1, n):
         x[t] = phi * x[t - 1] + noise[t]
     expected = (1.5 * (2 * phi / (1 - phi ** 2)) ** 2) ** (1 / 3) * n ** (1 / 3)
-    assert study_stats.politis_white_block(x)["block"] == pytest.approx(expected, rel=0.2)
-    assert study_stats.politis_white_block(rng.normal(size=500))["block"] < 3
-    out = study_stats.block_length([rng.normal(size=500), x[:400]])
+    assert statistics.politis_white_block(x)["block"] == pytest.approx(expected, rel=0.2)
+    assert statistics.politis_white_block(rng.normal(size=500))["block"] < 3
+    out = statistics.block_length([rng.normal(size=500), x[:400]])
     assert out["block"] == int(np.ceil(max(out["estimates"]))) and len(out["estimates"]) == 2
     with pytest.raises(ValueError, match="too few"):
-        study_stats.politis_white_block(np.ones(5))
+        statistics.politis_white_block(np.ones(5))
 
 
 def test_the_walks_of_an_errors_file_are_its_image_folders_in_frame_order(tmp_path):
     path = tmp_path / "errors.csv"
     path.write_text("image_path,position_error_m,rotation_error_deg\n"
                     "b/f002,3,30\na/f001,2,20\nb/f001,1,10\na/f000,4,40\n")
-    series = study_lib.walk_series(str(path))
+    series = runner.walk_series(str(path))
     np.testing.assert_array_equal(series[0], [1, 3])  # walk b (first seen), position, frames in order
     np.testing.assert_array_equal(series[1], [10, 30])
     np.testing.assert_array_equal(series[2], [4, 2])  # walk a
-    assert study_lib.walk_of("seq2/frame00001.png") == "seq2" and study_lib.walk_of("f.png") == ""
+    assert runner.walk_of("seq2/frame00001.png") == "seq2" and runner.walk_of("f.png") == ""
 
 
 def test_a_selection_is_interior_only_inside_every_axis_of_its_grid():
     study = losses_study.get_config()
-    assert study_lib.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 3e-3, "lam_factor": 0.1})
-    assert not study_lib.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 1e-2, "lam_factor": 0.1})
-    assert not study_lib.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 3e-3, "lam_factor": 0.03})
-    assert study_lib.selected_interior(study, "reprojection", {"optimizer.learning_rate": 1e-5})
-    assert not study_lib.selected_interior(study, "reprojection", {"optimizer.learning_rate": 3e-6})
+    assert runner.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 3e-3, "lam_factor": 0.1})
+    assert not runner.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 1e-2, "lam_factor": 0.1})
+    assert not runner.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 3e-3, "lam_factor": 0.03})
+    assert runner.selected_interior(study, "reprojection", {"optimizer.learning_rate": 1e-5})
+    assert not runner.selected_interior(study, "reprojection", {"optimizer.learning_rate": 3e-6})
     # selected from hand-made validation scores: the best is the middle of the grid, then an edge
-    grid = study_lib.trials(study, "homoscedastic")
+    grid = runner.trials(study, "homoscedastic")
     scores = [abs(t["optimizer.learning_rate"] - 3e-3) + abs(t["homoscedastic_init_s_q"]) for t in grid]
-    chosen = study_lib.select([{"validation": {"score": v}} for v in scores])
+    chosen = runner.select([{"validation": {"score": v}} for v in scores])
     assert grid[chosen] == {"optimizer.learning_rate": 3e-3, "homoscedastic_init_s_q": 0.0}
-    assert study_lib.selected_interior(study, "homoscedastic", grid[chosen])
+    assert runner.selected_interior(study, "homoscedastic", grid[chosen])
     scores[grid.index({"optimizer.learning_rate": 1e-2, "homoscedastic_init_s_q": 3.0})] = -1.0
-    chosen = study_lib.select([{"validation": {"score": v}} for v in scores])
-    assert not study_lib.selected_interior(study, "homoscedastic", grid[chosen])
+    chosen = runner.select([{"validation": {"score": v}} for v in scores])
+    assert not runner.selected_interior(study, "homoscedastic", grid[chosen])
 
 
 def test_run_keys_name_the_settings_and_a_fine_tunes_start():
-    assert study_lib.settings_key({"lam_factor": 0.1, "optimizer.learning_rate": 0.003}) == "lr0.003_lam_x0.1"
-    assert study_lib.run_key({"optimizer.learning_rate": 3e-6}, "lr0.01_s_q-3") == "lr3e-06_from_lr0.01_s_q-3"
-    assert study_lib.final_name("lr0.003_s_q0", 4) == os.path.join("final_lr0.003_s_q0", "seed_4")
+    assert runner.settings_key({"lam_factor": 0.1, "optimizer.learning_rate": 0.003}) == "lr0.003_lam_x0.1"
+    assert runner.run_key({"optimizer.learning_rate": 3e-6}, "lr0.01_s_q-3") == "lr3e-06_from_lr0.01_s_q-3"
+    assert runner.final_name("lr0.003_s_q0", 4) == os.path.join("final_lr0.003_s_q0", "seed_4")
 
 
 def test_paired_errors_must_have_one_shape_and_be_finite():
     with pytest.raises(ValueError, match="one shape"):
-        study_stats.paired_bootstrap(np.ones((3, 4)), np.ones((2, 4)))
+        statistics.paired_bootstrap(np.ones((3, 4)), np.ones((2, 4)))
     with pytest.raises(ValueError, match="non-finite"):
-        study_stats.paired_bootstrap(np.array([[1.0, np.nan]]), np.ones((1, 2)))
+        statistics.paired_bootstrap(np.array([[1.0, np.nan]]), np.ones((1, 2)))
 
 
 # --- the study config ----------------------------------------------------------------------------------
@@ -180,11 +183,11 @@ def _all_configs(study, lam=10.0, beta=20.0):
     """Every trial and final run config of the study on every scene (fine-tune starts left empty)."""
     out = []
     for scene, method in itertools.product(study.scenes, study.order):
-        for settings in study_lib.trials(study, method):
-            out.append((scene, method, study_lib.run_config(study, scene, method, settings, study.tuning_seed, lam,
+        for settings in runner.trials(study, method):
+            out.append((scene, method, runner.run_config(study, scene, method, settings, study.tuning_seed, lam,
                                                             scene_beta=beta)))
         for seed in study.seeds:
-            out.append((scene, method, study_lib.run_config(study, scene, method, {}, seed, lam, scene_beta=beta,
+            out.append((scene, method, runner.run_config(study, scene, method, {}, seed, lam, scene_beta=beta,
                                                             final=True)))
     return out
 
@@ -195,43 +198,43 @@ def test_the_balanced_beta_equals_the_mean_poses_position_over_its_quaternion_di
     half = angle / 2
     orientation = np.array([[np.cos(half), 0, 0, s * np.sin(half)] for s in (1, -1, 1, -1)])
     orientation[1] *= -1  # the sign of a quaternion does not matter
-    out = study_lib.balanced_beta(position, orientation)
+    out = runner.balanced_beta(position, orientation)
     assert out["median_position"] == pytest.approx(radius)
     assert out["median_quaternion_distance"] == pytest.approx(2 * np.sin(angle / 4))  # |q - 1| for a turn
     assert out["beta"] == pytest.approx(radius / (2 * np.sin(angle / 4)))
     with pytest.raises(ValueError, match="do not vary"):
-        study_lib.balanced_beta(np.zeros((3, 3)), orientation[:3])
+        runner.balanced_beta(np.zeros((3, 3)), orientation[:3])
 
 
 def test_beta_factor_multiplies_the_scenes_balanced_beta_and_needs_it():
     study = losses_study.get_config()
-    config = study_lib.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 10.0}, 0, 100.0, scene_beta=12.5)
+    config = runner.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 10.0}, 0, 100.0, scene_beta=12.5)
     assert config.beta == pytest.approx(125.0) and config.lam == 100.0 and config.loss == "posenet_beta"
     with pytest.raises(ValueError, match="balanced beta"):
-        study_lib.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0)
+        runner.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0)
 
 
 def test_the_scene_beta_is_read_from_the_results_and_only_for_a_beta_factor_grid(tmp_path):
     study = losses_study.get_config()
     os.makedirs(tmp_path / "courtyard")
-    json.dump({"beta": 7.5}, open(tmp_path / "courtyard" / study_lib.BETA_FILE, "w"))
-    runner = study_lib.Study(study, tmp_path / "work", tmp_path)
-    assert runner.scene_beta("courtyard", "posenet_beta") == 7.5
-    assert runner.scene_beta("courtyard", "motor_mse") is None  # no dataset is read for other methods
+    json.dump({"beta": 7.5}, open(tmp_path / "courtyard" / runner.BETA_FILE, "w"))
+    runs = runner.Study(study, tmp_path / "work", tmp_path)
+    assert runs.scene_beta("courtyard", "posenet_beta") == 7.5
+    assert runs.scene_beta("courtyard", "motor_mse") is None  # no dataset is read for other methods
 
 
 def test_a_finished_run_with_other_trial_settings_is_refused():
     study = losses_study.get_config()
-    config = study_lib.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0, scene_beta=12.5)
+    config = runner.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0, scene_beta=12.5)
     record = {"steps": config.num_train_steps, "decay_steps": config.optimizer.decay_steps,
               "floor_rate": config.optimizer.floor_rate, "lam": 100.0, "settings": {"beta": 250.0}}
     with pytest.raises(ValueError, match="made with .*'beta': 250.0"):
-        study_lib.check_record(record, config, "where", {"beta_factor": 1.0})
+        runner.check_record(record, config, "where", {"beta_factor": 1.0})
     record["settings"] = {"beta_factor": 1}
-    study_lib.check_record(record, config, "where", {"beta_factor": 1.0})  # 1 and 1.0 are the same setting
+    runner.check_record(record, config, "where", {"beta_factor": 1.0})  # 1 and 1.0 are the same setting
     record["beta"] = 250.0
     with pytest.raises(ValueError, match="'beta': 250.0"):
-        study_lib.check_record(record, config, "where", {"beta_factor": 1.0})
+        runner.check_record(record, config, "where", {"beta_factor": 1.0})
 
 
 @pytest.mark.parametrize("variant", ["", "kings"])
@@ -254,7 +257,7 @@ def test_every_run_of_the_study_is_the_same_network_but_for_its_output_count(var
     assert scratch == {(scene, trial, n, round(study.decay_fraction * n))
                        for scene in study.scenes for trial, n in
                        ((True, steps), (False, int(study.scenes[scene].final_steps) or steps))}
-    from experiments import config_check
+    from experiments.core import config_check
 
     for _, _, config in configs:
         config_check.validate(config)
@@ -262,17 +265,17 @@ def test_every_run_of_the_study_is_the_same_network_but_for_its_output_count(var
 
 def test_every_method_from_scratch_gets_the_same_bracketing_3x3_grid_and_the_fine_tune_five_rates():
     study = losses_study.get_config()
-    counts = {m: len(study_lib.trials(study, m)) for m in study.order}
+    counts = {m: len(runner.trials(study, m)) for m in study.order}
     assert counts == {"motor_mse": 9, "posenet_beta": 9, "homoscedastic": 9, "reprojection": 5}
     scratch = [m for m in study.order if not study.methods[m].init_from]
     for method in scratch:
-        assert sorted({t["optimizer.learning_rate"] for t in study_lib.trials(study, method)}) == [1e-3, 3e-3, 1e-2]
-    own = {m: sorted({v for t in study_lib.trials(study, m) for k, v in t.items() if k != "optimizer.learning_rate"})
+        assert sorted({t["optimizer.learning_rate"] for t in runner.trials(study, method)}) == [1e-3, 3e-3, 1e-2]
+    own = {m: sorted({v for t in runner.trials(study, m) for k, v in t.items() if k != "optimizer.learning_rate"})
            for m in study.order}
     # the two values of the second pass and one past the edge each selection sat on
     assert own["motor_mse"] == [0.03, 0.1, 1.0] and own["posenet_beta"] == [0.3, 1.0, 10.0]
     assert own["homoscedastic"] == [-3.0, 0.0, 3.0]
-    assert [t["optimizer.learning_rate"] for t in study_lib.trials(study, "reprojection")] == [3e-6, 1e-5, 3e-5, 1e-4,
+    assert [t["optimizer.learning_rate"] for t in runner.trials(study, "reprojection")] == [3e-6, 1e-5, 3e-5, 1e-4,
                                                                                               3e-4]
     assert study.tuning_seed not in study.seeds and list(study.seeds) == [0, 1, 2, 3, 4]
     finetune = [m for m in study.order if study.methods[m].init_from]
@@ -285,16 +288,16 @@ def test_the_second_pass_trials_are_points_of_the_new_grids_and_are_reused():
     record agrees with the settings and budget the study asks for now."""
     study = losses_study.get_config()
     results = os.path.join(os.path.dirname(__file__), "..", "..", "docs", "study", "runs")
-    runner = study_lib.Study(study, "unused", results)
+    runs = runner.Study(study, "unused", results)
     for scene in study.scenes:
         for method in study.order:
             if study.methods[method].init_from:
                 continue
-            found = [(n, t) for n, t in zip(runner.trial_names(scene, method), study_lib.trials(study, method))
-                     if runner.record(scene, method, n) is not None]
+            found = [(n, t) for n, t in zip(runs.trial_names(scene, method), runner.trials(study, method))
+                     if runs.record(scene, method, n) is not None]
             assert len(found) >= 4, (scene, method)
             for name, settings in found:
-                runner._check_done(runner.record(scene, method, name), scene, method, name, settings,
+                runs._check_done(runs.record(scene, method, name), scene, method, name, settings,
                                    study.tuning_seed, final=False)
 
 
@@ -306,12 +309,12 @@ def test_the_block_lengths_are_those_the_validation_errors_give():
     for scene in study.scenes:
         series = []
         for method, settings in study.block_length_from:
-            name = study_lib.trial_name(study_lib.run_key(dict(settings)))
-            series += study_lib.walk_series(os.path.join(results, scene, method, name,
-                                                         study_lib.VALIDATION_ERRORS_FILE))
+            name = runner.trial_name(runner.run_key(dict(settings)))
+            series += runner.walk_series(os.path.join(results, scene, method, name,
+                                                         runner.VALIDATION_ERRORS_FILE))
         assert len(series) == 2 * len(study.scenes[scene].validation_sequences) * len(study.block_length_from)
-        assert study_stats.block_length(series)["block"] == study.scenes[scene].block_length
-        with open(os.path.join(results, scene, study_lib.BLOCK_LENGTH_FILE)) as f:
+        assert statistics.block_length(series)["block"] == study.scenes[scene].block_length
+        with open(os.path.join(results, scene, runner.BLOCK_LENGTH_FILE)) as f:
             assert json.load(f)["block"] == study.scenes[scene].block_length
 
 
@@ -366,7 +369,7 @@ def _tiny_study(tmp_path) -> ml_collections.ConfigDict:
     study.convergence = dict(flat_tolerance=0.05, target_ratio=3.0)
     study.block_length_from = (("motor_mse", (("optimizer.learning_rate", 3e-3), ("lam_factor", 1.0))),)
     os.makedirs(tmp_path / "results" / "tiny", exist_ok=True)
-    json.dump({"lam": 10.0}, open(tmp_path / "results" / "tiny" / study_lib.LAMBDA_FILE, "w"))
+    json.dump({"lam": 10.0}, open(tmp_path / "results" / "tiny" / runner.LAMBDA_FILE, "w"))
     return study
 
 
@@ -403,11 +406,12 @@ class FakeRuns:
     tests/experiments/test_training.py); ``test_value`` is what every test evaluation reports."""
 
     def __init__(self, monkeypatch, test_value=5.0, kill_at=None):
-        from experiments import evaluation, train_lib
+        from experiments.evaluation import pipeline
+        from experiments.training import loop
 
         self.trained, self.evaluated, self.test_value, self.kill_at = [], [], test_value, kill_at
-        monkeypatch.setattr(train_lib, "train_and_evaluate", self.train)
-        monkeypatch.setattr(evaluation, "evaluate", self.evaluate)
+        monkeypatch.setattr(loop, "train_and_evaluate", self.train)
+        monkeypatch.setattr(pipeline, "evaluate", self.evaluate)
 
     def train(self, config, workdir):
         if self.kill_at is not None and len(self.trained) == self.kill_at:
@@ -419,7 +423,7 @@ class FakeRuns:
                                                "median_position_m": 1.0 + 4.0 / step, "median_rotation_deg": 3.0})
 
     def evaluate(self, workdir, split="test", retrieval=()):
-        from experiments import evaluation
+        from experiments.evaluation import pipeline
 
         self.evaluated.append((workdir, split))
         method, name = _run_of(workdir)
@@ -431,7 +435,7 @@ class FakeRuns:
         results = {"split": split, "num_test_frames": 4, "standard": block,
                    "mean_pose_baseline": {"median_position_m": 10.0, "median_rotation_deg": 90.0}}
         errors = [position * (0.5 + k / 4) for k in range(4)]
-        _write_predictions(evaluation.default_output_dir(workdir, split), errors)
+        _write_predictions(pipeline.default_output_dir(workdir, split), errors)
         if split == "test":
             results["retrieval"] = {"k1": {"standard": block}}
             results["nearest_training_pose_oracle"] = {"standard": block}
@@ -444,9 +448,9 @@ def test_the_selection_reads_validation_only_and_never_evaluates_a_trial_on_test
     for test_value in (5.0, -1e9):  # absurd test results change nothing
         study = _tiny_study(tmp_path / str(test_value))
         fake = FakeRuns(monkeypatch, test_value=test_value)
-        study_lib.Study(study, tmp_path / str(test_value) / "work", tmp_path / str(test_value) / "results").run_scene("tiny")
+        runner.Study(study, tmp_path / str(test_value) / "work", tmp_path / str(test_value) / "results").run_scene("tiny")
         runs[test_value] = fake
-        chosen = study_lib.Study(study, "unused", tmp_path / str(test_value) / "results")
+        chosen = runner.Study(study, "unused", tmp_path / str(test_value) / "results")
         assert chosen.selected("tiny", "motor_mse") == (2, {"optimizer.learning_rate": 3e-3, "lam_factor": 1.0})
         assert chosen.selected("tiny", "reprojection") == (1, {"optimizer.learning_rate": 1e-4})
         trials_on_test = [w for w, split in fake.evaluated if split == "test" and "trial_" in w]
@@ -467,10 +471,10 @@ def test_a_killed_study_resumes_from_its_results_even_on_a_fresh_machine(tmp_pat
     study = _tiny_study(tmp_path)
     fake = FakeRuns(monkeypatch, kill_at=5)  # killed in the second motor_mse final run
     with pytest.raises(KeyboardInterrupt):
-        study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+        runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     assert len(fake.trained) == 5
     fresh = FakeRuns(monkeypatch)  # a fresh machine: the results survive (committed), the runs do not
-    study_lib.Study(study, tmp_path / "new_work", tmp_path / "results").run_scene("tiny")
+    runner.Study(study, tmp_path / "new_work", tmp_path / "results").run_scene("tiny")
     names = [os.path.relpath(w, tmp_path / "new_work") for w, _ in fresh.trained]
     # the rest of motor_mse, the selected motor trial retrained for the reprojection trials' start, and the
     # finished seed_0 retrained for its fine-tune
@@ -481,10 +485,10 @@ def test_a_killed_study_resumes_from_its_results_even_on_a_fresh_machine(tmp_pat
                      os.path.join(motor, MOTOR_FINAL, "seed_0"), os.path.join(fine_tune, FINE_TUNE_FINAL, "seed_0"),
                      os.path.join(fine_tune, FINE_TUNE_FINAL, "seed_1")]
     seed_1 = os.path.join(FINE_TUNE_FINAL, "seed_1")
-    record = study_lib.read_record(str(tmp_path / "results"), "tiny", "reprojection", seed_1)
+    record = runner.read_record(str(tmp_path / "results"), "tiny", "reprojection", seed_1)
     assert record["init_from"] == os.path.join(motor, MOTOR_FINAL, "seed_1") and record["steps"] == 2
     out = tmp_path / "results" / "tiny" / "reprojection" / seed_1
-    for name in (study_lib.ERRORS_FILE, study_lib.VALIDATION_ERRORS_FILE):
+    for name in (runner.ERRORS_FILE, runner.VALIDATION_ERRORS_FILE):
         with open(out / name) as f:
             assert f.readline().strip() == ("image_path,position_error_m,rotation_error_deg,"
                                             "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg")
@@ -494,10 +498,10 @@ def test_a_killed_study_resumes_from_its_results_even_on_a_fresh_machine(tmp_pat
 def test_a_finished_run_made_with_another_budget_is_refused_not_mixed_in(tmp_path, monkeypatch):
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch)
-    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     study.methods.motor_mse.steps = 6  # the budget changed after the runs
     with pytest.raises(ValueError, match=rf"motor_mse/trial_{MOTOR_KEYS[0]}/study_run.json was made with .*'steps': 5"):
-        study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+        runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
 
 
 @pytest.mark.slow
@@ -505,14 +509,14 @@ def test_final_runs_train_the_scenes_final_budget_and_a_fine_tune_records_its_st
     study = _tiny_study(tmp_path)
     study.scenes.tiny.final_steps = 8
     fake = FakeRuns(monkeypatch)
-    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     budgets = {os.path.relpath(w, tmp_path / "work"): c.num_train_steps for w, c in fake.trained}
     assert budgets[os.path.join("tiny", "motor_mse", f"trial_{MOTOR_KEYS[0]}")] == 5
     assert budgets[os.path.join("tiny", "motor_mse", MOTOR_FINAL, "seed_1")] == 8  # tuned at 5 steps, final at 8
     assert budgets[os.path.join("tiny", "reprojection", FINE_TUNE_FINAL, "seed_1")] == 2  # a fine-tune: its own
     results = str(tmp_path / "results")
     trial, final = f"trial_{FINE_TUNE_KEYS[0]}", os.path.join(FINE_TUNE_FINAL, "seed_0")
-    starts = {name: study_lib.read_record(results, "tiny", "reprojection", name)["start_steps"] for name in (trial, final)}
+    starts = {name: runner.read_record(results, "tiny", "reprojection", name)["start_steps"] for name in (trial, final)}
     assert starts == {trial: 5, final: 8}
     scene = study_report.summary(study, results)["scenes"]["tiny"]
     assert (scene["methods"]["motor_mse"]["steps"], scene["methods"]["motor_mse"]["trial_steps"]) == (8, 5)
@@ -523,19 +527,19 @@ def test_final_runs_train_the_scenes_final_budget_and_a_fine_tune_records_its_st
 def test_a_fine_tune_recorded_from_a_start_of_another_budget_is_refused(tmp_path, monkeypatch):
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch)
-    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
-    path = tmp_path / "results" / "tiny" / "reprojection" / FINE_TUNE_FINAL / "seed_0" / study_lib.RUN_FILE
+    runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    path = tmp_path / "results" / "tiny" / "reprojection" / FINE_TUNE_FINAL / "seed_0" / runner.RUN_FILE
     record = json.loads(path.read_text())
     del record["start_steps"]  # as written before start_steps was recorded: its start had 5 steps
     path.write_text(json.dumps(record))
     rerun = FakeRuns(monkeypatch)
-    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     assert rerun.trained == []  # read as the legacy 5-step start: accepted, nothing retrained
-    config = study_lib.run_config(study, "tiny", "reprojection", record["settings"], 0, 10.0, final=True)
+    config = runner.run_config(study, "tiny", "reprojection", record["settings"], 0, 10.0, final=True)
     with pytest.raises(ValueError, match=r"reprojection/seed_0/study_run.json was made with .*'start_steps': 5"):
-        study_lib.check_record({**record, "start_steps": 5}, config, "tiny/reprojection/seed_0", record["settings"], 8)
+        runner.check_record({**record, "start_steps": 5}, config, "tiny/reprojection/seed_0", record["settings"], 8)
     with pytest.raises(ValueError, match=r"was made with .*'init_from': 'tiny/motor_mse/"):
-        study_lib.check_record(record, config, "tiny/reprojection/seed_0", record["settings"], 8,
+        runner.check_record(record, config, "tiny/reprojection/seed_0", record["settings"], 8,
                                init_from="tiny/motor_mse/final_other/seed_0")
 
 
@@ -543,7 +547,7 @@ def test_a_fine_tune_recorded_from_a_start_of_another_budget_is_refused(tmp_path
 def test_the_summary_has_the_issue_keys_families_and_block_intervals(tmp_path, monkeypatch):
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch)
-    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     out = study_report.summary(study, str(tmp_path / "results"))
     scene = out["scenes"]["tiny"]
     assert scene["mean_pose"] == {"median_position_m": 10.0, "median_rotation_deg": 90.0}
@@ -584,12 +588,12 @@ def test_holm_runs_within_the_primary_and_the_secondary_family_each(tmp_path, mo
     study = _tiny_study(tmp_path)
     study.primary = (("motor_mse", "reprojection"),)
     FakeRuns(monkeypatch)
-    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     out = study_report.summary(study, str(tmp_path / "results"))
     for family, size in (("primary", 2), ("secondary", 4)):
         members = [c for c in out["comparisons"] if c["family"] == family]
         assert len(members) == size
-        adjusted, _ = study_stats.holm([c["p_value"] for c in members])
+        adjusted, _ = statistics.holm([c["p_value"] for c in members])
         np.testing.assert_allclose([c["p_holm"] for c in members], adjusted)
 
 
@@ -599,30 +603,30 @@ def test_trials_are_keyed_by_settings_a_grown_grid_reuses_them_and_a_mismatch_is
     study.order = ("motor_mse",)
     del study.methods["reprojection"]
     FakeRuns(monkeypatch)
-    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     study.methods.motor_mse.grid.choices = (0.1, 1.0, 10.0)  # a value past the edge, the order changed
     monkeypatch.setitem(VALIDATION, ("motor_mse", "lr0.001_lam_x10"), 6.0)
     monkeypatch.setitem(VALIDATION, ("motor_mse", "lr0.003_lam_x10"), 0.2)
     grown = FakeRuns(monkeypatch)
-    runner = study_lib.Study(study, tmp_path / "work", tmp_path / "results")
-    runner.run_scene("tiny")
+    runs = runner.Study(study, tmp_path / "work", tmp_path / "results")
+    runs.run_scene("tiny")
     trained = sorted(_run_of(w)[1] for w, _ in grown.trained)
     # only the two new trials, then the finals of the newly selected setting; the old finals stay apart
     assert trained == ["final_lr0.003_lam_x10/seed_0", "final_lr0.003_lam_x10/seed_1", "trial_lr0.001_lam_x10",
                        "trial_lr0.003_lam_x10"]
-    assert runner.selected("tiny", "motor_mse") == (5, {"optimizer.learning_rate": 3e-3, "lam_factor": 10.0})
-    assert os.path.exists(tmp_path / "results" / "tiny" / "motor_mse" / MOTOR_FINAL / "seed_0" / study_lib.RUN_FILE)
-    path = tmp_path / "results" / "tiny" / "motor_mse" / "trial_lr0.001_lam_x1" / study_lib.RUN_FILE
+    assert runs.selected("tiny", "motor_mse") == (5, {"optimizer.learning_rate": 3e-3, "lam_factor": 10.0})
+    assert os.path.exists(tmp_path / "results" / "tiny" / "motor_mse" / MOTOR_FINAL / "seed_0" / runner.RUN_FILE)
+    path = tmp_path / "results" / "tiny" / "motor_mse" / "trial_lr0.001_lam_x1" / runner.RUN_FILE
     record = json.loads(path.read_text())
     record["settings"]["lam_factor"] = 0.1  # a record that is not what its key says
     path.write_text(json.dumps(record))
     with pytest.raises(ValueError, match=r"trial_lr0.001_lam_x1/study_run.json was made with .*'lam_factor': 0.1"):
-        study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+        runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
 
 
 @pytest.mark.slow
 def test_a_diverged_trial_is_recorded_and_never_selected(tmp_path, monkeypatch):
-    from experiments import train_lib
+    from experiments.training import loop
 
     study = _tiny_study(tmp_path)
     fake = FakeRuns(monkeypatch)
@@ -630,47 +634,47 @@ def test_a_diverged_trial_is_recorded_and_never_selected(tmp_path, monkeypatch):
 
     def diverging(config, workdir):
         if _run_of(workdir)[1] == f"trial_{MOTOR_KEYS[2]}":  # validation's favourite
-            raise train_lib.NonFiniteLossError("non-finite training loss nan at step 3")
+            raise loop.NonFiniteLossError("non-finite training loss nan at step 3")
         return train(config, workdir)
 
-    monkeypatch.setattr(train_lib, "train_and_evaluate", diverging)
+    monkeypatch.setattr(loop, "train_and_evaluate", diverging)
     for i, key in enumerate(("lr1e-05", "lr0.0001")):  # the fine-tune's trials now start from another trial
         monkeypatch.setitem(VALIDATION, ("reprojection", f"{key}_from_{MOTOR_KEYS[3]}"), 1.0 + i)
-    runner = study_lib.Study(study, tmp_path / "work", tmp_path / "results")
-    runner.run_scene("tiny")
-    record = runner.record("tiny", "motor_mse", f"trial_{MOTOR_KEYS[2]}")
+    runs = runner.Study(study, tmp_path / "work", tmp_path / "results")
+    runs.run_scene("tiny")
+    record = runs.record("tiny", "motor_mse", f"trial_{MOTOR_KEYS[2]}")
     assert record["diverged"].startswith("non-finite") and record["validation"]["score"] == float("inf")
-    assert runner.selected("tiny", "motor_mse") == (3, {"optimizer.learning_rate": 3e-3, "lam_factor": 0.1})
+    assert runs.selected("tiny", "motor_mse") == (3, {"optimizer.learning_rate": 3e-3, "lam_factor": 0.1})
 
 
 @pytest.mark.slow
 def test_the_block_length_is_fixed_from_retrained_validation_errors(tmp_path, monkeypatch):
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch)
-    study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+    runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     name = f"trial_{MOTOR_KEYS[2]}"
-    errors = tmp_path / "results" / "tiny" / "motor_mse" / name / study_lib.VALIDATION_ERRORS_FILE
+    errors = tmp_path / "results" / "tiny" / "motor_mse" / name / runner.VALIDATION_ERRORS_FILE
     errors.unlink()  # a second-pass trial: no validation errors were kept
     walks = ["w0"] * 30 + ["w1"] * 40
     values = np.repeat(np.random.default_rng(0).gamma(2.0, 1.0, 14), 5)  # constant over blocks of 5 frames
 
     def evaluate(workdir, split="test", retrieval=()):
-        from experiments import evaluation
+        from experiments.evaluation import pipeline
 
         assert split == "validation" and _run_of(workdir) == ("motor_mse", name)
-        _write_predictions(evaluation.default_output_dir(workdir, split), values, walks)
+        _write_predictions(pipeline.default_output_dir(workdir, split), values, walks)
         return {"split": split, "standard": {"median_position_m": 1.0, "median_rotation_deg": 5.0},
                 "mean_pose_baseline": {"median_position_m": 10.0, "median_rotation_deg": 90.0}}
 
     retrained = FakeRuns(monkeypatch)
-    from experiments import evaluation
+    from experiments.evaluation import pipeline
 
-    monkeypatch.setattr(evaluation, "evaluate", evaluate)
-    out = study_lib.Study(study, tmp_path / "fresh", tmp_path / "results").block_length("tiny")
+    monkeypatch.setattr(pipeline, "evaluate", evaluate)
+    out = runner.Study(study, tmp_path / "fresh", tmp_path / "results").block_length("tiny")
     assert [_run_of(w)[1] for w, _ in retrained.trained] == [name]  # no checkpoint on a fresh machine
     series = [values[:30], values[:30], values[30:], values[30:]]  # walk x metric (position, rotation)
-    assert out["block"] == study_stats.block_length(series)["block"] and out["series"] == 4
-    assert json.loads((tmp_path / "results" / "tiny" / study_lib.BLOCK_LENGTH_FILE).read_text())["block"] == out["block"]
+    assert out["block"] == statistics.block_length(series)["block"] and out["series"] == 4
+    assert json.loads((tmp_path / "results" / "tiny" / runner.BLOCK_LENGTH_FILE).read_text())["block"] == out["block"]
 
 
 @pytest.mark.slow
@@ -678,7 +682,7 @@ def test_a_partial_report_summarises_the_finished_methods_of_a_running_scene(tmp
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch, kill_at=7)  # motor_mse finished (4 trials, 2 seeds), killed in the fine-tune
     with pytest.raises(KeyboardInterrupt):
-        study_lib.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
+        runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     results = str(tmp_path / "results")
     assert study_report.summary(study, results)["scenes"] == {}
     out = study_report.write(study, results, str(tmp_path / "report"), partial=True)

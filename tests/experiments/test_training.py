@@ -18,7 +18,10 @@ import pytest
 
 import wrapped_stream
 from conftest import BACKGROUND_STEPS, dump, make_config, run_child, subprocess_env
-from experiments import checkpointing, evaluation, rundir, train_lib
+from experiments.core import checkpointing
+from experiments.evaluation import pipeline
+from experiments.core import rundir
+from experiments.training import loop
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]  # trains the tiny scene
 
@@ -37,7 +40,7 @@ KILL_CHILD = textwrap.dedent(
     import ml_collections
     import tiny_config  # registers tiny_pose_scene
     import wrapped_stream
-    from experiments import train_lib
+    from experiments.training import loop
 
     kill_at = int(sys.argv[3])
 
@@ -47,7 +50,7 @@ KILL_CHILD = textwrap.dedent(
         return batch
 
     wrapped_stream.wrap_training_stream(train_lib, kill_at_batch)
-    train_lib.train_and_evaluate(ml_collections.ConfigDict(json.loads(sys.argv[1])), sys.argv[2])
+    loop.train_and_evaluate(ml_collections.ConfigDict(json.loads(sys.argv[1])), sys.argv[2])
     """
 )
 
@@ -74,7 +77,7 @@ def test_killed_then_resumed_run_is_bitwise_identical_to_uninterrupted(tiny_env,
     killed_at = checkpointing.Checkpointer(workdir, keep=10).latest_step()
     assert killed_at in (4, 6), f"latest checkpoint after the kill: {killed_at}"
 
-    train_lib.train_and_evaluate(config, workdir)  # the same command again resumes
+    loop.train_and_evaluate(config, workdir)  # the same command again resumes
 
     resumed, resumed_meta = _checkpoint(workdir, TOTAL_STEPS)
     reference, reference_meta = _checkpoint(uninterrupted, TOTAL_STEPS)
@@ -92,7 +95,7 @@ def test_killed_then_resumed_run_is_bitwise_identical_to_uninterrupted(tiny_env,
 
 
 def test_end_to_end_train_then_evaluate_writes_reports(uninterrupted):
-    results = evaluation.evaluate(uninterrupted)
+    results = pipeline.evaluate(uninterrupted)
     with open(os.path.join(uninterrupted, "results.json")) as f:
         saved = json.load(f)
     assert saved["dataset"] == "tiny_pose_scene" and saved["num_test_frames"] == 12
@@ -120,7 +123,7 @@ def test_training_frames_can_be_evaluated_like_the_test_set(uninterrupted, tmp_p
 
     # 48 frames, 25 % held out for validation: the 36 training frames, every one once, with their own poses.
     out = str(tmp_path / "train_eval")
-    results = evaluation.evaluate(uninterrupted, split="train", output_dir=out)
+    results = pipeline.evaluate(uninterrupted, split="train", output_dir=out)
     assert results["split"] == "train" and results["num_test_frames"] == 36
     train = frames.select_frames(rundir.read_config(uninterrupted), "train")
     position = dict(zip(train.image_path, train.position))
@@ -138,7 +141,7 @@ def test_the_validation_curve_holds_each_validation_and_its_last_point_is_the_ev
     and the standard median errors; the last one equals evaluating the last weights on validation."""
     curve = rundir.read_validation_curve(uninterrupted)
     assert [r["step"] for r in curve] == [4, 8, 12] and [r["epoch"] for r in curve] == [1, 2, 3]
-    results = evaluation.evaluate(uninterrupted, checkpoint="latest", split="validation",
+    results = pipeline.evaluate(uninterrupted, checkpoint="latest", split="validation",
                                   output_dir=str(tmp_path / "validation"))
     last = curve[-1]
     np.testing.assert_allclose(last["median_position_m"], results["standard"]["median_position_m"], rtol=1e-5)
@@ -158,8 +161,8 @@ def test_nonfinite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint
 
     wrapped_stream.wrap_training_stream(train_lib, poison_fifth, monkeypatch)
     workdir = str(tmp_path / "nan")
-    with pytest.raises(train_lib.NonFiniteLossError, match="at step 5"):
-        train_lib.train_and_evaluate(make_config(tiny_env), workdir)
+    with pytest.raises(loop.NonFiniteLossError, match="at step 5"):
+        loop.train_and_evaluate(make_config(tiny_env), workdir)
     ckpt = checkpointing.Checkpointer(workdir, keep=10)
     assert ckpt.latest_step() == 4
     state, _ = _checkpoint(workdir, "latest")
@@ -226,9 +229,9 @@ def test_two_process_distributed_run_trains_and_writes_one_checkpoint(background
 def test_other_splits_default_to_their_own_directory_and_leave_the_test_reports_alone(uninterrupted):
     test_results = os.path.join(uninterrupted, "results.json")
     before = open(test_results).read() if os.path.exists(test_results) else None
-    results = evaluation.evaluate(uninterrupted, split="validation")
+    results = pipeline.evaluate(uninterrupted, split="validation")
     out = os.path.join(uninterrupted, "eval_validation")
-    assert evaluation.default_output_dir(uninterrupted, "validation") == out
+    assert pipeline.default_output_dir(uninterrupted, "validation") == out
     assert results["split"] == "validation" and results["num_test_frames"] == 12  # 25 % of 48 frames
     with open(os.path.join(out, "results.json")) as f:
         assert json.load(f)["split"] == "validation"

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from experiments import pose_files, uncertainty_eval
+from experiments.inference import pose_files
+from experiments.evaluation import uncertainty_metrics
 
 
 def _frames(n=200, seed=0):
@@ -22,7 +23,7 @@ def _frames(n=200, seed=0):
 
 def test_entry_matches_scipy_and_direct_medians():
     sigmas, errors = _frames()
-    entry = uncertainty_eval.entry("ensemble", sigmas, errors)
+    entry = uncertainty_metrics.entry("ensemble", sigmas, errors)
     assert entry["spearman_position"] == pytest.approx(
         scipy.stats.spearmanr(sigmas["position_sigma_m"], errors["position_error_m"]).statistic, abs=1e-12)
     order = np.argsort(sigmas["position_sigma_m"])
@@ -37,7 +38,7 @@ def test_entry_matches_scipy_and_direct_medians():
 
 def test_the_learned_entry_adds_calibration_and_reliability():
     sigmas, errors = _frames()
-    entry = uncertainty_eval.entry("learned", sigmas, errors)
+    entry = uncertainty_metrics.entry("learned", sigmas, errors)
     assert set(entry["calibration"]) >= {"position_within_68", "position_within_95", "expected_within_68"}
     assert len(entry["reliability_position_m"]["predicted_rms"]) == 10
 
@@ -45,15 +46,15 @@ def test_the_learned_entry_adds_calibration_and_reliability():
 def test_non_finite_frames_are_counted_not_silently_dropped():
     sigmas, errors = _frames(n=50)
     errors["position_error_m"][3] = np.nan
-    entry = uncertainty_eval.entry("tta", sigmas, errors)
+    entry = uncertainty_metrics.entry("tta", sigmas, errors)
     assert (entry["num_frames"], entry["num_nonfinite"]) == (49, 1)
     with pytest.raises(ValueError, match="unknown uncertainty estimators"):
-        uncertainty_eval.report({"dropout": sigmas}, errors)
+        uncertainty_metrics.report({"dropout": sigmas}, errors)
 
 
 def test_columns_are_named_after_the_estimator():
     sigmas, _ = _frames(n=4)
-    assert list(uncertainty_eval.columns({"tta": sigmas})) == ["tta_position_sigma_m", "tta_rotation_sigma_deg"]
+    assert list(uncertainty_metrics.columns({"tta": sigmas})) == ["tta_position_sigma_m", "tta_rotation_sigma_deg"]
 
 
 def test_poses_csv_has_the_sigma_and_untrusted_columns(tmp_path):

@@ -1,4 +1,4 @@
-"""``experiments.uncertainty_measure``'s runs (``experiments.uncertainty_lib``): the loss study's network and selected motor recipe, fixed in
+"""``experiments.uncertainty_measure``'s runs (``experiments.studies.uncertainty.runs``): the loss study's network and selected motor recipe, fixed in
 advance, with the learned variance switched on for one run only."""
 
 from __future__ import annotations
@@ -8,13 +8,15 @@ import pytest
 import scipy.stats
 
 from configs.studies import losses as study_config
-from experiments import config_check, study_lib, uncertainty_lib
+from experiments.core import config_check
+from experiments.studies.losses import runner
+from experiments.studies.uncertainty import runs as uncertainty_runs
 
 
 def test_runs_are_the_studys_selected_motor_recipe(monkeypatch, tmp_path):
-    monkeypatch.setattr(study_lib.Study, "scene_lam", lambda self, scene: 100.0)
-    plain = uncertainty_lib.run_config("room", 1, 1000, False, str(tmp_path))
-    learned = uncertainty_lib.run_config("room", 0, 1000, True, str(tmp_path))
+    monkeypatch.setattr(runner.Study, "scene_lam", lambda self, scene: 100.0)
+    plain = uncertainty_runs.run_config("room", 1, 1000, False, str(tmp_path))
+    learned = uncertainty_runs.run_config("room", 0, 1000, True, str(tmp_path))
     for config in (plain, learned):
         config_check.validate(config)
         assert config.dataset == study_config.SCENES["room"]["dataset"] and config.loss == "motor_mse"
@@ -37,7 +39,7 @@ def test_spearman_intervals_tell_an_informative_sigma_from_noise():
     paths = np.array([f"f{i}" for i in range(300)])
     columns = {"ensemble": _columns(error + rng.normal(0, 0.1, 300), error, paths),
                "tta": _columns(rng.uniform(size=300), error, paths)}
-    out = uncertainty_lib.spearman_intervals(columns, samples=400)
+    out = uncertainty_runs.spearman_intervals(columns, samples=400)
     good = out["position"]["estimators"]["ensemble"]
     assert good["spearman"] == pytest.approx(scipy.stats.spearmanr(columns["ensemble"]["position_sigma"],
                                                                    error).statistic)
@@ -47,4 +49,4 @@ def test_spearman_intervals_tell_an_informative_sigma_from_noise():
     assert pair["p"] == pytest.approx(2 / 401)
     columns["tta"]["image_path"] = paths[::-1]
     with pytest.raises(ValueError, match="not over the same frames"):
-        uncertainty_lib.spearman_intervals(columns, samples=10)
+        uncertainty_runs.spearman_intervals(columns, samples=10)

@@ -17,7 +17,11 @@ import cga
 import tiny_pose_scene
 from conftest import REPO, copy_run, make_config, subprocess_env
 from datasets import sources
-from experiments import evaluation, exporting, inference, train_lib, uncertainty_eval
+from experiments.evaluation import pipeline
+from experiments.inference import exporter
+from experiments.inference import localizer
+from experiments.training import loop
+from experiments.evaluation import uncertainty_metrics
 from posenet import uncertainty
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]
@@ -25,7 +29,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]
 
 def _train(tiny_env, root, **overrides) -> str:
     workdir = str(root / "run")
-    train_lib.train_and_evaluate(make_config(tiny_env, **overrides), workdir)
+    loop.train_and_evaluate(make_config(tiny_env, **overrides), workdir)
     return workdir
 
 
@@ -51,7 +55,7 @@ def photos(tmp_path_factory):
 
 
 def test_the_default_call_is_unchanged_and_asking_without_an_estimator_is_refused(uninterrupted, photos):
-    run = inference.load_run(uninterrupted, batch_size=8)
+    run = localizer.load_run(uninterrupted, batch_size=8)
     assert run.estimator(1) is None and len(run.localize(photos)) == 2
     with pytest.raises(ValueError, match="no uncertainty estimator is on"):
         run.localize(photos, uncertainty=True)
@@ -60,11 +64,11 @@ def test_the_default_call_is_unchanged_and_asking_without_an_estimator_is_refuse
 
 
 def test_test_time_views_give_their_spread_about_the_mean(uninterrupted, photos):
-    run = inference.load_run(uninterrupted, batch_size=8)
+    run = localizer.load_run(uninterrupted, batch_size=8)
     views = np.stack([run.predict(run.prepare(photos, v))["motor"] for v in range(3)])
     mean, position_sigma, rotation_sigma = uncertainty.ensemble_pose(views, run.lam)
     positions, quaternions, sigmas = run.localize(photos, tta=3, uncertainty=True)
-    assert set(sigmas) == set(inference.SIGMAS) and sigmas["position_sigma_m"].shape == (5,)
+    assert set(sigmas) == set(localizer.SIGMAS) and sigmas["position_sigma_m"].shape == (5,)
     np.testing.assert_allclose(sigmas["position_sigma_m"], np.asarray(position_sigma) * run.normalization.scale,
                                rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(sigmas["rotation_sigma_deg"], rotation_sigma, rtol=1e-5, atol=1e-6)
@@ -73,7 +77,7 @@ def test_test_time_views_give_their_spread_about_the_mean(uninterrupted, photos)
 
 
 def test_the_learned_variance_is_propagated_to_metres_and_degrees(learned, photos):
-    run = inference.load_run(learned, batch_size=8)
+    run = localizer.load_run(learned, batch_size=8)
     assert run.estimator(1) == "learned" and run.estimator(3) == "tta"
     out = run.predict(run.prepare(photos))
     assert out["log_variance"].shape == (5, 8)
@@ -85,8 +89,8 @@ def test_the_learned_variance_is_propagated_to_metres_and_degrees(learned, photo
 
 
 def test_an_ensemble_is_the_mean_of_its_members_and_their_spread(uninterrupted, other_seed, photos, tmp_path):
-    first, second = (inference.load_run(w, batch_size=8) for w in (uninterrupted, other_seed))
-    ensemble = inference.load_run([uninterrupted, other_seed], batch_size=8)
+    first, second = (localizer.load_run(w, batch_size=8) for w in (uninterrupted, other_seed))
+    ensemble = localizer.load_run([uninterrupted, other_seed], batch_size=8)
     assert ensemble.estimator() == "ensemble" and ensemble.workdir == [first.workdir, second.workdir]
     motors = np.stack([first.motors(photos), second.motors(photos)])
     mean = np.asarray(cga.mean(motors, axis=0).coeffs)
@@ -95,7 +99,7 @@ def test_an_ensemble_is_the_mean_of_its_members_and_their_spread(uninterrupted, 
     t = np.stack([first.pose(m)[0] for m in motors])
     rms = np.sqrt(np.mean(np.sum((t - positions) ** 2, axis=-1), axis=0))  # members about the mean, metres
     np.testing.assert_allclose(sigmas["position_sigma_m"], rms, rtol=1e-3, atol=1e-6)
-    twins = inference.load_run([uninterrupted, copy_run(uninterrupted, tmp_path / "twin")], batch_size=8)
+    twins = localizer.load_run([uninterrupted, copy_run(uninterrupted, tmp_path / "twin")], batch_size=8)
     np.testing.assert_allclose(twins.localize(photos, uncertainty=True)[2]["position_sigma_m"], 0.0, atol=1e-6)
 
 
@@ -107,7 +111,7 @@ def test_ensemble_members_of_other_configs_are_refused_by_name(uninterrupted, ti
     with open(os.path.join(other, "config.json"), "w") as f:
         json.dump(config, f)
     with pytest.raises(ValueError, match=r"ensemble member .*other_lam: config.lam = 3.0"):
-        inference.load_run([uninterrupted, other])
+        localizer.load_run([uninterrupted, other])
 
 
 def _localize(args, tmp_path):
@@ -136,7 +140,7 @@ def test_localize_writes_the_sigma_columns_and_marks_untrusted_poses(uninterrupt
 
 
 def test_evaluate_reports_every_estimator_it_has(learned, uninterrupted, other_seed, tmp_path):
-    results = evaluation.evaluate(learned, output_dir=str(tmp_path / "learned"), tta=3)
+    results = pipeline.evaluate(learned, output_dir=str(tmp_path / "learned"), tta=3)
     assert set(results["uncertainty"]) == {"learned", "tta"}
     entry = results["uncertainty"]["learned"]
     for key in ("spearman_position", "spearman_rotation", "rejection_position_m", "rejection_rotation_deg",
@@ -147,23 +151,23 @@ def test_evaluate_reports_every_estimator_it_has(learned, uninterrupted, other_s
     with open(tmp_path / "learned" / "predictions.csv") as f:
         header = next(csv.reader(f))
     assert {"learned_position_sigma_m", "tta_rotation_sigma_deg"} <= set(header)
-    figures = tmp_path / "learned" / evaluation.FIGURES_DIR
-    assert (figures / uncertainty_eval.REJECTION_FIGURE).is_file()
-    assert (figures / uncertainty_eval.RELIABILITY_FIGURE).is_file()
+    figures = tmp_path / "learned" / pipeline.FIGURES_DIR
+    assert (figures / uncertainty_metrics.REJECTION_FIGURE).is_file()
+    assert (figures / uncertainty_metrics.RELIABILITY_FIGURE).is_file()
     with pytest.raises(ValueError, match="needs output_dir"):
-        evaluation.evaluate([uninterrupted, other_seed])
-    both = evaluation.evaluate([uninterrupted, other_seed], output_dir=str(tmp_path / "ensemble"))
+        pipeline.evaluate([uninterrupted, other_seed])
+    both = pipeline.evaluate([uninterrupted, other_seed], output_dir=str(tmp_path / "ensemble"))
     assert set(both["uncertainty"]) == {"ensemble"} and len(both["ensemble"]) == 2
     assert both["num_test_frames"] == results["num_test_frames"]
 
 
 def test_the_export_carries_the_learned_variance(learned, tmp_path):
-    run = inference.load_run(learned, batch_size=8)
+    run = localizer.load_run(learned, batch_size=8)
     path = str(tmp_path / "model.jaxexport")
-    exporting.write_export(run, path)
-    with open(exporting.metadata_path(path)) as f:
+    exporter.write_export(run, path)
+    with open(exporter.metadata_path(path)) as f:
         described = json.load(f)
-    assert set(exporting.SIGMA_OUTPUTS) <= set(described["outputs"])
+    assert set(exporter.SIGMA_OUTPUTS) <= set(described["outputs"])
     exported = jax.export.deserialize(bytearray(open(path, "rb").read()))
     images = run.prepare([np.zeros((40, 60, 3), np.uint8) + 90, np.zeros((40, 60, 3), np.uint8) + 30])
     out = exported.call(images)

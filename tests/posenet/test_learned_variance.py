@@ -10,7 +10,7 @@ import pytest
 
 import cga
 from configs import default
-from experiments import config_check
+from experiments.core import config_check
 from posenet import heads, losses, uncertainty
 from posenet.model import PoseNet, build_posenet
 from posenet.train import create_train_state, eval_step, train_step

@@ -7,7 +7,7 @@ Two kinds of error are always reported side by side (see README, "Metrics"):
 * ``paper``: the authors' notebook's computation (mean over axes of ``|t^ - t|``, ``arccos <R R^~>_0``,
   i.e. half the geodesic angle), only for comparison with the paper's Table 1;
 * ``point_cloud`` (datasets with observed points): the paper's point-cloud error per frame (m^2,
-  ``experiments.point_cloud``), its median and mean, in ``results.json``, the CSV and the table row.
+  ``experiments.evaluation.point_cloud``), its median and mean, in ``results.json``, the CSV and the table row.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ committed: ``study_run.json`` (settings, times, validation and test medians), ``
 errors of the regression, retrieval and the oracle). A run whose ``study_run.json`` is in ``results_dir``
 is finished and skipped, so a study resumes from committed results on a fresh machine; a fine-tune whose
 start has no checkpoint in ``workdir`` retrains that start first (same config and seed: the same
-weights). ``--scenes`` runs one scene at a time. :mod:`experiments.study_report` turns ``results_dir``
+weights). ``--scenes`` runs one scene at a time. :mod:`experiments.studies.losses.report` turns ``results_dir``
 into the summary and the plots.
 """
 
@@ -39,7 +39,9 @@ import ml_collections
 import numpy as np
 from absl import logging
 
-from experiments import reporting, rundir, study_stats
+from experiments.evaluation import reporting
+from experiments.core import rundir
+from experiments.studies import statistics
 
 RUN_FILE = "study_run.json"
 ERRORS_FILE = "test_errors.csv"
@@ -53,10 +55,10 @@ SHORT_NAMES = {"optimizer.learning_rate": "lr", "lam_factor": "lam_x", "beta_fac
 
 
 def balanced_beta(position: np.ndarray, orientation: np.ndarray) -> dict:
-    """The ``beta`` at which PoseNet's two terms are equal for the mean pose of training poses.
+    """The ``beta`` at which PoseNet's two terms are equal for the mean pose of training baselines.
 
     ``beta = median_i ||t_i - t_mean|| / median_i d(q_i, q_mean)``, ``d`` the sign-invariant quaternion
-    distance ``min(||q - q_mean||, ||q + q_mean||)``, the mean pose that of ``experiments.poses.mean_pose``.
+    distance ``min(||q - q_mean||, ||q + q_mean||)``, the mean pose that of ``experiments.evaluation.baselines.mean_pose``.
     PoseNet asks that beta keep the expected position and orientation errors about equal; this is that
     balance before training (at the end, rotations fall further, so a larger beta balances them).
 
@@ -67,9 +69,9 @@ def balanced_beta(position: np.ndarray, orientation: np.ndarray) -> dict:
     Returns:
       ``{"beta", "median_position", "median_quaternion_distance"}``.
     """
-    from experiments import poses
+    from experiments.evaluation import baselines
 
-    t_mean, q_mean = poses.mean_pose(position, orientation)
+    t_mean, q_mean = baselines.mean_pose(position, orientation)
     q = np.asarray(orientation, np.float64)
     spread = float(np.median(np.linalg.norm(np.asarray(position, np.float64) - t_mean, axis=-1)))
     turn = float(np.median(np.minimum(np.linalg.norm(q - q_mean, axis=-1), np.linalg.norm(q + q_mean, axis=-1))))
@@ -375,10 +377,10 @@ class Study:
         return config
 
     def _train(self, config, directory: str) -> float:
-        from experiments import train_lib
+        from experiments.training import loop
 
         t0 = time.perf_counter()
-        train_lib.train_and_evaluate(config, directory)
+        loop.train_and_evaluate(config, directory)
         release_memory()
         return time.perf_counter() - t0
 
@@ -400,14 +402,14 @@ class Study:
     def run(self, scene: str, method: str, name: str, settings: dict, seed: int, final: bool) -> dict:
         """Trains and evaluates one run (``name``: :func:`trial_name` or :func:`final_name`) unless its record
         exists (then checks that it was made with these settings); returns the record."""
-        from experiments import evaluation
+        from experiments.evaluation import pipeline
 
         done = self.record(scene, method, name)
         if done is not None:
             done = self._check_done(done, scene, method, name, settings, seed, final)
             logging.info("study: %s/%s/%s finished earlier: skipped", scene, method, name)
             return done
-        from experiments import train_lib
+        from experiments.training import loop
 
         directory = self.run_dir(scene, method, name)
         config = self._config(scene, method, settings, seed, final)
@@ -423,18 +425,18 @@ class Study:
         t0 = time.perf_counter()
         try:
             record["train_seconds"] = self._train(config, directory)
-        except train_lib.NonFiniteLossError as error:
+        except loop.NonFiniteLossError as error:
             if final:
                 raise
             return self._diverged(record, out, str(error), time.perf_counter() - t0)
         t0 = time.perf_counter()
-        validation = evaluation.evaluate(directory, split="validation")
+        validation = pipeline.evaluate(directory, split="validation")
         record["validation"] = dict(_medians(validation), score=validation_score(validation))
         os.makedirs(out, exist_ok=True)
-        write_errors(os.path.join(evaluation.default_output_dir(directory, "validation"), reporting.PREDICTIONS_FILE),
+        write_errors(os.path.join(pipeline.default_output_dir(directory, "validation"), reporting.PREDICTIONS_FILE),
                      os.path.join(out, VALIDATION_ERRORS_FILE))
         if final:
-            test = evaluation.evaluate(directory, split="test", retrieval=tuple(self.study.retrieval_k))
+            test = pipeline.evaluate(directory, split="test", retrieval=tuple(self.study.retrieval_k))
             record["test"] = _medians(test)
             record["test"]["retrieval"] = {k: {"median_position_m": v["standard"]["median_position_m"],
                                                "median_rotation_deg": v["standard"]["median_rotation_deg"]}
@@ -479,7 +481,7 @@ class Study:
         logging.info("study: %s finished in %.0f s (this invocation)", scene, time.perf_counter() - t0)
 
     def block_length(self, scene: str) -> dict:
-        """The scene's bootstrap block length (:func:`experiments.study_stats.block_length`) from the
+        """The scene's bootstrap block length (:func:`experiments.studies.statistics.block_length`) from the
         validation errors of the trials ``study.block_length_from`` names (``(method, settings items)``
         pairs; :meth:`validation_errors`),
         written to ``results_dir/<scene>/block_length.json``: ``{"block", "estimates", "series", "from"}``
@@ -490,7 +492,7 @@ class Study:
             found = walk_series(path)
             series += found
             sources[method] = {"errors": os.path.relpath(path, self.results_dir), "series": len(found)}
-        out = dict(study_stats.block_length(series), **{"from": sources, "series": len(series)})
+        out = dict(statistics.block_length(series), **{"from": sources, "series": len(series)})
         _write(os.path.join(self.results_dir, scene, BLOCK_LENGTH_FILE), out)
         logging.info("study: %s block length %d frames (estimates %s)", scene, out["block"],
                      ", ".join(f"{e:.1f}" for e in out["estimates"]))
@@ -500,7 +502,7 @@ class Study:
         """The ``validation_errors.csv`` of the method's finished trial of ``settings`` (a trial trained from
         scratch): written when missing by retraining the trial here (same config and seed) and evaluating
         it on validation (a retrained score other than the recorded one, to 1e-4 relative, is logged)."""
-        from experiments import evaluation
+        from experiments.evaluation import pipeline
 
         name = trial_name(run_key(settings))
         record = self.record(scene, method, name)
@@ -512,12 +514,12 @@ class Study:
         directory = self.run_dir(scene, method, name)
         if not os.path.isdir(os.path.join(directory, "checkpoints")):
             self._train(self._config(scene, method, record["settings"], record["seed"], False), directory)
-        score = validation_score(evaluation.evaluate(directory, split="validation"))
+        score = validation_score(pipeline.evaluate(directory, split="validation"))
         if not np.isclose(score, record["validation"]["score"], rtol=1e-4):
             logging.warning("study: %s/%s/%s retrained here scores %.6f on validation, its record %.6f (another "
                             "jax or machine): its validation errors are this run's", scene, method, name, score,
                             record["validation"]["score"])
-        write_errors(os.path.join(evaluation.default_output_dir(directory, "validation"), reporting.PREDICTIONS_FILE),
+        write_errors(os.path.join(pipeline.default_output_dir(directory, "validation"), reporting.PREDICTIONS_FILE),
                      path)
         return path
 

@@ -14,7 +14,10 @@ import time
 import numpy as np
 
 from configs.studies import losses as study_config
-from experiments import evaluation, study_lib, study_stats, train_lib
+from experiments.evaluation import pipeline
+from experiments.studies.losses import runner
+from experiments.studies import statistics
+from experiments.training import loop
 from posenet import uncertainty
 
 _LEARNING_RATE = 3e-3  # the study's selected motor trial on the courtyard (docs/study/runs)
@@ -26,10 +29,10 @@ def run_config(scene: str, seed: int, steps: int, learned: bool, workdir: str):
     study = study_config.get_config()
     study.base = study_config.base(steps)
     study.methods.motor_mse.steps = steps
-    runner = study_lib.Study(study, os.path.join(workdir, "study"), os.path.join(workdir, "lams"))
-    config = study_lib.run_config(study, scene, "motor_mse", {"optimizer.learning_rate": _LEARNING_RATE,
+    runs = runner.Study(study, os.path.join(workdir, "study"), os.path.join(workdir, "lams"))
+    config = runner.run_config(study, scene, "motor_mse", {"optimizer.learning_rate": _LEARNING_RATE,
                                                                "lam_factor": _LAM_FACTOR}, seed,
-                                  runner.scene_lam(scene))
+                                  runs.scene_lam(scene))
     config.model.uncertainty = "motor_variance" if learned else "none"
     config.eval_every_epochs = 0  # no validation curve: these runs measure the uncertainty, not the loss
     return config
@@ -43,7 +46,7 @@ def _train(config, workdir: str, seconds: dict, name: str) -> str:
     marker = os.path.join(workdir, TRAINED_FILE)
     if not os.path.exists(marker):
         t0 = time.perf_counter()
-        train_lib.train_and_evaluate(config, workdir)
+        loop.train_and_evaluate(config, workdir)
         with open(marker, "w") as f:
             json.dump({"seconds": time.perf_counter() - t0}, f)
     with open(marker) as f:
@@ -99,11 +102,11 @@ def spearman_intervals(columns: dict[str, dict], samples: int = BOOTSTRAP_SAMPLE
         for a, b in pairs:
             diff = boot[a] - boot[b]
             below, above = ((np.sum(diff <= 0) + 1) / (samples + 1), (np.sum(diff >= 0) + 1) / (samples + 1))
-            p = float(min(1.0, 2.0 * min(below, above)))  # as experiments.study_stats.paired_bootstrap
+            p = float(min(1.0, 2.0 * min(below, above)))  # as experiments.studies.statistics.paired_bootstrap
             rows.append({"a": a, "b": b, "difference": entry["estimators"][a]["spearman"] -
                          entry["estimators"][b]["spearman"], "ci95": np.percentile(diff, [2.5, 97.5]).tolist(), "p": p})
         if rows:
-            _, significant = study_stats.holm([r["p"] for r in rows], alpha)
+            _, significant = statistics.holm([r["p"] for r in rows], alpha)
             for r, sig in zip(rows, significant):
                 r["holm_significant"] = bool(sig)
         entry["pairs"] = rows
@@ -123,7 +126,7 @@ def measure(scene: str, workdir: str, steps: int, seeds: list[int], tta: int) ->
     for name, target, kwargs in (("ensemble", members, {}), ("tta", members[0], {"tta": tta}),
                                  ("learned", learned, {})):
         t0 = time.perf_counter()
-        results = evaluation.evaluate(target, output_dir=os.path.join(workdir, f"eval_{name}"), **kwargs)
+        results = pipeline.evaluate(target, output_dir=os.path.join(workdir, f"eval_{name}"), **kwargs)
         seconds[f"eval_{name}"] = time.perf_counter() - t0
         out["estimators"][name] = _summary(results, name)
     columns = {name: read_columns(os.path.join(workdir, f"eval_{name}"), name) for name in out["estimators"]}

@@ -1,12 +1,12 @@
 """The evaluated frames' predictions: a run restored for evaluation, the network over padded batches,
 test-time views, an ensemble of runs, and the sequence smoother (the first steps of
-``experiments.evaluation.evaluate``).
+``experiments.evaluation.pipeline.evaluate``).
 
 :func:`restore_members` restores each workdir (:class:`RestoredRun`); :func:`predict` runs the network over
 every frame of a split (:func:`predict_split`: padding masked out, nothing dropped), averages views
 (:func:`view_average`) and members on the motor manifold, smooths each sequence
 (:func:`smooth_and_decode`), and returns each uncertainty estimator's per-frame sigmas (metres, degrees).
-Positions stay in the run's target space here; ``experiments.evaluation`` decodes them.
+Positions stay in the run's target space here; ``experiments.evaluation.pipeline`` decodes them.
 """
 
 from __future__ import annotations
@@ -21,7 +21,12 @@ import numpy as np
 
 import cga
 from datasets import frames, streams, targets
-from experiments import config_check, ensemble, inference, rundir, runtime, sharding
+from experiments.core import config_check
+from experiments.inference import ensemble
+from experiments.inference import localizer
+from experiments.core import rundir
+from experiments.core import runtime
+from experiments.core import sharding
 from posenet import train as posenet_train, uncertainty
 
 
@@ -74,7 +79,7 @@ def predict(run: RestoredRun, split: str, tta: int, sequence_smoothing: int,
     """``(pred, sigmas, batches, seconds)``: :func:`predict_split`'s arrays of every frame of ``split``,
     their motors averaged over ``tta`` views, over the ensemble of ``run`` and ``members`` when there are
     members, and smoothed over ``sequence_smoothing`` frames of each sequence; ``sigmas``, estimator name
-    -> ``experiments.inference.SIGMAS`` (N,) (``"ensemble"`` with members, else ``"tta"`` for ``tta > 1``
+    -> ``experiments.inference.localizer.SIGMAS`` (N,) (``"ensemble"`` with members, else ``"tta"`` for ``tta > 1``
     and ``"learned"`` for a learned variance); the split's padded batches; the seconds it took."""
     batches, table = streams.make_eval_dataset(run.config, split, run.norm, num_workers=0)
     repl = sharding.replicated(run.mesh)
@@ -88,7 +93,7 @@ def predict(run: RestoredRun, split: str, tta: int, sequence_smoothing: int,
     pred = predict_split(p_eval, run.state, batches, run.mesh)
     sigmas = {}
     if "pred_log_variance" in pred and not members:
-        sigmas["learned"] = inference.learned_sigmas(pred["pred_motor"], pred["pred_log_variance"],
+        sigmas["learned"] = localizer.learned_sigmas(pred["pred_motor"], pred["pred_log_variance"],
                                                      float(run.config.lam), run.norm.scale)
     motors, view_sigmas = averaged(run, pred)
     if members:
@@ -103,7 +108,7 @@ def predict(run: RestoredRun, split: str, tta: int, sequence_smoothing: int,
 
 def restore_members(workdirs: Sequence[str], checkpoint) -> list[RestoredRun]:
     """Each workdir's validated config restored (:func:`restore_run`); the runtime configured by the first;
-    the others checked to agree with it (``experiments.ensemble.check_agree``)."""
+    the others checked to agree with it (``experiments.inference.ensemble.check_agree``)."""
     runs = []
     for workdir in workdirs:
         config = rundir.read_config(workdir)
@@ -140,8 +145,8 @@ def predict_split(p_eval, state, batches, mesh) -> dict[str, np.ndarray]:
 def view_average(run: RestoredRun, split: str, tta: int, motors: np.ndarray, predict) -> tuple[np.ndarray, dict]:
     """``(motors (N, 8), sigmas)``: the ``cga.mean`` of ``tta`` views' motors (view 0's are ``motors``;
     ``predict(batches)`` runs the network over another view's batches) and their spread, the ``"tta"``
-    estimator (``experiments.inference.SIGMAS`` (N,), metres and degrees; empty for ``tta == 1``)."""
-    inference.check_tta(tta)
+    estimator (``experiments.inference.localizer.SIGMAS`` (N,), metres and degrees; empty for ``tta == 1``)."""
+    localizer.check_tta(tta)
     if tta == 1:
         return motors, {}
     views = [motors] + [predict(streams.make_eval_dataset(run.config, split, run.norm, view=v, num_workers=0)[0])
@@ -159,10 +164,10 @@ def _spread(motors: np.ndarray, run: RestoredRun) -> tuple[np.ndarray, dict]:
 
 def smooth_and_decode(config, table, motors: np.ndarray, window: int) -> dict[str, np.ndarray]:
     """``pred_motor``, ``pred_position``, ``pred_orientation`` (target space) of ``motors`` (N, 8) after
-    smoothing each sequence of ``table`` over ``window`` frames (``experiments.inference.smooth_sequence``)."""
+    smoothing each sequence of ``table`` over ``window`` frames (``experiments.inference.localizer.smooth_sequence``)."""
     smoothed = np.array(motors)
     starts = np.flatnonzero(np.r_[True, table.sequence[1:] != table.sequence[:-1]])
     for start, stop in zip(starts, np.r_[starts[1:], len(motors)]):
-        smoothed[start:stop] = inference.smooth_sequence(motors[start:stop], window)
+        smoothed[start:stop] = localizer.smooth_sequence(motors[start:stop], window)
     position, orientation = cga.pose_from_motor(jnp.asarray(smoothed, jnp.float32), float(config.lam))
     return {"pred_motor": smoothed, "pred_position": np.asarray(position), "pred_orientation": np.asarray(orientation)}

@@ -17,7 +17,7 @@ one walk): each frame's motor is replaced by the ``cga.mean`` of the motors in a
 centred on it (truncated at the ends). Both decode the averaged motor with ``cga.pose_from_motor``.
 
 Uncertainty (``uncertainty=True``; :data:`SIGMAS`, predicted RMS errors in metres and degrees): the
-members' spread for an ensemble (``experiments.ensemble``), the views' spread with ``tta > 1``, or a
+members' spread for an ensemble (``experiments.inference.ensemble``), the views' spread with ``tta > 1``, or a
 learned variance (``config.model.uncertainty = "motor_variance"``); see docs/uncertainty.md.
 """
 
@@ -36,7 +36,9 @@ from absl import logging
 import cga
 from datasets import sources, targets, transforms
 from datasets.colmap_scene import colmap_model
-from experiments import config_check, rundir, runtime
+from experiments.core import config_check
+from experiments.core import rundir
+from experiments.core import runtime
 from posenet import inference as posenet_inference
 from posenet import uncertainty
 
@@ -87,7 +89,7 @@ SIGMAS = ("position_sigma_m", "rotation_sigma_deg")  # the uncertainty of every 
 
 
 class Localizer:
-    """What a :class:`Run` and an :class:`experiments.ensemble.Ensemble` share: poses of images, with an
+    """What a :class:`Run` and an :class:`experiments.inference.ensemble.Ensemble` share: poses of images, with an
     uncertainty when an estimator is on.
 
     Subclasses define ``prepare(images, view)`` (network inputs ``(B, S, S, 3)``), ``estimate(views)``
@@ -329,7 +331,7 @@ def check_tta(tta: int) -> None:
 def load_run(workdir, checkpoint: str | int | None = "best", batch_size: int = 32,
              convolutions: str = "auto"):
     """Loads the run in ``workdir`` for inference: a :class:`Run`, or for a list of several run directories
-    an :class:`experiments.ensemble.Ensemble` of them (one config with other seeds).
+    an :class:`experiments.inference.ensemble.Ensemble` of them (one config with other seeds).
 
     Args:
       workdir: an ``experiments.train`` run directory, or a list of them.
@@ -342,13 +344,13 @@ def load_run(workdir, checkpoint: str | int | None = "best", batch_size: int = 3
     Raises:
       ValueError: not a run directory (names the missing file), an invalid run config, no such checkpoint,
         or a checkpoint that does not fit the run's network; for an ensemble, members that differ in
-        what their poses mean (``experiments.ensemble.check_members``).
+        what their poses mean (``experiments.inference.ensemble.check_members``).
     """
     if isinstance(workdir, (list, tuple)):
         runs = [load_run(w, checkpoint, batch_size, convolutions) for w in workdir]
         if len(runs) == 1:
             return runs[0]
-        from experiments import ensemble
+        from experiments.inference import ensemble
 
         return ensemble.Ensemble(runs)
     workdir = os.path.abspath(os.fspath(workdir))

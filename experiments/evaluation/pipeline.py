@@ -3,11 +3,11 @@
 ``evaluate(workdir, checkpoint, split)`` restores a checkpoint, predicts every frame of the split (padded
 batches, padding masked out, nothing dropped), decodes positions to world metres, and writes
 ``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/``; for datasets with observed points
-also the paper's point-cloud error (``experiments.point_cloud``) and its Figure 8. Single process
+also the paper's point-cloud error (``experiments.evaluation.point_cloud``) and its Figure 8. Single process
 (multi-host training runs are evaluated afterwards by one process). Its steps: restore and predict
-(``experiments.eval_predictions``: views, ensembles, smoothing, the uncertainty estimators' sigmas),
+(``experiments.evaluation.predictions``: views, ensembles, smoothing, the uncertainty estimators' sigmas),
 :func:`frame_errors`, :func:`results_of` (and :func:`retrieval_results`, the ``"uncertainty"`` entries of
-``experiments.uncertainty_eval``), :func:`write_reports`.
+``experiments.evaluation.uncertainty_metrics``), :func:`write_reports`.
 """
 
 from __future__ import annotations
@@ -21,10 +21,14 @@ import numpy as np
 from absl import logging
 
 import cga
-from experiments import plots, point_cloud, poses as poses_lib, reporting
-from experiments import retrieval as retrieval_lib
-from experiments import sharding, uncertainty_eval
-from experiments.eval_predictions import RestoredRun, predict, restore_members
+from experiments.evaluation import plots
+from experiments.evaluation import point_cloud
+from experiments.evaluation import baselines as poses_lib
+from experiments.evaluation import reporting
+from experiments.evaluation import retrieval as retrieval_lib
+from experiments.core import sharding
+from experiments.evaluation import uncertainty_metrics
+from experiments.evaluation.predictions import RestoredRun, predict, restore_members
 from posenet import metrics
 
 FIGURES_DIR = plots.FIGURES_DIR
@@ -151,7 +155,7 @@ def results_of(run: RestoredRun, split: str, pred: dict, poses: Poses, errors: d
 def retrieval_results(run: RestoredRun, pred: dict, batches,
                       ks: Sequence[int]) -> tuple[dict, dict[str, np.ndarray]]:
     """``(entries, columns)``: the ``results.json`` entries of retrieval with ``ks`` neighbours and of the
-    nearest-training-pose oracle (``experiments.retrieval.evaluate_retrieval``) for the evaluated frames
+    nearest-training-pose oracle (``experiments.evaluation.retrieval.evaluate_retrieval``) for the evaluated frames
     (``pred``, ``batches``: :func:`predict`'s), and their per-frame standard errors (N,) as
     ``predictions.csv`` columns ``<name>_position_error_m`` (m) and ``<name>_rotation_error_deg``."""
     columns = {}
@@ -234,7 +238,7 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
       split: "test", "validation" or "train" (the training frames, without augmentation).
       output_dir: where the reports go (default :func:`default_output_dir`).
       title: the scene's name in the table and figures (default: the dataset's TFDS name).
-      tta: test-time views averaged on the motor manifold (``experiments.inference``; 1 = off).
+      tta: test-time views averaged on the motor manifold (``experiments.inference.localizer``; 1 = off).
       sequence_smoothing: window (frames) of the smoother over each sequence's motors, frames in
         sequence order (0 or 1 = off).
       retrieval: neighbour counts k (e.g. ``(1, 5)``; () = off): also report retrieval in the run's feature
@@ -242,7 +246,7 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
 
     Returns the results dict (also written as ``results.json``) with an extra ``table_markdown`` entry.
     With an uncertainty estimator on (an ensemble, ``tta > 1``, a learned variance) it has
-    ``"uncertainty": {estimator: experiments.uncertainty_eval.entry}``, ``predictions.csv`` the
+    ``"uncertainty": {estimator: experiments.evaluation.uncertainty_metrics.entry}``, ``predictions.csv`` the
     estimators' sigma columns and ``figures/`` their rejection curves.
 
     Raises:
@@ -267,7 +271,7 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
     if len(runs) > 1:
         results["ensemble"] = [{"workdir": r.workdir, "checkpoint": r.checkpoint, "step": r.step} for r in runs]
     if sigmas:
-        results["uncertainty"] = uncertainty_eval.report(sigmas, columns)
+        results["uncertainty"] = uncertainty_metrics.report(sigmas, columns)
     if cloud is not None:
         results["point_cloud"] = cloud
         columns["point_sq_error_m2"] = np.array([np.nan if v is None else v for v in cloud["per_frame_m2"]])
@@ -278,9 +282,9 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
     if run.units != "metres":
         mark_units(results, run.units, out_dir)
     errors = {k: columns[k] for k in ("position_error_m", "rotation_error_deg")}
-    columns.update(uncertainty_eval.columns(sigmas))
+    columns.update(uncertainty_metrics.columns(sigmas))
     table = write_reports(out_dir, title, run, results, pred, poses, columns, cloud_figure)
-    uncertainty_eval.write_figures(os.path.join(out_dir, FIGURES_DIR), title, sigmas, errors)
+    uncertainty_metrics.write_figures(os.path.join(out_dir, FIGURES_DIR), title, sigmas, errors)
     logging.info("evaluated %s step %d on %d %s frames in %.1f s", ", ".join(workdirs), run.step,
                  len(pred["image_path"]), split, seconds)
     results["table_markdown"] = table

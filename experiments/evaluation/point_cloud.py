@@ -25,7 +25,7 @@ import numpy as np
 from absl import logging
 
 import cga
-from experiments import plots
+from experiments.evaluation import plots
 from posenet import metrics, reprojection
 
 METRIC = ("paper's point-cloud error: the frame's observed points in the ground-truth camera frame, up, "

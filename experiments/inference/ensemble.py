@@ -16,7 +16,7 @@ from typing import Sequence
 
 import numpy as np
 
-from experiments.inference import Localizer, Run, spread_estimate
+from experiments.inference.localizer import Localizer, Run, spread_estimate
 
 AGREED_FIELDS = ("dataset", "lam", "image_size", "preprocessing", "channel_order", "position_normalization")
 
@@ -48,7 +48,7 @@ def check_members(runs: Sequence[Run]) -> None:
 
 
 class Ensemble(Localizer):
-    """Several :class:`experiments.inference.Run` s as one localizer (see the module docstring).
+    """Several :class:`experiments.inference.localizer.Run` s as one localizer (see the module docstring).
 
     Attributes: ``members`` (the runs; the first one prepares the images and decodes the poses), and the
     first member's ``config``, ``lam``, ``normalization``, ``image_size`` and ``batch_size``.
@@ -91,5 +91,5 @@ class Ensemble(Localizer):
         return np.stack([m.estimate(views)["motor"] for m in self.members])
 
     def estimate(self, views: Sequence[np.ndarray]) -> dict[str, np.ndarray]:
-        """:meth:`experiments.inference.Localizer.estimate`: the members' mean pose and their spread."""
+        """:meth:`experiments.inference.localizer.Localizer.estimate`: the members' mean pose and their spread."""
         return spread_estimate(self, self.member_motors(views), self.normalization.scale)

@@ -1,4 +1,4 @@
-"""The loss study's report, made from its results directory alone (what ``experiments.study_lib`` wrote and
+"""The loss study's report, made from its results directory alone (what ``experiments.studies.losses.runner`` wrote and
 the repository keeps under ``docs/study/runs``): ``summary.json``, the curves (``curves_<scene>.png``; a
 fine-tune's trials: ``<method>_<scene>.png``) and the tables.
 
@@ -11,7 +11,7 @@ final run's model, a fine-tune's start included; ``trial_steps``: the same of a 
 the regressors of the study, ``retrieval_k<k>`` (retrieval in the reference method's features) and
 ``retrieval_k<k>@<method>`` (in another regressor's trained from scratch).
 
-Comparisons (:mod:`experiments.study_stats`), per scene and metric, each ``{"scene", "a", "b", "metric",
+Comparisons (:mod:`experiments.studies.statistics`), per scene and metric, each ``{"scene", "a", "b", "metric",
 "family", "difference", "ci95", "p_value", "block", "ci95_iid", "p_value_iid", "seed_level_p", "p_holm",
 "holm_significant"}``: the ``primary`` family is ``study.primary``; the ``secondary`` family is every
 regressor trained from scratch against retrieval in its own features, and each fine-tune against its
@@ -31,15 +31,18 @@ import os
 
 import numpy as np
 
-from experiments import plots, rundir, study_lib, study_stats
+from experiments.evaluation import plots
+from experiments.core import rundir
+from experiments.studies.losses import runner
+from experiments.studies import statistics
 
 METRICS = {"position": "position_error_m", "rotation": "rotation_error_deg"}
 CURVE_KEYS = {"position": "median_position_m", "rotation": "median_rotation_deg"}
 
 
-def reader(study, results_dir: str) -> study_lib.Study:
-    """A :class:`experiments.study_lib.Study` that only reads ``results_dir`` (names, records, selection)."""
-    return study_lib.Study(study, results_dir, results_dir)
+def reader(study, results_dir: str) -> runner.Study:
+    """A :class:`experiments.studies.losses.runner.Study` that only reads ``results_dir`` (names, records, selection)."""
+    return runner.Study(study, results_dir, results_dir)
 
 
 def final_errors(results_dir: str, scene: str, method: str, names) -> dict[str, np.ndarray]:
@@ -53,15 +56,15 @@ def final_errors(results_dir: str, scene: str, method: str, names) -> dict[str, 
     """
     tables = []
     for name in names:
-        path = os.path.join(results_dir, scene, method, name, study_lib.ERRORS_FILE)
+        path = os.path.join(results_dir, scene, method, name, runner.ERRORS_FILE)
         if not os.path.exists(path):
             raise ValueError(f"{path}: missing (has {scene}/{method}/{name} finished?)")
-        tables.append(study_lib.read_errors(path))
+        tables.append(runner.read_errors(path))
         if list(tables[-1]["image_path"]) != list(tables[0]["image_path"]):
             raise ValueError(f"{path}: its test frames differ from {names[0]}'s")
     order = np.argsort(tables[0]["image_path"].astype(str), kind="stable")
     out = {c: np.stack([t[c] for t in tables])[:, order] for c in tables[0] if c != "image_path"}
-    out["walks"] = np.array([study_lib.walk_of(p) for p in tables[0]["image_path"][order]], object)
+    out["walks"] = np.array([runner.walk_of(p) for p in tables[0]["image_path"][order]], object)
     return out
 
 
@@ -125,7 +128,7 @@ def _method_entry(study, results_dir, scene, method, head) -> dict | None:
         "head": head, "steps": _record_steps(study, method, finals[0]),
         "trial_steps": _record_steps(study, method, trial_runs[0]),
         "selected": settings, "selected_trial": chosen, "selected_key": runs.selected_key(scene, method),
-        "selected_interior": study_lib.selected_interior(study, method, settings), "trials": len(trial_runs),
+        "selected_interior": runner.selected_interior(study, method, settings), "trials": len(trial_runs),
         "trial_results": [{"settings": r["settings"], "name": n, "lam": _lam(study, method, r),
                            "beta": _beta(study, method, r), "validation": r["validation"],
                            "diverged": r.get("diverged")}
@@ -160,7 +163,7 @@ def _start_steps(study, method: str, record: dict) -> int:
     if not study.methods[method].init_from:
         return 0
     found = record.get("start_steps")
-    return int(found) if found is not None else int(study_lib.legacy_start_steps(study, method))
+    return int(found) if found is not None else int(runner.legacy_start_steps(study, method))
 
 
 def _record_steps(study, method: str, record: dict) -> int:
@@ -169,7 +172,7 @@ def _record_steps(study, method: str, record: dict) -> int:
 
 
 def _retrieval_entry(study, base: dict, results_dir, scene, method, k) -> dict:
-    finals = [study_lib.read_record(results_dir, scene, method, n) for n in base["final_runs"]]
+    finals = [runner.read_record(results_dir, scene, method, n) for n in base["final_runs"]]
     return {"head": base["head"], "steps": base["steps"], "selected": base["selected"], "trials": base["trials"],
             "features_of": method, "seeds": base["seeds"], "final_runs": base["final_runs"],
             "median_position_m": [r["test"]["retrieval"][f"k{k}"]["median_position_m"] for r in finals],
@@ -215,7 +218,7 @@ def scene_summary(study, results_dir: str, scene: str, partial: bool = False) ->
         for k in study.retrieval_k:
             methods[retrieval_name(study, method, k)] = _retrieval_entry(study, methods[method], results_dir,
                                                                           scene, method, k)
-    first = study_lib.read_record(results_dir, scene, study.reference, methods[study.reference]["final_runs"][0])
+    first = runner.read_record(results_dir, scene, study.reference, methods[study.reference]["final_runs"][0])
     where = study.scenes[scene]
     val = first["validation"]
     return {
@@ -233,7 +236,7 @@ def scene_summary(study, results_dir: str, scene: str, partial: bool = False) ->
 
 
 def _read_lam(results_dir: str, scene: str) -> float | None:
-    path = os.path.join(results_dir, scene, study_lib.LAMBDA_FILE)
+    path = os.path.join(results_dir, scene, runner.LAMBDA_FILE)
     if not os.path.exists(path):
         return None
     with open(path) as f:
@@ -276,9 +279,9 @@ def comparisons(study, results_dir: str, scene: str, methods: dict) -> list[dict
     for a, b, family in comparison_pairs(study, methods):
         ea, eb = (_errors_of(study, results_dir, scene, methods, n) for n in (a, b))
         for metric in METRICS:
-            result = study_stats.paired_block_bootstrap(ea[metric], eb[metric], ea["walks"], block, samples, seed)
-            iid = study_stats.paired_bootstrap(ea[metric], eb[metric], samples, seed)
-            seeds = study_stats.seed_level_t_test(ea[metric], eb[metric])
+            result = statistics.paired_block_bootstrap(ea[metric], eb[metric], ea["walks"], block, samples, seed)
+            iid = statistics.paired_bootstrap(ea[metric], eb[metric], samples, seed)
+            seeds = statistics.seed_level_t_test(ea[metric], eb[metric])
             out.append({"scene": scene, "a": a, "b": b, "metric": metric, "family": family, **result,
                         "ci95_iid": iid["ci95"], "p_value_iid": iid["p_value"], "seed_level_p": seeds["p_value"],
                         "seed_level_t": seeds["t"]})
@@ -286,7 +289,7 @@ def comparisons(study, results_dir: str, scene: str, methods: dict) -> list[dict
         members = [c for c in out if c["family"] == family]
         if not members:
             continue
-        adjusted, significant = study_stats.holm([c["p_value"] for c in members], float(stats.alpha))
+        adjusted, significant = statistics.holm([c["p_value"] for c in members], float(stats.alpha))
         for c, p, s in zip(members, adjusted, significant):
             c["p_holm"], c["holm_significant"] = float(p), bool(s)
     return out
@@ -324,7 +327,7 @@ def plot_curves(study, results_dir: str, scene: str, path: str, methods: dict) -
             continue
         colour, offset, names = f"C{i}", 0, methods[method]["final_runs"]
         for name in names:
-            record = study_lib.read_record(results_dir, scene, method, name) or {}
+            record = runner.read_record(results_dir, scene, method, name) or {}
             offset = _start_steps(study, method, record) if record else offset
             points = rundir.read_validation_curve(os.path.join(results_dir, scene, method, name))
             for ax, key in zip(axes, CURVE_KEYS.values()):
@@ -352,7 +355,7 @@ def plot_fine_tune(study, results_dir: str, scene: str, method: str, path: str) 
     entry, runs = study.methods[method], reader(study, results_dir)
     start = runs.trial_records(scene, entry.init_from)[runs.selected(scene, entry.init_from)[0]]
     fig, axes = _figure()
-    for i, (name, settings) in enumerate(zip(runs.trial_names(scene, method), study_lib.trials(study, method))):
+    for i, (name, settings) in enumerate(zip(runs.trial_names(scene, method), runner.trials(study, method))):
         points = rundir.read_validation_curve(os.path.join(results_dir, scene, method, name))
         label = ", ".join(f"{k.split('.')[-1]} {v:g}" for k, v in settings.items())
         for ax, key in zip(axes, CURVE_KEYS.values()):

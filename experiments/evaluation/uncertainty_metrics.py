@@ -17,7 +17,7 @@ import os
 import numpy as np
 from absl import logging
 
-from experiments import plots
+from experiments.evaluation import plots
 from posenet import uncertainty
 
 ESTIMATORS = ("ensemble", "tta", "learned")

@@ -22,7 +22,7 @@ from absl import flags
 from ml_collections import config_flags
 from ml_collections.config_flags import config_flags as config_flags_lib
 
-from experiments import config_check
+from experiments.core import config_check
 
 
 def override_paths(name: str, argv: Sequence[str]) -> list[str]:

@@ -96,7 +96,7 @@ def evaluate_retrieval(config, state, normalization, mesh, test: dict, ks: Seque
     ``results.json``: ``{"retrieval": {"k1": ..., "k5": ...}, "nearest_training_pose_oracle": ...}``.
 
     Args:
-      config, state, normalization, mesh: the run's, as ``experiments.evaluation.evaluate`` has them.
+      config, state, normalization, mesh: the run's, as ``experiments.evaluation.pipeline.evaluate`` has them.
       test: the evaluated frames' arrays (``position`` world metres, ``orientation``, and ``features``
         ``(Q, F)`` from :func:`make_feature_fn`), in the order of the split's table.
       ks: neighbour counts (:func:`parse_ks`).
@@ -109,7 +109,7 @@ def evaluate_retrieval(config, state, normalization, mesh, test: dict, ks: Seque
     centre crop, no augmentation) with their label motors; their features are computed here.
     """
     from datasets import frames, streams, targets
-    from experiments import sharding
+    from experiments.core import sharding
 
     train = frames.select_frames(config, "train")
     features_fn = make_feature_fn(state)

@@ -9,7 +9,7 @@ Training sessions (``config.training_sessions = S``, the paper's three) are S ca
 one compiled model: weights, BatchNorm statistics, Adam's moments, the step (the learning-rate schedule
 goes on) and the data stream carry over; early stopping counts in the last session only.
 ``config.init_from_workdir``: a fresh run starts from another run's weights
-(:func:`experiments.rundir.initial_weights`) with a new optimiser state, as Kendall and Cipolla fine-tune
+(:func:`experiments.core.rundir.initial_weights`) with a new optimiser state, as Kendall and Cipolla fine-tune
 the reprojection loss. Everything needed to continue exactly is checkpointed (params, batch stats,
 optimiser state, step, RNG, the data iterator's position, the early-stopping bookkeeping): rerunning the
 same command resumes.
@@ -31,7 +31,12 @@ from clu import metric_writers
 from flax.training import early_stopping
 
 from datasets import frames, streams, targets
-from experiments import checkpointing, config_check, progress_bar, rundir, runtime, sharding
+from experiments.core import checkpointing
+from experiments.core import config_check
+from experiments.training import progress_bar
+from experiments.core import rundir
+from experiments.core import runtime
+from experiments.core import sharding
 from posenet import metrics, train as posenet_train
 
 
@@ -350,7 +355,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str):
 
     Raises:
       NonFiniteLossError: a training loss became NaN/inf (the last good checkpoint is kept).
-      ValueError: an invalid config (see ``experiments.config_check``), a batch not divisible by the
+      ValueError: an invalid config (see ``experiments.core.config_check``), a batch not divisible by the
         device count, empty splits ...
     """
     config, workdir, mesh, inputs = setup(config, workdir)

@@ -57,7 +57,7 @@ def in_process_order(fn: Callable[[], Any]) -> Any:
     from jax.experimental import multihost_utils
 
     result = fn() if jax.process_index() == 0 else None
-    multihost_utils.sync_global_devices("experiments.sharding.in_process_order")
+    multihost_utils.sync_global_devices("experiments.core.sharding.in_process_order")
     return fn() if jax.process_index() != 0 else result
 
 

@@ -7,7 +7,7 @@ Layout of ``workdir`` (besides TensorBoard events and the evaluation reports)::
     position_normalization.json   the map from world metres to the regressed positions
     input_format.json             how the dataset stores frames (short side, JPEG quality), for photos
     validation_curve.jsonl        one line per validation: step, epoch, loss, median errors (m, deg)
-    checkpoints/, checkpoints_best/   see :mod:`experiments.checkpointing`
+    checkpoints/, checkpoints_best/   see :mod:`experiments.core.checkpointing`
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 from absl import logging
 
 from datasets import targets
-from experiments import checkpointing
+from experiments.core import checkpointing
 from posenet import train as posenet_train
 
 CONFIG_FILE = "config.json"
@@ -108,7 +108,7 @@ def read_config(workdir: str) -> ml_collections.ConfigDict:
 
     A field added to ``configs/default.py`` after the run was trained is filled with its default (every
     such field defaults to the behaviour from before it existed) and logged; unknown fields are left for
-    ``experiments.config_check`` to refuse.
+    ``experiments.core.config_check`` to refuse.
     """
     from configs import default
 
