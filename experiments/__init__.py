@@ -1,4 +1,8 @@
-"""Entry points and their library: training, evaluation, the demo and the analyses.
+"""Entry points (``python -m experiments.<command>``) and their libraries, a folder per role.
+
+``core`` (config check, CLI helpers, runtime, sharding, run directory, checkpointing) <- ``training``,
+``inference`` (the one restored run and its estimates) <- ``evaluation`` <- ``own_scene`` <- ``studies``;
+a module imports only from its own layer or lower ones (``tests/test_layers.py``).
 
 This package imports ``cga``, ``posenet`` and our ``datasets``. The name ``datasets`` is also that of
 the Hugging Face distribution: when it is installed and comes first on ``sys.path``, ``import datasets``
@@ -33,11 +37,6 @@ def check_datasets_package() -> None:
 
 check_datasets_package()
 
+from experiments.inference.run import Run, load_run  # noqa: E402  (after the check: it imports datasets)
 
-def __getattr__(name: str):
-    """``experiments.load_run`` and ``experiments.Run`` (``experiments.inference.localizer``), imported on first use."""
-    if name in ("load_run", "Run"):
-        from experiments.inference import localizer
-
-        return getattr(inference, name)
-    raise AttributeError(f"module 'experiments' has no attribute {name!r}")
+__all__ = ["Run", "load_run", "check_datasets_package"]

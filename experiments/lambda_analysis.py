@@ -233,7 +233,7 @@ def run(config, output_dir: str, poses_file: str | None = None) -> dict:
     from experiments.core import config_check
     from experiments.evaluation import baselines as poses_lib
 
-    config_check.validate(config)
+    config_check.check(config)
     if poses_file:
         poses = poses_lib.read_cambridge_labels(poses_file)
         source = os.fspath(poses_file)

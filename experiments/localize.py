@@ -23,7 +23,8 @@ import os
 
 from absl import app, flags, logging
 
-from experiments.inference import localizer
+from experiments.inference import estimate
+from experiments.inference import run as run_lib
 from experiments.inference import pose_files
 
 _WORKDIR = flags.DEFINE_multi_string("workdir", None, "Directory of an experiments.train run (repeatable: an "
@@ -51,7 +52,7 @@ def main(argv):
         raise app.UsageError("--motors and --max_*_sigma add columns, which the Cambridge layout does not have: "
                              "use --format=poses")
     images = pose_files.expand_images(_IMAGES.value)
-    run = localizer.load_run(list(_WORKDIR.value), _CHECKPOINT.value, _BATCH.value)
+    run = run_lib.load_run(list(_WORKDIR.value), _CHECKPOINT.value, _BATCH.value)
     estimator = run.estimator(_TTA.value)
     if thresholds and (estimator is None or _SMOOTHING.value > 1):
         raise app.UsageError("--max_position_sigma / --max_rotation_sigma need an uncertainty estimator on "
@@ -60,7 +61,7 @@ def main(argv):
     with_sigmas = estimator is not None and _FORMAT.value == "poses"
     if with_sigmas and _SMOOTHING.value > 1:
         logging.warning("--sequence_smoothing=%d: smoothed poses have no uncertainty estimator, so the %s "
-                        "columns are not written", _SMOOTHING.value, " and ".join(localizer.SIGMAS))
+                        "columns are not written", _SMOOTHING.value, " and ".join(estimate.SIGMAS))
         with_sigmas = False
     out = run.localize_files(images, _TTA.value, _SMOOTHING.value, skip_unreadable=_SKIP.value, progress=True,
                              uncertainty=with_sigmas)

@@ -57,14 +57,16 @@ def ensemble_pose(motors, lam) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
 
     Args:
       motors: ``(K, *batch, 8)`` motors (raw outputs or :class:`cga.Motor`; ``M`` and ``-M`` alike).
-      lam: the 1D-Up radius (metres), scalar or broadcastable to ``batch``.
+      lam: the 1D-Up radius (units of the motors' positions: the training target space), scalar or
+        broadcastable to ``batch``.
 
     Returns:
-      ``(mean_motor (*batch, 8), position_sigma_m (*batch,), rotation_sigma_deg (*batch,))``: the mean is
+      ``(mean_motor (*batch, 8), position_sigma (*batch,), rotation_sigma_deg (*batch,))``: the mean is
       :func:`cga.mean` over axis 0 (equal weights; the chordal mean on ``Spin(4)``, so its position is not
       the Euclidean mean of the members' positions: for two translations ``c +- d`` along one line it is
       ``lam tan of the mean of atan((c +- d) / lam)``). Sigmas are RMS over members of
-      ``||t_k - t_mean||`` (metres) and of ``2 arccos|<q_k, q_mean>|`` (degrees). ``K == 1`` gives zeros.
+      ``||t_k - t_mean||`` (the units of ``lam``; ``experiments.inference.estimate.in_metres`` makes them
+      metres) and of ``2 arccos|<q_k, q_mean>|`` (degrees). ``K == 1`` gives zeros.
     """
     c = _coeffs(motors)
     mean = cga.mean(c, axis=0).coeffs
@@ -163,8 +165,9 @@ def predicted_error_quantiles(pred_motor, log_variance, lam, levels: Sequence[fl
     """The predicted error distribution of a learned motor variance, per frame (see :func:`pose_covariance`).
 
     Returns:
-      ``{"position_sigma_m": (*batch,), "rotation_sigma_deg": (*batch,), "position_68_m": ...,
-      "rotation_68_deg": ..., ...}``: the RMS predicted errors ``sqrt(trace(cov))`` (rotation: of the
+      ``{"position_sigma": (*batch,), "rotation_sigma_deg": (*batch,), "position_68": ...,
+      "rotation_68_deg": ..., ...}``: the RMS predicted errors ``sqrt(trace(cov))`` (positions in the units
+      of ``lam``, the training target space, not yet metres; rotation: of the
       rotation vector, whose norm is the geodesic angle ``2 arccos|<q^, q>|``, so the factor 2 of the
       quaternion's half-angle is included) and, per level, the error quantile under the isotropic chi-3
       model, ``sigma * chi(3).ppf(level) / sqrt(3)``. Keys name levels in percent (``0.68`` -> ``68``).
@@ -172,12 +175,12 @@ def predicted_error_quantiles(pred_motor, log_variance, lam, levels: Sequence[fl
     position_cov, rotation_cov = pose_covariance(pred_motor, log_variance, lam)
     trace = lambda cov: jnp.trace(cov, axis1=-2, axis2=-1)  # noqa: E731
     out = {
-        "position_sigma_m": jnp.sqrt(trace(position_cov)),
+        "position_sigma": jnp.sqrt(trace(position_cov)),
         "rotation_sigma_deg": jnp.degrees(jnp.sqrt(trace(rotation_cov))),
     }
     for level in levels:
         factor = chi3_quantile_factor(level)
-        out[f"position_{_percent(level)}_m"] = factor * out["position_sigma_m"]
+        out[f"position_{_percent(level)}"] = factor * out["position_sigma"]
         out[f"rotation_{_percent(level)}_deg"] = factor * out["rotation_sigma_deg"]
     return out
 

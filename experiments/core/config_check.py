@@ -194,7 +194,7 @@ def flatten(config) -> dict[str, Any]:
     return traverse_util.flatten_dict(tree, sep=".")
 
 
-def validate(config) -> None:
+def check(config) -> None:
     """Checks every field of ``config`` against :data:`RULES` and the refused combinations.
 
     Raises:

@@ -4,8 +4,9 @@
 batches, padding masked out, nothing dropped), decodes positions to world metres, and writes
 ``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/``; for datasets with observed points
 also the paper's point-cloud error (``experiments.evaluation.point_cloud``) and its Figure 8. Single process
-(multi-host training runs are evaluated afterwards by one process). Its steps: restore and predict
-(``experiments.evaluation.predictions``: views, ensembles, smoothing, the uncertainty estimators' sigmas),
+(multi-host training runs are evaluated afterwards by one process). Its steps: restore (``experiments.inference.run``)
+and predict (``experiments.evaluation.predictions``: views, ensembles, smoothing, the uncertainty
+estimators' sigmas),
 :func:`frame_errors`, :func:`results_of` (and :func:`retrieval_results`, the ``"uncertainty"`` entries of
 ``experiments.evaluation.uncertainty_metrics``), :func:`write_reports`.
 """
@@ -21,14 +22,11 @@ import numpy as np
 from absl import logging
 
 import cga
-from experiments.evaluation import plots
-from experiments.evaluation import point_cloud
-from experiments.evaluation import baselines as poses_lib
-from experiments.evaluation import reporting
-from experiments.evaluation import retrieval as retrieval_lib
 from experiments.core import sharding
-from experiments.evaluation import uncertainty_metrics
-from experiments.evaluation.predictions import RestoredRun, predict, restore_members
+from experiments.evaluation import baselines, plots, point_cloud, reporting, uncertainty_metrics
+from experiments.evaluation import retrieval as retrieval_lib  # evaluate()'s argument is named retrieval
+from experiments.evaluation.predictions import Scene, predict, scene_of
+from experiments.inference.run import Run, restore_members
 from posenet import metrics
 
 FIGURES_DIR = plots.FIGURES_DIR
@@ -50,7 +48,7 @@ def standard_summary(position_err: np.ndarray, rotation_err: np.ndarray) -> dict
 
 def mean_pose_errors(train_position, train_orientation, gt_position, gt_orientation):
     """Standard per-frame errors of always predicting the training mean pose (see poses.mean_pose)."""
-    t, q = poses_lib.mean_pose(train_position, train_orientation)
+    t, q = baselines.mean_pose(train_position, train_orientation)
     n = len(gt_position)
     pos = np.asarray(metrics.position_error(np.broadcast_to(t, (n, 3)), gt_position))
     rot = np.asarray(metrics.rotation_error(np.broadcast_to(q, (n, 4)), gt_orientation))
@@ -74,10 +72,10 @@ class Poses:
     orientation: np.ndarray
 
     @classmethod
-    def of(cls, pred: dict, norm) -> "Poses":
+    def of(cls, pred: dict, normalization) -> "Poses":
         """From :func:`predict_split`'s arrays; predicted positions decoded from the target space."""
         return cls(pred["position"].astype(np.float64), pred["orientation"].astype(np.float64),
-                   norm.decode(pred["pred_position"].astype(np.float64)),
+                   normalization.decode(pred["pred_position"].astype(np.float64)),
                    pred["pred_orientation"].astype(np.float64))
 
 
@@ -86,7 +84,7 @@ def _paper_decode(config) -> str:
     return "ground_truth_norm" if config.paper_decode_with_gt_norm else "exact"
 
 
-def frame_errors(run: RestoredRun, pred: dict, motors, position, orientation) -> dict[str, np.ndarray]:
+def frame_errors(run: Run, pred: dict, motors, position, orientation) -> dict[str, np.ndarray]:
     """Per-frame errors (N,) float64 of predictions of the evaluated frames (``pred``: their labels):
     ``motors`` (N, 8) in the target space, ``position`` (N, 3) world metres, ``orientation`` (N, 4).
 
@@ -100,7 +98,7 @@ def frame_errors(run: RestoredRun, pred: dict, motors, position, orientation) ->
                                        np.float64),
         "rotation_error_deg": np.asarray(metrics.rotation_error(orientation, pred["orientation"].astype(np.float64)),
                                          np.float64),
-        "paper_position_error_m": np.asarray(paper["position"], np.float64) * run.norm.scale,  # target units -> m
+        "paper_position_error_m": np.asarray(paper["position"], np.float64) * run.normalization.scale,  # -> m
         "paper_rotation_error_deg": np.asarray(paper["rotation"], np.float64),
     }
 
@@ -111,12 +109,12 @@ def _summaries(errors: dict[str, np.ndarray]) -> dict:
             "paper": standard_summary(errors["paper_position_error_m"], errors["paper_rotation_error_deg"])}
 
 
-def results_of(run: RestoredRun, split: str, pred: dict, poses: Poses, errors: dict, *, tta: int,
+def results_of(run: Run, scene: Scene, split: str, pred: dict, poses: Poses, errors: dict, *, tta: int,
                sequence_smoothing: int, seconds: float) -> dict:
     """The ``results.json`` entries of the network's predictions (``errors``: :func:`frame_errors`) and of
     the mean-pose baseline (errors m and deg; summaries as :func:`standard_summary`)."""
     config = run.config
-    base_pos, base_rot, base_t, base_q = mean_pose_errors(run.train.position, run.train.orientation,
+    base_pos, base_rot, base_t, base_q = mean_pose_errors(scene.train.position, scene.train.orientation,
                                                           poses.gt_position, poses.gt_orientation)
     summaries = _summaries(errors)
     return {
@@ -152,7 +150,7 @@ def results_of(run: RestoredRun, split: str, pred: dict, poses: Poses, errors: d
     }
 
 
-def retrieval_results(run: RestoredRun, pred: dict, batches,
+def retrieval_results(run: Run, pred: dict, batches,
                       ks: Sequence[int]) -> tuple[dict, dict[str, np.ndarray]]:
     """``(entries, columns)``: the ``results.json`` entries of retrieval with ``ks`` neighbours and of the
     nearest-training-pose oracle (``experiments.evaluation.retrieval.evaluate_retrieval``) for the evaluated frames
@@ -170,7 +168,7 @@ def retrieval_results(run: RestoredRun, pred: dict, batches,
     features = [np.asarray(sharding.to_host(features_fn(sharding.global_batch({"image": b["image"]}, run.mesh)
                                                         ["image"])))[np.asarray(b["mask"]) > 0] for b in batches]
     test = {"position": pred["position"].astype(np.float64), "features": np.concatenate(features)}
-    entries = retrieval_lib.evaluate_retrieval(run.config, run.state, run.norm, run.mesh, test,
+    entries = retrieval_lib.evaluate_retrieval(run.config, run.state, run.normalization, run.mesh, test,
                                                retrieval_lib.parse_ks(ks), summaries)
     return entries, columns
 
@@ -184,13 +182,13 @@ def mark_units(results: dict, units: str, out_dir: str) -> None:
                     results["dataset"], units, out_dir)
 
 
-def write_reports(out_dir: str, title: str, run: RestoredRun, results: dict, pred: dict, poses: Poses,
+def write_reports(out_dir: str, title: str, run: Run, scene: Scene, results: dict, pred: dict, poses: Poses,
                   columns: dict[str, np.ndarray], cloud_figure: dict | None) -> str:
     """Writes ``results.json``, ``predictions.csv`` (the per-frame error ``columns``), ``table1_row.md`` and
     the figures into ``out_dir``; returns the table's Markdown."""
     table = reporting.table1_row(title, run.config.dataset, results)
-    if run.units != "metres":
-        table += f"\nPosition errors (labelled m) are in {run.units}: the scene has no metric scale.\n"
+    if scene.units != "metres":
+        table += f"\nPosition errors (labelled m) are in {scene.units}: the scene has no metric scale.\n"
     reporting.write_results(out_dir, results)
     reporting.write_predictions(out_dir, list(pred["image_path"]), poses.gt_position, poses.gt_orientation,
                                 poses.position, poses.orientation, pred["pred_motor"], columns)
@@ -238,7 +236,7 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
       split: "test", "validation" or "train" (the training frames, without augmentation).
       output_dir: where the reports go (default :func:`default_output_dir`).
       title: the scene's name in the table and figures (default: the dataset's TFDS name).
-      tta: test-time views averaged on the motor manifold (``experiments.inference.localizer``; 1 = off).
+      tta: test-time views averaged on the motor manifold (``experiments.inference.estimate``; 1 = off).
       sequence_smoothing: window (frames) of the smoother over each sequence's motors, frames in
         sequence order (0 or 1 = off).
       retrieval: neighbour counts k (e.g. ``(1, 5)``; () = off): also report retrieval in the run's feature
@@ -257,16 +255,17 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
     workdirs = _workdirs(workdir, output_dir)
     runs = restore_members(workdirs, checkpoint)
     run, config = runs[0], runs[0].config
+    scene = scene_of(run)
     out_dir = os.path.abspath(output_dir) if output_dir else default_output_dir(run.workdir, split)
     os.makedirs(out_dir, exist_ok=True)
     title = title or config.dataset
 
-    pred, sigmas, batches, seconds = predict(run, split, tta, sequence_smoothing, runs[1:])
+    pred, sigmas, batches, seconds = predict(runs, split, tta, sequence_smoothing)
     averaged = tta > 1 or sequence_smoothing > 1 or len(runs) > 1
-    poses = Poses.of(pred, run.norm)
+    poses = Poses.of(pred, run.normalization)
     columns = frame_errors(run, pred, pred["pred_motor"], poses.position, poses.orientation)
-    cloud, cloud_figure = point_cloud.report(pred, run.norm, float(config.lam), averaged, title)
-    results = results_of(run, split, pred, poses, columns, tta=tta, sequence_smoothing=sequence_smoothing,
+    cloud, cloud_figure = point_cloud.report(pred, run.normalization, run.lam, averaged, title)
+    results = results_of(run, scene, split, pred, poses, columns, tta=tta, sequence_smoothing=sequence_smoothing,
                          seconds=seconds)
     if len(runs) > 1:
         results["ensemble"] = [{"workdir": r.workdir, "checkpoint": r.checkpoint, "step": r.step} for r in runs]
@@ -279,11 +278,11 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
         entries, reference_columns = retrieval_results(run, pred, batches, retrieval)
         results.update(entries)
         columns.update(reference_columns)
-    if run.units != "metres":
-        mark_units(results, run.units, out_dir)
+    if scene.units != "metres":
+        mark_units(results, scene.units, out_dir)
     errors = {k: columns[k] for k in ("position_error_m", "rotation_error_deg")}
     columns.update(uncertainty_metrics.columns(sigmas))
-    table = write_reports(out_dir, title, run, results, pred, poses, columns, cloud_figure)
+    table = write_reports(out_dir, title, run, scene, results, pred, poses, columns, cloud_figure)
     uncertainty_metrics.write_figures(os.path.join(out_dir, FIGURES_DIR), title, sigmas, errors)
     logging.info("evaluated %s step %d on %d %s frames in %.1f s", ", ".join(workdirs), run.step,
                  len(pred["image_path"]), split, seconds)

@@ -18,10 +18,9 @@ import numpy as np
 from absl import logging
 
 from experiments.evaluation import plots
+from experiments.inference.estimate import ESTIMATORS, SIGMAS
 from posenet import uncertainty
 
-ESTIMATORS = ("ensemble", "tta", "learned")
-SIGMAS = ("position_sigma_m", "rotation_sigma_deg")
 REJECTION_FIGURE = "uncertainty_rejection.png"
 RELIABILITY_FIGURE = "uncertainty_reliability.png"
 FIGURE_FRACTIONS = tuple(float(f) for f in np.linspace(1.0, 0.05, 20))  # kept shares drawn in the figure

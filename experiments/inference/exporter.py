@@ -16,7 +16,7 @@ backends at once (:func:`export_run`); ``--saved_model=DIR`` also writes a Tenso
 (:func:`write_saved_model`).
 
 Library: :func:`export_workdir` (what the command does) and :func:`write_export` (an already loaded
-``experiments.inference.localizer.Run``).
+``experiments.inference.run_lib.Run``).
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ import jax.numpy as jnp
 from absl import logging
 
 import cga
-from experiments.inference import localizer
+from experiments.inference import estimate
+from experiments.inference import run as run_lib
 from posenet.cpu import conv as posenet_conv
 from posenet import inception as posenet_inception
 from posenet import train as posenet_train
@@ -47,14 +48,14 @@ METADATA_SUFFIX = ".json"
 SAVED_MODEL_SIGNATURE = "serving_default"
 
 
-def inference_function(run: localizer.Run) -> Callable[[jax.Array], dict[str, jax.Array]]:
+def inference_function(run: run_lib.Run) -> Callable[[jax.Array], dict[str, jax.Array]]:
     """The run's inference as a pure function of the images, the restored state and the normalisation
     closed over (so that tracing makes them constants): float32 ``(B, S, S, 3)`` prepared images ->
     ``{"motor": (B, 8), "position": (B, 3) world metres, "quaternion": (B, 4) camera-to-world}``, and
     :data:`SIGMA_OUTPUTS` ``(B,)`` for a run with a learned variance.
 
     It is ``posenet.train.inference_step`` on the restored state (EMA parameters when the run kept them),
-    the same that ``experiments.inference.localizer.Run.predict`` jits; only the decoding of positions
+    the same that ``experiments.inference.run_lib.Run.predict`` jits; only the decoding of positions
     (``position * scale + mean``) runs in float32 here, where ``Run.predict`` decodes in float64 on the
     host: the two agree to float32 rounding of the coordinates, about 1e-7 of their size (fine for local
     scene frames, centimetres for UTM-sized ones of ~1e5 m).
@@ -70,8 +71,7 @@ def inference_function(run: localizer.Run) -> Callable[[jax.Array], dict[str, ja
         if "pred_log_variance" in out:
             sigmas = uncertainty.predicted_error_quantiles(out["pred_motor"], out["pred_log_variance"], run.lam,
                                                            levels=())
-            result["position_sigma_m"] = sigmas["position_sigma_m"] * scale
-            result["rotation_sigma_deg"] = sigmas["rotation_sigma_deg"]
+            result.update(estimate.in_metres(sigmas["position_sigma"], sigmas["rotation_sigma_deg"], scale))
         return result
 
     return predict
@@ -93,7 +93,7 @@ def parse_platforms(platforms: str | Sequence[str] | None) -> tuple[str, ...] | 
     return tuple(names) or None
 
 
-def conv_impls(run: localizer.Run, platforms: Sequence[str]) -> dict[str, Any]:
+def conv_impls(run: run_lib.Run, platforms: Sequence[str]) -> dict[str, Any]:
     """``{"config", "traced_as", "auto_on"}``: the run's ``conv_impl``, what the trace here used, and what
     ``"auto"`` would pick when traced on each platform's own backend."""
     model = run.config.model
@@ -105,7 +105,7 @@ def conv_impls(run: localizer.Run, platforms: Sequence[str]) -> dict[str, Any]:
     return {"config": model.conv_impl, "traced_as": pick(), "auto_on": {p: pick(p) for p in platforms}}
 
 
-def export_run(run: localizer.Run, platforms: Sequence[str] | None = None) -> jax.export.Exported:
+def export_run(run: run_lib.Run, platforms: Sequence[str] | None = None) -> jax.export.Exported:
     """:func:`inference_function` exported with a symbolic batch size ``b`` (``b >= 1``) for ``platforms``
     (None: the current backend, what it is traced and checked on).
 
@@ -130,8 +130,8 @@ def export_run(run: localizer.Run, platforms: Sequence[str] | None = None) -> ja
     return exported
 
 
-def preparation_steps(run: localizer.Run) -> list[str]:
-    """In words, how ``experiments.inference.localizer.Run.prepare`` makes one input ``(S, S, 3)`` of an image file:
+def preparation_steps(run: run_lib.Run) -> list[str]:
+    """In words, how ``experiments.inference.run_lib.Run.prepare`` makes one input ``(S, S, 3)`` of an image file:
     the dataset's storage (``input_format``), then the evaluation transform of ``config.preprocessing``."""
     size, fmt = run.image_size, run.input_format
     steps = [
@@ -150,7 +150,7 @@ def preparation_steps(run: localizer.Run) -> list[str]:
     return steps + [f"stack B images as float32 (B, {size}, {size}, 3), {order} channel order, rows top to bottom"]
 
 
-def describe(run: localizer.Run, exported: jax.export.Exported, file_name: str,
+def describe(run: run_lib.Run, exported: jax.export.Exported, file_name: str,
              saved_model: str | None = None) -> dict[str, Any]:
     """The JSON-serialisable description written next to the exported file ``file_name``.
 
@@ -235,7 +235,7 @@ def metadata_path(out: str) -> str:
     return os.fspath(out) + METADATA_SUFFIX
 
 
-def write_export(run: localizer.Run, out: str, platforms: str | Sequence[str] | None = None,
+def write_export(run: run_lib.Run, out: str, platforms: str | Sequence[str] | None = None,
                  saved_model: str | None = None) -> dict[str, Any]:
     """Exports ``run`` to ``out`` (the serialised function, overwritten) and ``<out>.json`` (returned as a
     dict); optionally a SavedModel in the directory ``saved_model``. Missing parent directories are created.
@@ -264,8 +264,8 @@ def export_workdir(workdir: str, out: str, checkpoint: str | int | None = None,
     ``config.eval_checkpoint``) of the run in ``workdir``: what ``python -m experiments.export`` does.
 
     Raises:
-      ValueError: what :func:`experiments.inference.localizer.load_run` raises (no such run directory or checkpoint,
+      ValueError: what :func:`experiments.inference.run.load_run` raises (no such run directory or checkpoint,
         nothing written then), or what :func:`write_export` raises.
     """
     parse_platforms(platforms)  # before the restore, to fail fast
-    return write_export(localizer.load_run(workdir, checkpoint), out, platforms, saved_model)
+    return write_export(run_lib.load_run(workdir, checkpoint), out, platforms, saved_model)

@@ -272,7 +272,8 @@ class Progress:
             self.finished = True
 
 
-def validate(eval_step, state, inputs: Inputs, mesh, config, writer, workdir: str, step: int, epoch: int) -> float:
+def measure_validation(eval_step, state, inputs: Inputs, mesh, config, writer, workdir: str, step: int,
+                       epoch: int) -> float:
     """Measures the validation split (and ``config.monitor_train_frames`` training frames), writes the
     ``validation/``, ``train_eval/`` scalars and a line of the run's validation curve; returns the loss."""
     measures = validation_measures(eval_step, state, inputs.validation, mesh, inputs.normalization)
@@ -336,7 +337,7 @@ def final_state(config, state, checkpointer, workdir: str):
 def setup(config: ml_collections.ConfigDict, workdir: str):
     """Checks the config, configures JAX, prepares the data and writes the run files; returns
     ``(config, workdir, mesh, inputs)`` with the config resolved and ``workdir`` absolute."""
-    config_check.validate(config)
+    config_check.check(config)
     workdir = os.path.abspath(workdir)  # relative workdirs (make demo's runs/demo) work everywhere below
     runtime.configure(config)
     os.makedirs(workdir, exist_ok=True)
@@ -379,7 +380,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str):
             if schedule.logs(step):
                 train_metrics.write(step, progress.epoch)
             if step in schedule.validations:
-                loss = validate(eval_step, state, inputs, mesh, config, writer, workdir, step, progress.epoch)
+                loss = measure_validation(eval_step, state, inputs, mesh, config, writer, workdir, step,
+                                          progress.epoch)
                 progress.validated(step, loss, counts=schedule.session(step) == schedule.sessions - 1)
             if step in schedule.checkpoints:
                 train_metrics.write(step, progress.epoch)  # the losses are checked before they are saved

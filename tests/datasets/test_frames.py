@@ -100,7 +100,7 @@ def test_bad_split_settings_are_refused_by_the_config_check(overrides, message):
     config = default.get_config()
     config.update(overrides)
     with pytest.raises(ValueError, match=message):
-        config_check.validate(config)
+        config_check.check(config)
 
 
 def test_validation_sequences_taking_every_frame_is_an_error(pipeline_config):

@@ -186,7 +186,7 @@ def test_caching_a_random_training_transform_is_refused_by_the_config_check(prep
     config = default.get_config()
     config.update(preprocessing=preprocessing, color_jitter=jitter, cache_train_images=True)
     with pytest.raises(ValueError, match=r"config.cache_train_images = True needs a deterministic training transform"):
-        config_check.validate(config)
+        config_check.check(config)
 
 
 def test_every_epoch_is_a_new_permutation_of_full_batches(pipeline_config):

@@ -79,7 +79,7 @@ def test_bad_transform_settings_are_refused_by_the_config_check(field, value, me
     config = default.get_config()
     config[field] = value
     with pytest.raises(ValueError, match=message):
-        config_check.validate(config)
+        config_check.check(config)
 
 
 def test_test_time_views_are_the_documented_crops():

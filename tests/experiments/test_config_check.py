@@ -108,7 +108,7 @@ def test_every_default_field_has_a_rule_and_every_rule_a_default():
                                        lambda: scenes.scene_config("kings"), lambda: scenes.scene_config("chess"),
                                        lambda: posenet_beta.get_config("shop"), lambda: homoscedastic.get_config("fire")])
 def test_the_shipped_configs_are_valid(config_fn):
-    config_check.validate(config_fn())
+    config_check.check(config_fn())
 
 
 @pytest.mark.parametrize("field, value, message", BAD_VALUES, ids=[f for f, _, _ in BAD_VALUES])
@@ -116,7 +116,7 @@ def test_a_bad_value_is_refused_naming_field_value_and_what_is_allowed(field, va
     config = _unlocked_default()
     _set(config, field, value)
     with pytest.raises(ValueError, match=message):
-        config_check.validate(config)
+        config_check.check(config)
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -137,7 +137,7 @@ def test_refused_combinations_are_named_before_anything_runs(overrides, message)
     for field, value in overrides.items():
         _set(config, field, value)
     with pytest.raises(ValueError, match=message):
-        config_check.validate(config)
+        config_check.check(config)
 
 
 def test_missing_and_unknown_fields_are_errors():
@@ -145,7 +145,7 @@ def test_missing_and_unknown_fields_are_errors():
     del config["beta"]
     config.lr = 0.1
     with pytest.raises(ValueError) as error:
-        config_check.validate(config)
+        config_check.check(config)
     assert "config.beta is missing" in str(error.value)
     assert "config.lr = 0.1 is not a config field (misspelt?" in str(error.value)
 
@@ -155,7 +155,7 @@ def test_every_problem_is_listed_at_once():
     _set(config, "lam", -1.0)
     _set(config, "loss", "l2")
     with pytest.raises(ValueError) as error:
-        config_check.validate(config)
+        config_check.check(config)
     assert "config.lam = -1.0" in str(error.value) and "config.loss = 'l2'" in str(error.value)
 
 
@@ -166,7 +166,7 @@ def test_values_read_back_from_config_json_are_accepted():
 
     config = ml_collections.ConfigDict(json.loads(default.get_config().to_json_best_effort()))
     assert isinstance(config.lambda_analysis.lams, list)  # tuples come back as lists
-    config_check.validate(config)
+    config_check.check(config)
 
 
 def test_a_misspelt_command_line_override_is_an_error():

@@ -45,7 +45,7 @@ def test_scene_config_has_paper_lam_and_settings(name):
     # Section 4.2: three sessions, early stopping in the last, the weights after it; "decay rate 0.99".
     assert (config.training_sessions, config.restore_best, config.eval_checkpoint) == (3, False, "latest")
     assert (config.optimizer.decay_rate, config.optimizer.decay_steps, config.optimizer.staircase) == (0.99, 0, True)
-    config_check.validate(config)
+    config_check.check(config)
 
 
 def test_all_thirteen_scenes_have_a_config_file():
@@ -67,7 +67,7 @@ def test_baseline_configs_switch_loss_and_head():
 @pytest.mark.parametrize("name", sorted(PAPER_LAM))
 def test_notebook_recipe_differs_from_the_paper_config_in_exactly_the_notebooks_settings(name):
     paper, book = importlib.import_module(f"configs.{name}").get_config(), notebook.get_config(name)
-    config_check.validate(book)
+    config_check.check(book)
     differ = {k for k, v in config_check.flatten(book).items() if config_check.flatten(paper)[k] != v}
     indoor = paper.dataset.startswith("seven_scenes/")
     expected = {"channel_order", "preprocessing", "optimizer.decay_rate", "optimizer.decay_steps",
@@ -86,7 +86,7 @@ def test_reprojection_configs_keep_the_scene_head_and_switch_the_loss():
                                                                         synthetic.get_config().model.head)
     assert reprojection.get_config("room").dataset == "synthetic_scene/room"
     for config in (kings, courtyard):
-        config_check.validate(config)
+        config_check.check(config)
 
 
 def test_every_default_field_is_commented():

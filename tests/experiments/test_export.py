@@ -14,7 +14,7 @@ import pytest
 
 from conftest import REPO, subprocess_env
 from experiments.inference import exporter
-from experiments.inference import localizer
+from experiments.inference import run as run_lib
 from experiments.core import rundir
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]  # uses the trained tiny run
@@ -97,14 +97,14 @@ def exported(uninterrupted, tmp_path_factory):
          "--checkpoint=latest", f"--saved_model={paths['saved_model']}"],
         cwd=REPO, env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        best = localizer.load_run(uninterrupted, "best", batch_size=8)
+        best = run_lib.load_run(uninterrupted, "best", batch_size=8)
         exporter.write_export(best, paths["inproc"], platforms="cpu,cuda")
         rng = np.random.default_rng(7)
         photos = [rng.integers(0, 256, (90 + 5 * k, 120 - 3 * k, 3), dtype=np.uint8) for k in range(8)]
         prepared = best.prepare(photos)
         inputs = str(root / "inputs.npz")
         np.savez(inputs, **{key: prepared[rows] for key, rows in BATCHES.items()})
-        latest = localizer.load_run(uninterrupted, "latest", batch_size=8)
+        latest = run_lib.load_run(uninterrupted, "latest", batch_size=8)
         want = {"best": best.predict(prepared), "latest": latest.predict(prepared),
                 "steps": {"best": best.step, "latest": latest.step}}
         _, stderr = cli.communicate(timeout=180)
@@ -159,7 +159,7 @@ def test_a_missing_run_or_checkpoint_raises_what_load_run_raises(uninterrupted, 
     out = tmp_path / "model.jaxexport"
     for workdir, checkpoint in [(str(tmp_path / "no_run"), None), (uninterrupted, 999)]:
         with pytest.raises(ValueError) as expected:
-            localizer.load_run(workdir, checkpoint)
+            run_lib.load_run(workdir, checkpoint)
         with pytest.raises(ValueError) as got:
             exporter.export_workdir(workdir, str(out), checkpoint)
         assert str(got.value) == str(expected.value)

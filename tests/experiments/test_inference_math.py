@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import cga
-from experiments.inference import localizer
+from experiments.inference import estimate
 
 
 def _walk(n: int, noise: float, seed: int = 0):
@@ -33,7 +33,7 @@ def _position_errors(motors, true):
 @pytest.mark.slow
 def test_smoothing_a_noisy_walk_brings_it_closer_to_the_truth():
     true, noisy = _walk(60, 0.01)
-    smoothed = localizer.smooth_sequence(noisy, 5)
+    smoothed = estimate.smooth(noisy, 5)
     assert smoothed.shape == noisy.shape
     assert np.median(_position_errors(smoothed, true)) < 0.7 * np.median(_position_errors(noisy, true))
 
@@ -41,15 +41,15 @@ def test_smoothing_a_noisy_walk_brings_it_closer_to_the_truth():
 @pytest.mark.slow
 def test_a_window_of_one_or_a_constant_walk_is_left_as_it_is():
     _, noisy = _walk(10, 0.01)
-    np.testing.assert_array_equal(localizer.smooth_sequence(noisy, 1), noisy)
+    np.testing.assert_array_equal(estimate.smooth(noisy, 1), noisy)
     constant = np.tile(noisy[4], (7, 1))
-    np.testing.assert_allclose(np.abs(localizer.smooth_sequence(constant, 5)), np.abs(constant), atol=1e-6)
+    np.testing.assert_allclose(np.abs(estimate.smooth(constant, 5)), np.abs(constant), atol=1e-6)
 
 
 @pytest.mark.slow
 def test_the_window_is_centred_and_truncated_at_the_ends():
     _, noisy = _walk(9, 0.05, seed=3)
-    smoothed = localizer.smooth_sequence(noisy, 3)
+    smoothed = estimate.smooth(noisy, 3)
     np.testing.assert_allclose(smoothed[4], np.asarray(cga.mean(noisy[3:6]).coeffs), atol=1e-6)
     np.testing.assert_allclose(smoothed[0], np.asarray(cga.mean(noisy[0:2]).coeffs), atol=1e-6)
     np.testing.assert_allclose(smoothed[-1], np.asarray(cga.mean(noisy[-2:]).coeffs), atol=1e-6)
@@ -59,6 +59,7 @@ def test_the_window_is_centred_and_truncated_at_the_ends():
 def test_views_are_averaged_per_image():
     _, noisy = _walk(8, 0.02)
     views = np.stack([noisy[:4], noisy[4:]])  # two "views" of four images
-    averaged = localizer.average_views(views)
+    averaged, sigmas = estimate.combine([views], lam=10.0, scale=1.0)  # one run, two views
+    assert set(sigmas) == {"tta"}
     for k in range(4):
         np.testing.assert_allclose(averaged[k], np.asarray(cga.mean(views[:, k]).coeffs), atol=1e-6)

@@ -17,7 +17,7 @@ import tiny_pose_scene
 from conftest import REPO, copy_run, subprocess_env
 from datasets import labels, sources, streams, targets
 from experiments.evaluation import pipeline
-from experiments.inference import localizer
+from experiments.inference import run as run_lib
 from experiments.inference import pose_files
 from experiments.core import rundir
 
@@ -26,7 +26,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]  # uses t
 
 @pytest.fixture(scope="module")
 def run(uninterrupted):
-    return localizer.load_run(uninterrupted, checkpoint="best", batch_size=8)
+    return run_lib.load_run(uninterrupted, checkpoint="best", batch_size=8)
 
 
 @pytest.fixture(scope="module")
@@ -76,10 +76,10 @@ def test_localize_takes_paths_bytes_and_arrays_of_any_size_and_kind(run, photos)
 def test_load_run_kernels_are_a_choice_of_speed_not_of_values(run, uninterrupted, photos):
     images = [str(photos / "seq1" / f"frame{k:05d}.png") for k in range(3)]
     assert run.convolutions == "auto"
-    other = localizer.load_run(uninterrupted, checkpoint="best", batch_size=8, convolutions="matmul")
+    other = run_lib.load_run(uninterrupted, checkpoint="best", batch_size=8, convolutions="matmul")
     np.testing.assert_allclose(other.motors(images), run.motors(images), rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match=r"convolutions must be one of \('auto', 'eigen'"):
-        localizer.load_run(uninterrupted, checkpoint="best", convolutions="fastest")
+        run_lib.load_run(uninterrupted, checkpoint="best", convolutions="fastest")
 
 
 def test_the_cli_writes_poses_and_the_cambridge_layout(run, uninterrupted, photos, tmp_path):
@@ -124,9 +124,9 @@ def test_bad_input_is_named(run, uninterrupted, photos, tmp_path, caplog):
     with pytest.raises(ValueError, match=r"--images=.*nothing\*.png: no such file, and no file matches it"):
         pose_files.expand_images([str(tmp_path / "nothing*.png")])
     with pytest.raises(ValueError, match=r"missing_run: no such run directory"):
-        localizer.load_run(str(tmp_path / "missing_run"))
+        run_lib.load_run(str(tmp_path / "missing_run"))
     with pytest.raises(ValueError, match=r"no checkpoint at step 7 in .*latest steps \[2, 4, 6, 8, 10, 12\]"):
-        localizer.load_run(uninterrupted, checkpoint=7)
+        run_lib.load_run(uninterrupted, checkpoint=7)
     wider = copy_run(uninterrupted, tmp_path / "wider")
     path = os.path.join(wider, rundir.CONFIG_FILE)
     with open(path) as f:
@@ -135,7 +135,7 @@ def test_bad_input_is_named(run, uninterrupted, photos, tmp_path, caplog):
     with open(path, "w") as f:
         json.dump(config, f)
     with pytest.raises(ValueError, match=r"checkpoints_best/\d+: the checkpoint's arrays do not fit the train state"):
-        localizer.load_run(wider)
+        run_lib.load_run(wider)
 
 
 def test_test_time_views_are_averaged_on_the_motor_manifold(run, photos):

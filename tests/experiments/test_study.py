@@ -260,7 +260,7 @@ def test_every_run_of_the_study_is_the_same_network_but_for_its_output_count(var
     from experiments.core import config_check
 
     for _, _, config in configs:
-        config_check.validate(config)
+        config_check.check(config)
 
 
 def test_every_method_from_scratch_gets_the_same_bracketing_3x3_grid_and_the_fine_tune_five_rates():

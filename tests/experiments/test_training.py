@@ -49,7 +49,7 @@ KILL_CHILD = textwrap.dedent(
             os.kill(os.getpid(), signal.SIGKILL)
         return batch
 
-    wrapped_stream.wrap_training_stream(train_lib, kill_at_batch)
+    wrapped_stream.wrap_training_stream(loop, kill_at_batch)
     loop.train_and_evaluate(ml_collections.ConfigDict(json.loads(sys.argv[1])), sys.argv[2])
     """
 )
@@ -159,7 +159,7 @@ def test_nonfinite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint
     def poison_fifth(n, batch):
         return dict(batch, image=np.full_like(batch["image"], np.nan)) if n == 5 else batch
 
-    wrapped_stream.wrap_training_stream(train_lib, poison_fifth, monkeypatch)
+    wrapped_stream.wrap_training_stream(loop, poison_fifth, monkeypatch)
     workdir = str(tmp_path / "nan")
     with pytest.raises(loop.NonFiniteLossError, match="at step 5"):
         loop.train_and_evaluate(make_config(tiny_env), workdir)

@@ -18,7 +18,7 @@ def test_runs_are_the_studys_selected_motor_recipe(monkeypatch, tmp_path):
     plain = uncertainty_runs.run_config("room", 1, 1000, False, str(tmp_path))
     learned = uncertainty_runs.run_config("room", 0, 1000, True, str(tmp_path))
     for config in (plain, learned):
-        config_check.validate(config)
+        config_check.check(config)
         assert config.dataset == study_config.SCENES["room"]["dataset"] and config.loss == "motor_mse"
         assert (config.model.head, config.model.outputs, config.model.width) == ("baseline", "motor", 0.25)
         assert config.lam == 10.0 and config.optimizer.learning_rate == 3e-3

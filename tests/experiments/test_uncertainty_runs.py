@@ -19,7 +19,8 @@ from conftest import REPO, copy_run, make_config, subprocess_env
 from datasets import sources
 from experiments.evaluation import pipeline
 from experiments.inference import exporter
-from experiments.inference import localizer
+from experiments.inference import estimate
+from experiments.inference import run as run_lib
 from experiments.training import loop
 from experiments.evaluation import uncertainty_metrics
 from posenet import uncertainty
@@ -55,7 +56,7 @@ def photos(tmp_path_factory):
 
 
 def test_the_default_call_is_unchanged_and_asking_without_an_estimator_is_refused(uninterrupted, photos):
-    run = localizer.load_run(uninterrupted, batch_size=8)
+    run = run_lib.load_run(uninterrupted, batch_size=8)
     assert run.estimator(1) is None and len(run.localize(photos)) == 2
     with pytest.raises(ValueError, match="no uncertainty estimator is on"):
         run.localize(photos, uncertainty=True)
@@ -64,11 +65,11 @@ def test_the_default_call_is_unchanged_and_asking_without_an_estimator_is_refuse
 
 
 def test_test_time_views_give_their_spread_about_the_mean(uninterrupted, photos):
-    run = localizer.load_run(uninterrupted, batch_size=8)
+    run = run_lib.load_run(uninterrupted, batch_size=8)
     views = np.stack([run.predict(run.prepare(photos, v))["motor"] for v in range(3)])
     mean, position_sigma, rotation_sigma = uncertainty.ensemble_pose(views, run.lam)
     positions, quaternions, sigmas = run.localize(photos, tta=3, uncertainty=True)
-    assert set(sigmas) == set(localizer.SIGMAS) and sigmas["position_sigma_m"].shape == (5,)
+    assert set(sigmas) == set(estimate.SIGMAS) and sigmas["position_sigma_m"].shape == (5,)
     np.testing.assert_allclose(sigmas["position_sigma_m"], np.asarray(position_sigma) * run.normalization.scale,
                                rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(sigmas["rotation_sigma_deg"], rotation_sigma, rtol=1e-5, atol=1e-6)
@@ -77,20 +78,21 @@ def test_test_time_views_give_their_spread_about_the_mean(uninterrupted, photos)
 
 
 def test_the_learned_variance_is_propagated_to_metres_and_degrees(learned, photos):
-    run = localizer.load_run(learned, batch_size=8)
+    run = run_lib.load_run(learned, batch_size=8)
     assert run.estimator(1) == "learned" and run.estimator(3) == "tta"
     out = run.predict(run.prepare(photos))
     assert out["log_variance"].shape == (5, 8)
     positions, _, sigmas = run.localize(photos, uncertainty=True)
     np.testing.assert_array_equal(positions, out["position"])
     expected = uncertainty.predicted_error_quantiles(out["motor"], out["log_variance"], run.lam, levels=())
-    np.testing.assert_allclose(sigmas["position_sigma_m"], np.asarray(expected["position_sigma_m"]), rtol=1e-5)
+    metres = np.asarray(expected["position_sigma"]) * run.normalization.scale  # target-space units -> metres
+    np.testing.assert_allclose(sigmas["position_sigma_m"], metres, rtol=1e-5)
     assert np.all(np.isfinite(sigmas["rotation_sigma_deg"])) and np.all(sigmas["rotation_sigma_deg"] > 0)
 
 
 def test_an_ensemble_is_the_mean_of_its_members_and_their_spread(uninterrupted, other_seed, photos, tmp_path):
-    first, second = (localizer.load_run(w, batch_size=8) for w in (uninterrupted, other_seed))
-    ensemble = localizer.load_run([uninterrupted, other_seed], batch_size=8)
+    first, second = (run_lib.load_run(w, batch_size=8) for w in (uninterrupted, other_seed))
+    ensemble = run_lib.load_run([uninterrupted, other_seed], batch_size=8)
     assert ensemble.estimator() == "ensemble" and ensemble.workdir == [first.workdir, second.workdir]
     motors = np.stack([first.motors(photos), second.motors(photos)])
     mean = np.asarray(cga.mean(motors, axis=0).coeffs)
@@ -99,8 +101,9 @@ def test_an_ensemble_is_the_mean_of_its_members_and_their_spread(uninterrupted, 
     t = np.stack([first.pose(m)[0] for m in motors])
     rms = np.sqrt(np.mean(np.sum((t - positions) ** 2, axis=-1), axis=0))  # members about the mean, metres
     np.testing.assert_allclose(sigmas["position_sigma_m"], rms, rtol=1e-3, atol=1e-6)
-    twins = localizer.load_run([uninterrupted, copy_run(uninterrupted, tmp_path / "twin")], batch_size=8)
-    np.testing.assert_allclose(twins.localize(photos, uncertainty=True)[2]["position_sigma_m"], 0.0, atol=1e-6)
+    twins = run_lib.load_run([uninterrupted, copy_run(uninterrupted, tmp_path / "twin")], batch_size=8)
+    # identical members: no spread but float32 rounding of the mean motor (1.5e-6 m here, on 2026-12-23's main too)
+    np.testing.assert_allclose(twins.localize(photos, uncertainty=True)[2]["position_sigma_m"], 0.0, atol=1e-5)
 
 
 def test_ensemble_members_of_other_configs_are_refused_by_name(uninterrupted, tiny_env, tmp_path):
@@ -111,7 +114,7 @@ def test_ensemble_members_of_other_configs_are_refused_by_name(uninterrupted, ti
     with open(os.path.join(other, "config.json"), "w") as f:
         json.dump(config, f)
     with pytest.raises(ValueError, match=r"ensemble member .*other_lam: config.lam = 3.0"):
-        localizer.load_run([uninterrupted, other])
+        run_lib.load_run([uninterrupted, other])
 
 
 def _localize(args, tmp_path):
@@ -162,7 +165,7 @@ def test_evaluate_reports_every_estimator_it_has(learned, uninterrupted, other_s
 
 
 def test_the_export_carries_the_learned_variance(learned, tmp_path):
-    run = localizer.load_run(learned, batch_size=8)
+    run = run_lib.load_run(learned, batch_size=8)
     path = str(tmp_path / "model.jaxexport")
     exporter.write_export(run, path)
     with open(exporter.metadata_path(path)) as f:

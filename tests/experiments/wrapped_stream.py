@@ -31,9 +31,9 @@ class _Dataset:
         return _Iterator(iter(self.dataset), self.fn)
 
 
-def wrap_training_stream(train_lib, fn, monkeypatch=None) -> None:
-    """Makes ``train_lib.prepare_inputs`` hand the trainer a stream whose batches go through ``fn``."""
-    original = train_lib.prepare_inputs
+def wrap_training_stream(loop, fn, monkeypatch=None) -> None:
+    """Makes ``loop.prepare_inputs`` (``experiments.training.loop``) hand the trainer a stream whose batches go through ``fn``."""
+    original = loop.prepare_inputs
 
     def prepare_inputs(config):
         inputs = original(config)
@@ -41,6 +41,6 @@ def wrap_training_stream(train_lib, fn, monkeypatch=None) -> None:
         return inputs
 
     if monkeypatch is None:
-        train_lib.prepare_inputs = prepare_inputs
+        loop.prepare_inputs = prepare_inputs
     else:
-        monkeypatch.setattr(train_lib, "prepare_inputs", prepare_inputs)
+        monkeypatch.setattr(loop, "prepare_inputs", prepare_inputs)

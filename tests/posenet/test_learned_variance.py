@@ -121,10 +121,10 @@ def test_config_check_refuses_a_learned_variance_with_a_pose_loss():
     c = _config(loss="posenet_beta")
     c.model.uncertainty = "motor_variance"
     with pytest.raises(ValueError, match="config.model.uncertainty = 'motor_variance' .* needs config.loss"):
-        config_check.validate(c)
+        config_check.check(c)
     c.model.uncertainty = "gaussian"
     with pytest.raises(ValueError, match=r"config.model.uncertainty = 'gaussian': expected one of"):
-        config_check.validate(c)
+        config_check.check(c)
 
 
 @pytest.mark.slow

@@ -205,10 +205,10 @@ def test_propagated_sigmas_match_a_monte_carlo_estimate(x64, parts):
     predicted = _quantiles(motors, log_variance, LAM)
     for i in range(frames):
         position_rms, rotation_rms = _monte_carlo_rms(motors[i], log_variance[i], 40000, rng)
-        assert float(predicted["position_sigma_m"][i]) == pytest.approx(position_rms, rel=0.05)
+        assert float(predicted["position_sigma"][i]) == pytest.approx(position_rms, rel=0.05)
         assert float(predicted["rotation_sigma_deg"][i]) == pytest.approx(rotation_rms, rel=0.05)
     factor = scipy.stats.chi(3).ppf(0.95) / math.sqrt(3)
-    np.testing.assert_allclose(predicted["position_95_m"], factor * predicted["position_sigma_m"], rtol=1e-12)
+    np.testing.assert_allclose(predicted["position_95"], factor * predicted["position_sigma"], rtol=1e-12)
     np.testing.assert_allclose(predicted["rotation_68_deg"], uncertainty.chi3_quantile_factor(0.68)
                                * predicted["rotation_sigma_deg"], rtol=1e-12)
 
