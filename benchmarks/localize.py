@@ -1,18 +1,18 @@
-"""Inference throughput: ``experiments.inference.localizer.Run.predict`` against the authors' Keras model's ``predict``.
+"""Inference throughput: ``experiments.inference.run_lib.Run.predict`` against the authors' Keras model's ``predict``.
 
 Both sides run the paper's network (Inception v3 from scratch, weights=None; head on the 1000 logits:
 Dense(2048) -> Dense(8)) on one prepared batch of ``--batch`` float32 images of ``--resolution`` (224)
-squared. Ours is :meth:`experiments.inference.localizer.Run.predict` (what ``experiments.localize`` calls on prepared
-images: :func:`posenet.inference.make_inference_fn`, the fetch to the host, the position normalisation
+squared. Ours is :meth:`experiments.inference.run_lib.Run.predict` (what ``experiments.localize`` calls on prepared
+images: :func:`posenet.forward.make_inference_fn`, the fetch to the host, the position normalisation
 undone) on a random-weight state of ``configs.default`` with the scene configs' model (width 1.0, "paper"
 head, ``--dtype``); Keras' is ``model.predict`` in a spawned process (default malloc settings) driven over
 a pipe. After compilation and ``--warmup`` untimed batches, the sides are timed in ``--rounds`` interleaved
 rounds of ``--steps`` batches (alternating order); each figure is the median over rounds of images per
 second, with the best rounds too (``ratio_best_rounds``: Keras' rounds are bimodal on the 2-core machine).
 
-Flags: ``--convolutions`` (``posenet.inference.CONVOLUTIONS``), ``--compare-convolutions KIND ...`` (more
+Flags: ``--convolutions`` (``posenet.forward.CONVOLUTIONS``), ``--compare-convolutions KIND ...`` (more
 fast-path sides, JSON ``<kind>_images_per_s``), ``--path fast|plain|both`` (``plain``: the jitted
-``posenet.train.inference_step``; ``both`` adds ``plain_images_per_s``, ``fast_over_plain``), ``--dtype``,
+``posenet.steps.inference_step``; ``both`` adds ``plain_images_per_s``, ``fast_over_plain``), ``--dtype``,
 ``--keras-policy``, ``--xla-preset`` (:data:`benchmarks.train_step.XLA_PRESETS`), ``--keep-freed-memory``,
 ``--skip-keras``. ``--quick``: a smoke run of the same code with :data:`QUICK` (explicit flags win; not
 benchmark figures): batch 2 at 75x75, 2 rounds of 1 batch, Keras kept.
@@ -47,7 +47,7 @@ def _parse(argv=None) -> argparse.Namespace:
     p.add_argument("--path", default="fast", choices=["fast", "plain", "both"],
                    help="our inference function: make_inference_fn (fast), jitted inference_step (plain), or both")
     p.add_argument("--convolutions", default="auto", choices=["auto", "eigen", "winograd", "matmul", "xla"],
-                   help="kernels of the fast path (posenet.inference.CONVOLUTIONS)")
+                   help="kernels of the fast path (posenet.forward.CONVOLUTIONS)")
     p.add_argument("--compare-convolutions", nargs="*", default=[],
                    choices=["eigen", "winograd", "matmul", "xla"],
                    help="more fast-path sides with these kernels, timed in the same rounds")
@@ -95,13 +95,13 @@ def _images(args) -> np.ndarray:
 
 
 class FlaxSide:
-    """:meth:`experiments.inference.localizer.Run.predict` on a random-weight run, compiled and warmed up on
+    """:meth:`experiments.inference.run_lib.Run.predict` on a random-weight run, compiled and warmed up on
     construction."""
 
     def __init__(self, args, images, plain=False, convolutions=None):
         from datasets.targets import PositionNormalization
-        from experiments.inference.localizer import Run
-        from posenet.train import create_train_state
+        from experiments.inference.run import Run
+        from posenet.steps import create_train_state
 
         t0 = time.perf_counter()
         config = _config(args)
@@ -111,7 +111,7 @@ class FlaxSide:
                         input_format={"short_side": 256, "jpeg_quality": 95}, checkpoint="none", step=0,
                         batch_size=args.batch, convolutions=convolutions or args.convolutions)
         if plain:
-            from posenet.train import inference_step
+            from posenet.steps import inference_step
 
             step = jax.jit(inference_step)
             self.run_._step_fn = lambda padded: step(state, padded)

@@ -114,7 +114,7 @@ def _batch(args):
 
 class FlaxSide:
     def __init__(self, args, batch):
-        from posenet.train import create_train_state, train_step
+        from posenet.steps import create_train_state, train_step
 
         t0 = time.perf_counter()
         self.state = create_train_state(jax.random.key(0), _config(args), batch["image"].shape)

@@ -13,7 +13,7 @@ from absl import app, flags
 
 from configs.studies import losses as study_config
 from experiments.studies.reprojection import probe as reprojection_probe
-from experiments.studies.losses import runner
+from experiments.studies.losses import grid
 
 _SCENE = flags.DEFINE_enum("scene", "courtyard", sorted(study_config.SCENES), "Synthetic scene of the study.")
 _OUT = flags.DEFINE_string("out", None, "JSON file to write.")
@@ -27,7 +27,7 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
     study = study_config.get_config()
-    config = runner.run_config(study, _SCENE.value, "reprojection", {}, 0, float(study.base.lam))
+    config = grid.run_config(study, _SCENE.value, "reprojection", {}, 0, float(study.base.lam))
     out = reprojection_probe.measure(config, [float(a) for a in _ANGLES.value], _FRAMES.value, _STEPS.value,
                                      _SEED.value)
     os.makedirs(os.path.dirname(os.path.abspath(_OUT.value)), exist_ok=True)

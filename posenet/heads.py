@@ -2,7 +2,7 @@
 
 Training applies :class:`PoseHead` inside :class:`posenet.model.PoseNet` (sharing its scope, so the head's
 layers are ``PoseNet``'s ``hidden``, ``motor``, ``position``, ``orientation``); inference
-(:mod:`posenet.inference`) applies the same module to the folded backbone's features. Raw motor outputs
+(:mod:`posenet.forward`) applies the same module to the folded backbone's features. Raw motor outputs
 are not projected onto valid motors (the paper's loss is an MSE on the raw coefficients);
 :func:`outputs_to_pose` projects when poses are read out. Positions live in the training target space
 (normalised metres, see ``config.position_normalization``); the motor encodes them with ``config.lam``.

@@ -30,6 +30,7 @@ from posenet.model import Output, WithVariance, outputs_to_motor, outputs_to_pos
 from posenet.reprojection import batch_points, reprojection_error
 
 LOSSES = ("motor_mse", "motor_mse_sign_invariant", "posenet_beta", "homoscedastic", "reprojection")
+MOTOR_LOSSES = ("motor_mse", "motor_mse_sign_invariant")  # the losses that train the motor coefficients
 
 
 def motor_mse(pred: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
@@ -131,7 +132,7 @@ class PoseLoss:
 
     @property
     def uses_motor(self) -> bool:
-        return self.name in ("motor_mse", "motor_mse_sign_invariant")
+        return self.name in MOTOR_LOSSES
 
     def init_params(self) -> dict[str, jnp.ndarray]:
         """Trainable loss parameters: ``{"s_t", "s_q"}`` (float32 scalars) for homoscedastic, else ``{}``."""

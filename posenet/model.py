@@ -82,8 +82,7 @@ def build_posenet(model_config: Any) -> PoseNet:
     its classifier for the ``"paper"`` head only. The head computes in the dtype of the backbone's
     classifier, ``act_dtype`` of :func:`posenet.compute.make_compute`."""
     head = model_config.head
-    if head not in HEADS:
-        raise ValueError(f"config.model.head must be one of {HEADS}, got {head!r}")
+    head_outputs(head, str(model_config.outputs))  # the names checked (posenet.heads) before anything is built
     width, dtype = float(model_config.width), resolve_dtype(model_config.dtype)
     paper = head == "paper"
     backbone = InceptionV3(
@@ -96,8 +95,7 @@ def build_posenet(model_config: Any) -> PoseNet:
     )
     head_dtype = make_compute(model_config.conv_impl, width, dtype).act_dtype
     return PoseNet(backbone=backbone, head=head, dropout=float(model_config.dropout), dtype=head_dtype,
-                   outputs=str(model_config.get("outputs", "auto")),
-                   uncertainty=str(model_config.get("uncertainty", "none")))
+                   outputs=str(model_config.outputs), uncertainty=str(model_config.uncertainty))
 
 
 def _glorot_limit(shape: tuple[int, ...]) -> float:

@@ -175,10 +175,10 @@ def _combinations(c: dict[str, Any]) -> list[str]:
         errors.append(
             f"config.model.pretrained_weights = {c['model.pretrained_weights']!r} needs config.model.width = 1.0 "
             f"(ImageNet weights exist for Inception v3 only), got {c['model.width']!r}")
-    if c["model.uncertainty"] != "none" and c["loss"] not in ("motor_mse", "motor_mse_sign_invariant"):
+    if c["model.uncertainty"] != "none" and c["loss"] not in losses.MOTOR_LOSSES:
         errors.append(
             f"config.model.uncertainty = {c['model.uncertainty']!r} is trained with the motor coefficients' "
-            f"Gaussian NLL, so it needs config.loss 'motor_mse' or 'motor_mse_sign_invariant', got {c['loss']!r}")
+            f"Gaussian NLL, so it needs config.loss in {losses.MOTOR_LOSSES}, got {c['loss']!r}")
     if c["validation_mode"] == "sequences" and not c["validation_sequences"]:
         errors.append("config.validation_sequences = (): validation_mode 'sequences' needs at least one sequence")
     if c["eval_every_epochs"] > 0 and c["validation_mode"] == "last_fraction" and c["validation_fraction"] == 0:

@@ -23,7 +23,7 @@ from absl import logging
 
 from datasets import targets
 from experiments.core import checkpointing
-from posenet import train as posenet_train
+from posenet import steps
 
 CONFIG_FILE = "config.json"
 NORMALIZATION_FILE = "position_normalization.json"
@@ -150,7 +150,7 @@ def template_state(config: ml_collections.ConfigDict):
     the target that checkpoints are restored into."""
     cfg = ml_collections.ConfigDict(config.to_dict())
     cfg.model.pretrained_weights = ""
-    return posenet_train.create_train_state(jax.random.PRNGKey(cfg.seed), cfg, (1, cfg.image_size, cfg.image_size, 3))
+    return steps.create_train_state(jax.random.PRNGKey(cfg.seed), cfg, (1, cfg.image_size, cfg.image_size, 3))
 
 
 def restore(workdir: str, template: Any, which: str | int, keep: int) -> tuple[Any, dict, int, str]:

@@ -4,7 +4,7 @@ smoothed.
 
 :func:`scene_of` reads what the evaluation needs of a run's dataset (its units, its training frames) and
 checks that the dataset's training statistics are still the run's normalisation; :func:`predict_split`
-runs ``posenet.train.eval_step`` (the loss and the point error too) over padded batches, padding masked
+runs ``posenet.steps.eval_step`` (the loss and the point error too) over padded batches, padding masked
 out and nothing dropped; :func:`predict` does it for every view and member and returns the combined
 motors with every uncertainty estimator's sigmas. Positions stay in the run's target space here;
 ``experiments.evaluation.pipeline`` decodes them.
@@ -23,7 +23,7 @@ from datasets import frames, streams
 from experiments.core import rundir, sharding
 from experiments.inference import estimate
 from experiments.inference.localizer import check_tta
-from posenet import train as posenet_train
+from posenet import steps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,7 +84,7 @@ def predict(runs: Sequence, split: str, tta: int, sequence_smoothing: int) -> tu
     pred, members = None, []
     for member in runs:
         repl = sharding.replicated(member.mesh)
-        p_eval = jax.jit(posenet_train.eval_step, in_shardings=(repl, sharding.batch_sharded(member.mesh)))
+        p_eval = jax.jit(steps.eval_step, in_shardings=(repl, sharding.batch_sharded(member.mesh)))
         views = []
         for k, view in enumerate(view_batches):
             out = predict_split(p_eval, member.state, view, member.mesh)

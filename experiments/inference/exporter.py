@@ -34,7 +34,7 @@ from experiments.inference import estimate
 from experiments.inference import run as run_lib
 from posenet.cpu import conv as posenet_conv
 from posenet import inception as posenet_inception
-from posenet import train as posenet_train
+from posenet import steps
 from posenet import uncertainty
 
 PLATFORMS = ("cpu", "cuda", "rocm", "tpu")  # what jax.export lowers for
@@ -54,7 +54,7 @@ def inference_function(run: run_lib.Run) -> Callable[[jax.Array], dict[str, jax.
     ``{"motor": (B, 8), "position": (B, 3) world metres, "quaternion": (B, 4) camera-to-world}``, and
     :data:`SIGMA_OUTPUTS` ``(B,)`` for a run with a learned variance.
 
-    It is ``posenet.train.inference_step`` on the restored state (EMA parameters when the run kept them),
+    It is ``posenet.steps.inference_step`` on the restored state (EMA parameters when the run kept them),
     the same that ``experiments.inference.run_lib.Run.predict`` jits; only the decoding of positions
     (``position * scale + mean``) runs in float32 here, where ``Run.predict`` decodes in float64 on the
     host: the two agree to float32 rounding of the coordinates, about 1e-7 of their size (fine for local
@@ -65,7 +65,7 @@ def inference_function(run: run_lib.Run) -> Callable[[jax.Array], dict[str, jax.
     scale = jnp.float32(run.normalization.scale)
 
     def predict(images: jax.Array) -> dict[str, jax.Array]:
-        out = posenet_train.inference_step(state, images)
+        out = steps.inference_step(state, images)
         result = {"motor": out["pred_motor"], "position": out["pred_position"] * scale + mean,
                   "quaternion": out["pred_orientation"]}
         if "pred_log_variance" in out:
@@ -146,7 +146,7 @@ def preparation_steps(run: run_lib.Run) -> list[str]:
     else:
         steps += [f"crop the central {size}x{size} window (left = (W - {size}) // 2, top = (H - {size}) // 2)",
                   "values x * 2 / 255 - 1, in [-1, 1]"]
-    order = run.config.get("channel_order", "rgb").upper()
+    order = run.config.channel_order.upper()
     return steps + [f"stack B images as float32 (B, {size}, {size}, 3), {order} channel order, rows top to bottom"]
 
 

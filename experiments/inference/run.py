@@ -10,7 +10,7 @@
 :func:`restore` reads and checks the run's config (``experiments.core.config_check``), configures the
 runtime, restores the checkpoint on this process's devices and reads the stored position normalisation
 and input format: a :class:`Run`. ``lam`` is the config's. A run predicts prepared images with
-``posenet.inference.make_inference_fn`` (folded BatchNorm, the platform's fastest kernels; the values
+``posenet.forward.make_inference_fn`` (folded BatchNorm, the platform's fastest kernels; the values
 of ``posenet.steps.inference_step``); ``experiments.evaluation.predictions`` runs the same restored state
 through ``posenet.steps.eval_step`` over a dataset split. Both combine views and members with
 ``experiments.inference.estimate``.
@@ -32,7 +32,7 @@ from datasets.colmap_scene import colmap_model
 from experiments.core import config_check, rundir, runtime, sharding
 from experiments.inference import ensemble, estimate
 from experiments.inference.localizer import Image, Localizer, read_image_bytes
-from posenet import inference as posenet_inference
+from posenet import forward
 
 
 @dataclasses.dataclass
@@ -49,8 +49,8 @@ class Run(Localizer):
       checkpoint: which checkpoint was restored ("best", "latest" or a step), and ``step`` its step.
       mesh: the device mesh ``state`` lives on.
       batch_size: images per jitted call.
-      convolutions: the kernels of :func:`posenet.inference.make_inference_fn` (one of
-        ``posenet.inference.CONVOLUTIONS``; "auto": the fastest measured for the dtype and platform).
+      convolutions: the kernels of :func:`posenet.forward.make_inference_fn` (one of
+        ``posenet.forward.CONVOLUTIONS``; "auto": the fastest measured for the dtype and platform).
 
     Its uncertainty (:meth:`estimator`): the spread of the test-time views with ``tta > 1``, else the
     learned variance of a run trained with ``config.model.uncertainty = "motor_variance"``.
@@ -68,8 +68,8 @@ class Run(Localizer):
     convolutions: str = "auto"
 
     def __post_init__(self):
-        # Folded BatchNorm and the platform's fastest kernels, the values of posenet.train.inference_step.
-        self._step_fn = posenet_inference.make_inference_fn(self.state, self.convolutions)
+        # Folded BatchNorm and the platform's fastest kernels, the values of posenet.steps.inference_step.
+        self._step_fn = forward.make_inference_fn(self.state, self.convolutions)
         self._transform = transforms.eval_transform(self.config)
         # A user's scene whose photos were undistorted: new photos are undistorted with its camera too.
         scene = self.config.manual_dir if str(self.config.dataset).startswith("colmap_scene") else None
@@ -168,7 +168,7 @@ def restore(workdir, checkpoint: str | int | None = "best", batch_size: int = 32
       checkpoint: "best" (falls back to the latest when the run has none), "latest", a step, or None for
         the run's ``config.eval_checkpoint``.
       batch_size: images per jitted call of :meth:`Run.predict`.
-      convolutions: the inference kernels (``posenet.inference.CONVOLUTIONS``).
+      convolutions: the inference kernels (``posenet.forward.CONVOLUTIONS``).
       configure_runtime: apply the run's runtime settings (``experiments.core.runtime``); the members of an
         ensemble after the first do not.
 

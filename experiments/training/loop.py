@@ -37,7 +37,8 @@ from experiments.training import progress_bar
 from experiments.core import rundir
 from experiments.core import runtime
 from experiments.core import sharding
-from posenet import metrics, train as posenet_train
+from posenet import metrics
+from posenet import steps as posenet_steps  # a local "steps" counts steps here
 
 
 class NonFiniteLossError(RuntimeError):
@@ -204,7 +205,7 @@ def validation_measures(eval_step, state, batches: Iterable[dict], mesh,
                         normalization: targets.PositionNormalization) -> dict[str, float]:
     """The validation split's mean per-frame loss and standard median errors (padding frames excluded).
 
-    ``eval_step`` is the jitted ``posenet.train.eval_step`` (the same executable the evaluation uses).
+    ``eval_step`` is the jitted ``posenet.steps.eval_step`` (the same executable the evaluation uses).
     Returns ``{"loss", "median_position_m", "median_rotation_deg"}``: positions decoded to world metres
     with ``normalization``, errors ``||t^ - t||_2`` and ``2 arccos|<q^, q>|`` (``posenet.metrics``).
     """
@@ -291,7 +292,7 @@ def create_or_restore(config, workdir: str, mesh, inputs: Inputs, checkpointer) 
     """``(state, progress, iterator)``: the run's latest checkpoint and data position when it has one,
     else a fresh state (from ``config.init_from_workdir``'s weights when set) at the stream's start."""
     repl = sharding.replicated(mesh)
-    state = posenet_train.create_train_state(
+    state = posenet_steps.create_train_state(
         jax.random.PRNGKey(config.seed), config, (1, config.image_size, config.image_size, 3))
     state = jax.device_put(state, repl)
     iterator = iter(inputs.train)
@@ -319,9 +320,9 @@ def create_writer(config, workdir: str, step: int):
 def compiled_steps(mesh) -> tuple[Any, Any]:
     """The jitted train step (state donated) and eval step, batches sharded over ``mesh``."""
     repl, batch_sh = sharding.replicated(mesh), sharding.batch_sharded(mesh)
-    train_step = jax.jit(posenet_train.train_step, in_shardings=(repl, batch_sh), out_shardings=(repl, repl),
+    train_step = jax.jit(posenet_steps.train_step, in_shardings=(repl, batch_sh), out_shardings=(repl, repl),
                          donate_argnums=0)
-    return train_step, jax.jit(posenet_train.eval_step, in_shardings=(repl, batch_sh))
+    return train_step, jax.jit(posenet_steps.eval_step, in_shardings=(repl, batch_sh))
 
 
 def final_state(config, state, checkpointer, workdir: str):

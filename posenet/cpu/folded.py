@@ -264,7 +264,7 @@ class JitWithOptions:
         except jax.errors.JaxRuntimeError as error:
             if not any(name in str(error) for name in self._options):
                 raise
-            logging.warning("posenet.inference: this jaxlib refused the XLA options %s (%s); compiling "
+            logging.warning("posenet.forward: this jaxlib refused the XLA options %s (%s); compiling "
                             "with the defaults, which give the same values, more slowly", self._options, error)
             self._fn, self._plain = self._plain, None
             return self._fn(*args)

@@ -5,7 +5,6 @@ touched) and the arguments checked first. No COLMAP run here (tests/experiments/
 from __future__ import annotations
 
 import hashlib
-import io
 import os
 
 import numpy as np

@@ -15,6 +15,8 @@ import pytest
 from configs.studies import losses as losses_study
 from experiments.core import rundir
 from experiments.studies.losses import runner
+from experiments.studies.losses import grid
+from experiments.studies.losses import records
 from experiments.studies.losses import report as study_report
 from experiments.studies import statistics
 
@@ -138,35 +140,35 @@ def test_the_walks_of_an_errors_file_are_its_image_folders_in_frame_order(tmp_pa
     path = tmp_path / "errors.csv"
     path.write_text("image_path,position_error_m,rotation_error_deg\n"
                     "b/f002,3,30\na/f001,2,20\nb/f001,1,10\na/f000,4,40\n")
-    series = runner.walk_series(str(path))
+    series = records.walk_series(str(path))
     np.testing.assert_array_equal(series[0], [1, 3])  # walk b (first seen), position, frames in order
     np.testing.assert_array_equal(series[1], [10, 30])
     np.testing.assert_array_equal(series[2], [4, 2])  # walk a
-    assert runner.walk_of("seq2/frame00001.png") == "seq2" and runner.walk_of("f.png") == ""
+    assert records.walk_of("seq2/frame00001.png") == "seq2" and records.walk_of("f.png") == ""
 
 
 def test_a_selection_is_interior_only_inside_every_axis_of_its_grid():
     study = losses_study.get_config()
-    assert runner.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 3e-3, "lam_factor": 0.1})
-    assert not runner.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 1e-2, "lam_factor": 0.1})
-    assert not runner.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 3e-3, "lam_factor": 0.03})
-    assert runner.selected_interior(study, "reprojection", {"optimizer.learning_rate": 1e-5})
-    assert not runner.selected_interior(study, "reprojection", {"optimizer.learning_rate": 3e-6})
+    assert grid.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 3e-3, "lam_factor": 0.1})
+    assert not grid.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 1e-2, "lam_factor": 0.1})
+    assert not grid.selected_interior(study, "motor_mse", {"optimizer.learning_rate": 3e-3, "lam_factor": 0.03})
+    assert grid.selected_interior(study, "reprojection", {"optimizer.learning_rate": 1e-5})
+    assert not grid.selected_interior(study, "reprojection", {"optimizer.learning_rate": 3e-6})
     # selected from hand-made validation scores: the best is the middle of the grid, then an edge
-    grid = runner.trials(study, "homoscedastic")
-    scores = [abs(t["optimizer.learning_rate"] - 3e-3) + abs(t["homoscedastic_init_s_q"]) for t in grid]
-    chosen = runner.select([{"validation": {"score": v}} for v in scores])
-    assert grid[chosen] == {"optimizer.learning_rate": 3e-3, "homoscedastic_init_s_q": 0.0}
-    assert runner.selected_interior(study, "homoscedastic", grid[chosen])
-    scores[grid.index({"optimizer.learning_rate": 1e-2, "homoscedastic_init_s_q": 3.0})] = -1.0
-    chosen = runner.select([{"validation": {"score": v}} for v in scores])
-    assert not runner.selected_interior(study, "homoscedastic", grid[chosen])
+    points = grid.trials(study, "homoscedastic")
+    scores = [abs(t["optimizer.learning_rate"] - 3e-3) + abs(t["homoscedastic_init_s_q"]) for t in points]
+    chosen = grid.select([{"validation": {"score": v}} for v in scores])
+    assert points[chosen] == {"optimizer.learning_rate": 3e-3, "homoscedastic_init_s_q": 0.0}
+    assert grid.selected_interior(study, "homoscedastic", points[chosen])
+    scores[points.index({"optimizer.learning_rate": 1e-2, "homoscedastic_init_s_q": 3.0})] = -1.0
+    chosen = grid.select([{"validation": {"score": v}} for v in scores])
+    assert not grid.selected_interior(study, "homoscedastic", points[chosen])
 
 
 def test_run_keys_name_the_settings_and_a_fine_tunes_start():
-    assert runner.settings_key({"lam_factor": 0.1, "optimizer.learning_rate": 0.003}) == "lr0.003_lam_x0.1"
-    assert runner.run_key({"optimizer.learning_rate": 3e-6}, "lr0.01_s_q-3") == "lr3e-06_from_lr0.01_s_q-3"
-    assert runner.final_name("lr0.003_s_q0", 4) == os.path.join("final_lr0.003_s_q0", "seed_4")
+    assert grid.settings_key({"lam_factor": 0.1, "optimizer.learning_rate": 0.003}) == "lr0.003_lam_x0.1"
+    assert grid.run_key({"optimizer.learning_rate": 3e-6}, "lr0.01_s_q-3") == "lr3e-06_from_lr0.01_s_q-3"
+    assert grid.final_name("lr0.003_s_q0", 4) == os.path.join("final_lr0.003_s_q0", "seed_4")
 
 
 def test_paired_errors_must_have_one_shape_and_be_finite():
@@ -183,11 +185,11 @@ def _all_configs(study, lam=10.0, beta=20.0):
     """Every trial and final run config of the study on every scene (fine-tune starts left empty)."""
     out = []
     for scene, method in itertools.product(study.scenes, study.order):
-        for settings in runner.trials(study, method):
-            out.append((scene, method, runner.run_config(study, scene, method, settings, study.tuning_seed, lam,
+        for settings in grid.trials(study, method):
+            out.append((scene, method, grid.run_config(study, scene, method, settings, study.tuning_seed, lam,
                                                             scene_beta=beta)))
         for seed in study.seeds:
-            out.append((scene, method, runner.run_config(study, scene, method, {}, seed, lam, scene_beta=beta,
+            out.append((scene, method, grid.run_config(study, scene, method, {}, seed, lam, scene_beta=beta,
                                                             final=True)))
     return out
 
@@ -198,26 +200,26 @@ def test_the_balanced_beta_equals_the_mean_poses_position_over_its_quaternion_di
     half = angle / 2
     orientation = np.array([[np.cos(half), 0, 0, s * np.sin(half)] for s in (1, -1, 1, -1)])
     orientation[1] *= -1  # the sign of a quaternion does not matter
-    out = runner.balanced_beta(position, orientation)
+    out = grid.balanced_beta(position, orientation)
     assert out["median_position"] == pytest.approx(radius)
     assert out["median_quaternion_distance"] == pytest.approx(2 * np.sin(angle / 4))  # |q - 1| for a turn
     assert out["beta"] == pytest.approx(radius / (2 * np.sin(angle / 4)))
     with pytest.raises(ValueError, match="do not vary"):
-        runner.balanced_beta(np.zeros((3, 3)), orientation[:3])
+        grid.balanced_beta(np.zeros((3, 3)), orientation[:3])
 
 
 def test_beta_factor_multiplies_the_scenes_balanced_beta_and_needs_it():
     study = losses_study.get_config()
-    config = runner.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 10.0}, 0, 100.0, scene_beta=12.5)
+    config = grid.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 10.0}, 0, 100.0, scene_beta=12.5)
     assert config.beta == pytest.approx(125.0) and config.lam == 100.0 and config.loss == "posenet_beta"
     with pytest.raises(ValueError, match="balanced beta"):
-        runner.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0)
+        grid.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0)
 
 
 def test_the_scene_beta_is_read_from_the_results_and_only_for_a_beta_factor_grid(tmp_path):
     study = losses_study.get_config()
     os.makedirs(tmp_path / "courtyard")
-    json.dump({"beta": 7.5}, open(tmp_path / "courtyard" / runner.BETA_FILE, "w"))
+    json.dump({"beta": 7.5}, open(tmp_path / "courtyard" / records.BETA_FILE, "w"))
     runs = runner.Study(study, tmp_path / "work", tmp_path)
     assert runs.scene_beta("courtyard", "posenet_beta") == 7.5
     assert runs.scene_beta("courtyard", "motor_mse") is None  # no dataset is read for other methods
@@ -225,16 +227,16 @@ def test_the_scene_beta_is_read_from_the_results_and_only_for_a_beta_factor_grid
 
 def test_a_finished_run_with_other_trial_settings_is_refused():
     study = losses_study.get_config()
-    config = runner.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0, scene_beta=12.5)
+    config = grid.run_config(study, "courtyard", "posenet_beta", {"beta_factor": 1.0}, 0, 100.0, scene_beta=12.5)
     record = {"steps": config.num_train_steps, "decay_steps": config.optimizer.decay_steps,
               "floor_rate": config.optimizer.floor_rate, "lam": 100.0, "settings": {"beta": 250.0}}
     with pytest.raises(ValueError, match="made with .*'beta': 250.0"):
-        runner.check_record(record, config, "where", {"beta_factor": 1.0})
+        records.check_record(record, config, "where", {"beta_factor": 1.0})
     record["settings"] = {"beta_factor": 1}
-    runner.check_record(record, config, "where", {"beta_factor": 1.0})  # 1 and 1.0 are the same setting
+    records.check_record(record, config, "where", {"beta_factor": 1.0})  # 1 and 1.0 are the same setting
     record["beta"] = 250.0
     with pytest.raises(ValueError, match="'beta': 250.0"):
-        runner.check_record(record, config, "where", {"beta_factor": 1.0})
+        records.check_record(record, config, "where", {"beta_factor": 1.0})
 
 
 @pytest.mark.parametrize("variant", ["", "kings"])
@@ -265,17 +267,17 @@ def test_every_run_of_the_study_is_the_same_network_but_for_its_output_count(var
 
 def test_every_method_from_scratch_gets_the_same_bracketing_3x3_grid_and_the_fine_tune_five_rates():
     study = losses_study.get_config()
-    counts = {m: len(runner.trials(study, m)) for m in study.order}
+    counts = {m: len(grid.trials(study, m)) for m in study.order}
     assert counts == {"motor_mse": 9, "posenet_beta": 9, "homoscedastic": 9, "reprojection": 5}
     scratch = [m for m in study.order if not study.methods[m].init_from]
     for method in scratch:
-        assert sorted({t["optimizer.learning_rate"] for t in runner.trials(study, method)}) == [1e-3, 3e-3, 1e-2]
-    own = {m: sorted({v for t in runner.trials(study, m) for k, v in t.items() if k != "optimizer.learning_rate"})
+        assert sorted({t["optimizer.learning_rate"] for t in grid.trials(study, method)}) == [1e-3, 3e-3, 1e-2]
+    own = {m: sorted({v for t in grid.trials(study, m) for k, v in t.items() if k != "optimizer.learning_rate"})
            for m in study.order}
     # the two values of the second pass and one past the edge each selection sat on
     assert own["motor_mse"] == [0.03, 0.1, 1.0] and own["posenet_beta"] == [0.3, 1.0, 10.0]
     assert own["homoscedastic"] == [-3.0, 0.0, 3.0]
-    assert [t["optimizer.learning_rate"] for t in runner.trials(study, "reprojection")] == [3e-6, 1e-5, 3e-5, 1e-4,
+    assert [t["optimizer.learning_rate"] for t in grid.trials(study, "reprojection")] == [3e-6, 1e-5, 3e-5, 1e-4,
                                                                                               3e-4]
     assert study.tuning_seed not in study.seeds and list(study.seeds) == [0, 1, 2, 3, 4]
     finetune = [m for m in study.order if study.methods[m].init_from]
@@ -293,7 +295,7 @@ def test_the_second_pass_trials_are_points_of_the_new_grids_and_are_reused():
         for method in study.order:
             if study.methods[method].init_from:
                 continue
-            found = [(n, t) for n, t in zip(runs.trial_names(scene, method), runner.trials(study, method))
+            found = [(n, t) for n, t in zip(runs.trial_names(scene, method), grid.trials(study, method))
                      if runs.record(scene, method, n) is not None]
             assert len(found) >= 4, (scene, method)
             for name, settings in found:
@@ -309,12 +311,12 @@ def test_the_block_lengths_are_those_the_validation_errors_give():
     for scene in study.scenes:
         series = []
         for method, settings in study.block_length_from:
-            name = runner.trial_name(runner.run_key(dict(settings)))
-            series += runner.walk_series(os.path.join(results, scene, method, name,
-                                                         runner.VALIDATION_ERRORS_FILE))
+            name = grid.trial_name(grid.run_key(dict(settings)))
+            series += records.walk_series(os.path.join(results, scene, method, name,
+                                                         records.VALIDATION_ERRORS_FILE))
         assert len(series) == 2 * len(study.scenes[scene].validation_sequences) * len(study.block_length_from)
         assert statistics.block_length(series)["block"] == study.scenes[scene].block_length
-        with open(os.path.join(results, scene, runner.BLOCK_LENGTH_FILE)) as f:
+        with open(os.path.join(results, scene, records.BLOCK_LENGTH_FILE)) as f:
             assert json.load(f)["block"] == study.scenes[scene].block_length
 
 
@@ -349,18 +351,22 @@ def _tiny_study(tmp_path) -> ml_collections.ConfigDict:
     base = default.get_config()
     base.dataset = "tiny"
     study = ml_collections.ConfigDict()
-    study.scenes = {"tiny": dict(dataset="tiny", depths=(1.0,), validation_sequences=(), validation_rule="last")}
+    study.scenes = {"tiny": dict(dataset="tiny", depths=(1.0,), validation_sequences=(), validation_rule="last",
+                                 final_steps=0)}
     study.base = base
     study.scenes.tiny.block_length = 2
     study.methods = {
         "motor_mse": dict(loss="motor_mse", outputs="motor", grid=dict(field="lam_factor", choices=(1.0, 0.1)),
-                          learning_rates=(1e-3, 3e-3), init_from="", steps=5),
+                          learning_rates=(1e-3, 3e-3), init_from="", steps=5, monitor_train_frames=0,
+                          eval_every_epochs=1),
         "reprojection": dict(loss="reprojection", outputs="pose",
                              grid=dict(field="optimizer.learning_rate", choices=(1e-5, 1e-4)),
-                             learning_rates=(), init_from="motor_mse", steps=2),
+                             learning_rates=(), init_from="motor_mse", steps=2, monitor_train_frames=0,
+                             eval_every_epochs=1),
     }
     study.order = ("motor_mse", "reprojection")
     study.reference = "motor_mse"
+    study.decay_fraction = 1.0
     study.tuning_seed = 7
     study.seeds = (0, 1)
     study.retrieval_k = (1,)
@@ -369,7 +375,7 @@ def _tiny_study(tmp_path) -> ml_collections.ConfigDict:
     study.convergence = dict(flat_tolerance=0.05, target_ratio=3.0)
     study.block_length_from = (("motor_mse", (("optimizer.learning_rate", 3e-3), ("lam_factor", 1.0))),)
     os.makedirs(tmp_path / "results" / "tiny", exist_ok=True)
-    json.dump({"lam": 10.0}, open(tmp_path / "results" / "tiny" / runner.LAMBDA_FILE, "w"))
+    json.dump({"lam": 10.0}, open(tmp_path / "results" / "tiny" / records.LAMBDA_FILE, "w"))
     return study
 
 
@@ -485,10 +491,10 @@ def test_a_killed_study_resumes_from_its_results_even_on_a_fresh_machine(tmp_pat
                      os.path.join(motor, MOTOR_FINAL, "seed_0"), os.path.join(fine_tune, FINE_TUNE_FINAL, "seed_0"),
                      os.path.join(fine_tune, FINE_TUNE_FINAL, "seed_1")]
     seed_1 = os.path.join(FINE_TUNE_FINAL, "seed_1")
-    record = runner.read_record(str(tmp_path / "results"), "tiny", "reprojection", seed_1)
+    record = records.read_record(str(tmp_path / "results"), "tiny", "reprojection", seed_1)
     assert record["init_from"] == os.path.join(motor, MOTOR_FINAL, "seed_1") and record["steps"] == 2
     out = tmp_path / "results" / "tiny" / "reprojection" / seed_1
-    for name in (runner.ERRORS_FILE, runner.VALIDATION_ERRORS_FILE):
+    for name in (records.ERRORS_FILE, records.VALIDATION_ERRORS_FILE):
         with open(out / name) as f:
             assert f.readline().strip() == ("image_path,position_error_m,rotation_error_deg,"
                                             "retrieval_k1_position_error_m,retrieval_k1_rotation_error_deg")
@@ -516,7 +522,7 @@ def test_final_runs_train_the_scenes_final_budget_and_a_fine_tune_records_its_st
     assert budgets[os.path.join("tiny", "reprojection", FINE_TUNE_FINAL, "seed_1")] == 2  # a fine-tune: its own
     results = str(tmp_path / "results")
     trial, final = f"trial_{FINE_TUNE_KEYS[0]}", os.path.join(FINE_TUNE_FINAL, "seed_0")
-    starts = {name: runner.read_record(results, "tiny", "reprojection", name)["start_steps"] for name in (trial, final)}
+    starts = {name: records.read_record(results, "tiny", "reprojection", name)["start_steps"] for name in (trial, final)}
     assert starts == {trial: 5, final: 8}
     scene = study_report.summary(study, results)["scenes"]["tiny"]
     assert (scene["methods"]["motor_mse"]["steps"], scene["methods"]["motor_mse"]["trial_steps"]) == (8, 5)
@@ -528,18 +534,18 @@ def test_a_fine_tune_recorded_from_a_start_of_another_budget_is_refused(tmp_path
     study = _tiny_study(tmp_path)
     FakeRuns(monkeypatch)
     runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
-    path = tmp_path / "results" / "tiny" / "reprojection" / FINE_TUNE_FINAL / "seed_0" / runner.RUN_FILE
+    path = tmp_path / "results" / "tiny" / "reprojection" / FINE_TUNE_FINAL / "seed_0" / records.RUN_FILE
     record = json.loads(path.read_text())
     del record["start_steps"]  # as written before start_steps was recorded: its start had 5 steps
     path.write_text(json.dumps(record))
     rerun = FakeRuns(monkeypatch)
     runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     assert rerun.trained == []  # read as the legacy 5-step start: accepted, nothing retrained
-    config = runner.run_config(study, "tiny", "reprojection", record["settings"], 0, 10.0, final=True)
+    config = grid.run_config(study, "tiny", "reprojection", record["settings"], 0, 10.0, final=True)
     with pytest.raises(ValueError, match=r"reprojection/seed_0/study_run.json was made with .*'start_steps': 5"):
-        runner.check_record({**record, "start_steps": 5}, config, "tiny/reprojection/seed_0", record["settings"], 8)
+        records.check_record({**record, "start_steps": 5}, config, "tiny/reprojection/seed_0", record["settings"], 8)
     with pytest.raises(ValueError, match=r"was made with .*'init_from': 'tiny/motor_mse/"):
-        runner.check_record(record, config, "tiny/reprojection/seed_0", record["settings"], 8,
+        records.check_record(record, config, "tiny/reprojection/seed_0", record["settings"], 8,
                                init_from="tiny/motor_mse/final_other/seed_0")
 
 
@@ -615,8 +621,8 @@ def test_trials_are_keyed_by_settings_a_grown_grid_reuses_them_and_a_mismatch_is
     assert trained == ["final_lr0.003_lam_x10/seed_0", "final_lr0.003_lam_x10/seed_1", "trial_lr0.001_lam_x10",
                        "trial_lr0.003_lam_x10"]
     assert runs.selected("tiny", "motor_mse") == (5, {"optimizer.learning_rate": 3e-3, "lam_factor": 10.0})
-    assert os.path.exists(tmp_path / "results" / "tiny" / "motor_mse" / MOTOR_FINAL / "seed_0" / runner.RUN_FILE)
-    path = tmp_path / "results" / "tiny" / "motor_mse" / "trial_lr0.001_lam_x1" / runner.RUN_FILE
+    assert os.path.exists(tmp_path / "results" / "tiny" / "motor_mse" / MOTOR_FINAL / "seed_0" / records.RUN_FILE)
+    path = tmp_path / "results" / "tiny" / "motor_mse" / "trial_lr0.001_lam_x1" / records.RUN_FILE
     record = json.loads(path.read_text())
     record["settings"]["lam_factor"] = 0.1  # a record that is not what its key says
     path.write_text(json.dumps(record))
@@ -653,7 +659,7 @@ def test_the_block_length_is_fixed_from_retrained_validation_errors(tmp_path, mo
     FakeRuns(monkeypatch)
     runner.Study(study, tmp_path / "work", tmp_path / "results").run_scene("tiny")
     name = f"trial_{MOTOR_KEYS[2]}"
-    errors = tmp_path / "results" / "tiny" / "motor_mse" / name / runner.VALIDATION_ERRORS_FILE
+    errors = tmp_path / "results" / "tiny" / "motor_mse" / name / records.VALIDATION_ERRORS_FILE
     errors.unlink()  # a second-pass trial: no validation errors were kept
     walks = ["w0"] * 30 + ["w1"] * 40
     values = np.repeat(np.random.default_rng(0).gamma(2.0, 1.0, 14), 5)  # constant over blocks of 5 frames
@@ -674,7 +680,7 @@ def test_the_block_length_is_fixed_from_retrained_validation_errors(tmp_path, mo
     assert [_run_of(w)[1] for w, _ in retrained.trained] == [name]  # no checkpoint on a fresh machine
     series = [values[:30], values[:30], values[30:], values[30:]]  # walk x metric (position, rotation)
     assert out["block"] == statistics.block_length(series)["block"] and out["series"] == 4
-    assert json.loads((tmp_path / "results" / "tiny" / runner.BLOCK_LENGTH_FILE).read_text())["block"] == out["block"]
+    assert json.loads((tmp_path / "results" / "tiny" / records.BLOCK_LENGTH_FILE).read_text())["block"] == out["block"]
 
 
 @pytest.mark.slow

@@ -13,7 +13,7 @@ from configs import default
 from experiments.core import config_check
 from posenet import heads, losses, uncertainty
 from posenet.model import PoseNet, build_posenet
-from posenet.train import create_train_state, eval_step, train_step
+from posenet.steps import create_train_state, eval_step, train_step
 
 
 def _variables(model, images):

@@ -134,7 +134,7 @@ def test_unknown_outputs_are_rejected(make_config):
 
 
 def test_unknown_head_is_rejected(make_config):
-    with pytest.raises(ValueError, match="config.model.head"):
+    with pytest.raises(ValueError, match=r"head must be one of \('paper', 'pooled', 'baseline'\), got 'mlp'"):
         build_posenet(make_config(head="mlp").model)
 
 

@@ -12,7 +12,7 @@ import cga
 from posenet.metrics import point_cloud_error
 from posenet.model import PoseNet
 from posenet.reprojection import camera_points
-from posenet.train import create_train_state, eval_step
+from posenet.steps import create_train_state, eval_step
 
 RNG = np.random.default_rng(7)
 Q = np.array([0.8, -0.2, 0.4, 0.4]) / np.linalg.norm([0.8, -0.2, 0.4, 0.4])

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 import cga
 from posenet import losses, reprojection
 from posenet.model import PoseNet, fast_init
-from posenet.train import create_train_state, train_step
+from posenet.steps import create_train_state, train_step
 
 FX, FY, CX, CY = 500.0, 400.0, 320.0, 240.0
 INTRINSICS = np.array([[FX, FY, CX, CY]], np.float32)

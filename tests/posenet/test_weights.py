@@ -13,7 +13,7 @@ import pytest
 
 from posenet.inception import InceptionV3
 from posenet.keras_layout import inception_v3_graph, keras_layer_order
-from posenet.train import create_train_state
+from posenet.steps import create_train_state
 from posenet.weights import WEIGHTS_FILE, WEIGHTS_FILE_NO_TOP, WEIGHTS_URL, load_keras_inception_v3
 
 import keras  # noqa: E402  (tensorflow-cpu with Keras 3 is a project dependency)

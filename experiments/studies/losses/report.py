@@ -34,6 +34,8 @@ import numpy as np
 from experiments.evaluation import plots
 from experiments.core import rundir
 from experiments.studies.losses import runner
+from experiments.studies.losses import grid
+from experiments.studies.losses import records
 from experiments.studies import statistics
 
 METRICS = {"position": "position_error_m", "rotation": "rotation_error_deg"}
@@ -56,15 +58,15 @@ def final_errors(results_dir: str, scene: str, method: str, names) -> dict[str, 
     """
     tables = []
     for name in names:
-        path = os.path.join(results_dir, scene, method, name, runner.ERRORS_FILE)
+        path = os.path.join(results_dir, scene, method, name, records.ERRORS_FILE)
         if not os.path.exists(path):
             raise ValueError(f"{path}: missing (has {scene}/{method}/{name} finished?)")
-        tables.append(runner.read_errors(path))
+        tables.append(records.read_errors(path))
         if list(tables[-1]["image_path"]) != list(tables[0]["image_path"]):
             raise ValueError(f"{path}: its test frames differ from {names[0]}'s")
     order = np.argsort(tables[0]["image_path"].astype(str), kind="stable")
     out = {c: np.stack([t[c] for t in tables])[:, order] for c in tables[0] if c != "image_path"}
-    out["walks"] = np.array([runner.walk_of(p) for p in tables[0]["image_path"][order]], object)
+    out["walks"] = np.array([records.walk_of(p) for p in tables[0]["image_path"][order]], object)
     return out
 
 
@@ -128,7 +130,7 @@ def _method_entry(study, results_dir, scene, method, head) -> dict | None:
         "head": head, "steps": _record_steps(study, method, finals[0]),
         "trial_steps": _record_steps(study, method, trial_runs[0]),
         "selected": settings, "selected_trial": chosen, "selected_key": runs.selected_key(scene, method),
-        "selected_interior": runner.selected_interior(study, method, settings), "trials": len(trial_runs),
+        "selected_interior": grid.selected_interior(study, method, settings), "trials": len(trial_runs),
         "trial_results": [{"settings": r["settings"], "name": n, "lam": _lam(study, method, r),
                            "beta": _beta(study, method, r), "validation": r["validation"],
                            "diverged": r.get("diverged")}
@@ -163,7 +165,7 @@ def _start_steps(study, method: str, record: dict) -> int:
     if not study.methods[method].init_from:
         return 0
     found = record.get("start_steps")
-    return int(found) if found is not None else int(runner.legacy_start_steps(study, method))
+    return int(found) if found is not None else int(grid.legacy_start_steps(study, method))
 
 
 def _record_steps(study, method: str, record: dict) -> int:
@@ -172,7 +174,7 @@ def _record_steps(study, method: str, record: dict) -> int:
 
 
 def _retrieval_entry(study, base: dict, results_dir, scene, method, k) -> dict:
-    finals = [runner.read_record(results_dir, scene, method, n) for n in base["final_runs"]]
+    finals = [records.read_record(results_dir, scene, method, n) for n in base["final_runs"]]
     return {"head": base["head"], "steps": base["steps"], "selected": base["selected"], "trials": base["trials"],
             "features_of": method, "seeds": base["seeds"], "final_runs": base["final_runs"],
             "median_position_m": [r["test"]["retrieval"][f"k{k}"]["median_position_m"] for r in finals],
@@ -218,7 +220,7 @@ def scene_summary(study, results_dir: str, scene: str, partial: bool = False) ->
         for k in study.retrieval_k:
             methods[retrieval_name(study, method, k)] = _retrieval_entry(study, methods[method], results_dir,
                                                                           scene, method, k)
-    first = runner.read_record(results_dir, scene, study.reference, methods[study.reference]["final_runs"][0])
+    first = records.read_record(results_dir, scene, study.reference, methods[study.reference]["final_runs"][0])
     where = study.scenes[scene]
     val = first["validation"]
     return {
@@ -236,7 +238,7 @@ def scene_summary(study, results_dir: str, scene: str, partial: bool = False) ->
 
 
 def _read_lam(results_dir: str, scene: str) -> float | None:
-    path = os.path.join(results_dir, scene, runner.LAMBDA_FILE)
+    path = os.path.join(results_dir, scene, records.LAMBDA_FILE)
     if not os.path.exists(path):
         return None
     with open(path) as f:
@@ -327,7 +329,7 @@ def plot_curves(study, results_dir: str, scene: str, path: str, methods: dict) -
             continue
         colour, offset, names = f"C{i}", 0, methods[method]["final_runs"]
         for name in names:
-            record = runner.read_record(results_dir, scene, method, name) or {}
+            record = records.read_record(results_dir, scene, method, name) or {}
             offset = _start_steps(study, method, record) if record else offset
             points = rundir.read_validation_curve(os.path.join(results_dir, scene, method, name))
             for ax, key in zip(axes, CURVE_KEYS.values()):
@@ -355,7 +357,7 @@ def plot_fine_tune(study, results_dir: str, scene: str, method: str, path: str) 
     entry, runs = study.methods[method], reader(study, results_dir)
     start = runs.trial_records(scene, entry.init_from)[runs.selected(scene, entry.init_from)[0]]
     fig, axes = _figure()
-    for i, (name, settings) in enumerate(zip(runs.trial_names(scene, method), runner.trials(study, method))):
+    for i, (name, settings) in enumerate(zip(runs.trial_names(scene, method), grid.trials(study, method))):
         points = rundir.read_validation_curve(os.path.join(results_dir, scene, method, name))
         label = ", ".join(f"{k.split('.')[-1]} {v:g}" for k, v in settings.items())
         for ax, key in zip(axes, CURVE_KEYS.values()):

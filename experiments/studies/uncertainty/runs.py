@@ -16,6 +16,7 @@ import numpy as np
 from configs.studies import losses as study_config
 from experiments.evaluation import pipeline
 from experiments.studies.losses import runner
+from experiments.studies.losses import grid
 from experiments.studies import statistics
 from experiments.training import loop
 from posenet import uncertainty
@@ -30,7 +31,7 @@ def run_config(scene: str, seed: int, steps: int, learned: bool, workdir: str):
     study.base = study_config.base(steps)
     study.methods.motor_mse.steps = steps
     runs = runner.Study(study, os.path.join(workdir, "study"), os.path.join(workdir, "lams"))
-    config = runner.run_config(study, scene, "motor_mse", {"optimizer.learning_rate": _LEARNING_RATE,
+    config = grid.run_config(study, scene, "motor_mse", {"optimizer.learning_rate": _LEARNING_RATE,
                                                                "lam_factor": _LAM_FACTOR}, seed,
                                   runs.scene_lam(scene))
     config.model.uncertainty = "motor_variance" if learned else "none"

@@ -10,7 +10,7 @@ import pytest
 
 from posenet import losses
 from posenet.model import PoseNet
-from posenet.train import (
+from posenet.steps import (
     create_train_state,
     ema_update,
     eval_step,

@@ -50,6 +50,7 @@ class TrainState:
       apply_fn, tx, loss_fn, learning_rate_fn: static (not arrays): the model's ``apply``, the optimiser,
         the :class:`PoseLoss`, and the learning-rate schedule ``step -> lr``.
       ema_decay: static float, the EMA's decay per step (``config.optimizer.ema_decay``; 0 = no EMA).
+      lam: static float, the 1D-Up radius of the motors (``config.lam``) that the read-out decodes with.
     """
 
     step: jnp.ndarray
@@ -64,6 +65,7 @@ class TrainState:
     loss_fn: PoseLoss = struct.field(pytree_node=False)
     learning_rate_fn: Callable = struct.field(pytree_node=False)
     ema_decay: float = struct.field(pytree_node=False, default=0.0)
+    lam: float = struct.field(pytree_node=False, default=1.0)
 
     @property
     def variables(self) -> dict:
@@ -94,7 +96,7 @@ def make_learning_rate_schedule(config: Any) -> optax.Schedule:
     decay_rate = float(opt.decay_rate)
     if decay_steps <= 0 or decay_rate == 1.0:
         return optax.constant_schedule(lr)
-    floor_rate = float(opt.get("floor_rate", 0.0))
+    floor_rate = float(opt.floor_rate)
     return optax.exponential_decay(
         init_value=lr, transition_steps=decay_steps, decay_rate=decay_rate, staircase=bool(opt.staircase),
         end_value=lr * floor_rate if floor_rate > 0 else None,
@@ -204,6 +206,7 @@ def create_train_state(rng: jax.Array, config: Any, image_shape, model: Any = No
         loss_fn=loss_fn,
         learning_rate_fn=make_learning_rate_schedule(config),
         ema_decay=ema_decay,
+        lam=float(config.lam),
     )
 
 
@@ -278,7 +281,7 @@ def inference_step(state: TrainState, images: jnp.ndarray) -> dict[str, jnp.ndar
     """Predictions for images ``(B, S, S, 3)`` in inference mode (jit-able): ``pred_motor`` ``(B, 8)``, the
     raw network motor (a ``(t, q)`` head's output encoded with ``config.lam``); ``pred_position`` ``(B, 3)``
     and ``pred_orientation`` ``(B, 4)`` (unit, ``w >= 0``), in the target (normalised) space."""
-    return heads.read_out(predict(state, images), state.loss_fn.lam)
+    return heads.read_out(predict(state, images), state.lam)
 
 
 def eval_step(state: TrainState, batch: Mapping[str, Any]) -> dict[str, jnp.ndarray]:
@@ -288,10 +291,10 @@ def eval_step(state: TrainState, batch: Mapping[str, Any]) -> dict[str, jnp.ndar
     for a frame without valid points, padded frames included)."""
     outputs = predict(state, batch["image"])
     per_example, _ = state.loss_fn(state.loss_params, outputs, batch)
-    out = {**heads.read_out(outputs, state.loss_fn.lam), "loss": per_example}
+    out = {**heads.read_out(outputs, state.lam), "loss": per_example}
     if "points" in batch:
         points, valid = batch_points(batch, "eval_step's point_sq_error", intrinsics=False)
         out["point_sq_error"] = point_cloud_error(
-            out["pred_motor"], batch["target_position"], batch["orientation"], points, valid, state.loss_fn.lam
+            out["pred_motor"], batch["target_position"], batch["orientation"], points, valid, state.lam
         )
     return out

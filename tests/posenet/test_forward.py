@@ -1,5 +1,5 @@
-"""posenet.inference and its kernels (posenet.cpu.folded: folded BatchNorm; Eigen, Winograd and
-matrix-product kernels) against posenet.train.inference_step."""
+"""posenet.forward and its kernels (posenet.cpu.folded: folded BatchNorm; Eigen, Winograd and
+matrix-product kernels) against posenet.steps.inference_step."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from posenet import inference
+from posenet import forward
 from posenet.cpu import folded
 from posenet.inception import InceptionV3
-from posenet.train import create_train_state
-from posenet.train import inference_step as _inference_step
+from posenet.steps import create_train_state
+from posenet.steps import inference_step as _inference_step
 
 inference_step = jax.jit(_inference_step)  # the reference, compiled once per network
 
@@ -86,7 +86,7 @@ def test_fast_inference_equals_inference_step_in_float32_with_winograd(monkeypat
     """The paper head; the pooled head is checked with the other kernels and the baseline head with the EMA."""
     monkeypatch.setattr(folded, "WINOGRAD_MIN_CHANNELS", 1)  # every 3x3 stride-1 layer, even narrow
     state, images = state_of("paper"), _images()
-    fn = inference.make_inference_fn(state, convolutions="winograd")
+    fn = forward.make_inference_fn(state, convolutions="winograd")
     _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
 
 
@@ -94,7 +94,7 @@ def test_fast_inference_equals_inference_step_in_float32_with_winograd(monkeypat
 @pytest.mark.parametrize("convolutions", ["eigen", "matmul", "xla"])  # "auto" (eigen): the EMA test
 def test_fast_inference_equals_inference_step_with_every_kernel_choice(fast_compile, state_of, convolutions):
     state, images = state_of("pooled", conv_impl="xla"), _images()
-    fn = inference.make_inference_fn(state, convolutions=convolutions)
+    fn = forward.make_inference_fn(state, convolutions=convolutions)
     _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
 
 
@@ -102,14 +102,14 @@ def test_fast_inference_equals_inference_step_with_every_kernel_choice(fast_comp
 def test_fast_inference_equals_inference_step_for_the_baseline_trunk_with_a_motor_output(fast_compile, state_of):
     state, images = state_of("baseline", conv_impl="xla", outputs="motor"), _images()
     assert state.apply_fn.__self__.outputs == "motor"
-    fn = inference.make_inference_fn(state, convolutions="matmul")
+    fn = forward.make_inference_fn(state, convolutions="matmul")
     _assert_same_predictions(fn(images), inference_step(state, images), 1e-4)
 
 
 @pytest.mark.slow
 def test_fast_inference_carries_the_learned_variance(fast_compile, state_of):
     state, images = state_of("baseline", conv_impl="xla", outputs="motor", uncertainty="motor_variance"), _images()
-    fn = inference.make_inference_fn(state, convolutions="eigen")
+    fn = forward.make_inference_fn(state, convolutions="eigen")
     expected = inference_step(state, images)
     assert expected["pred_log_variance"].shape == (2, 8)
     _assert_same_predictions(fn(images), expected, 1e-4, keys=("pred_motor", "pred_position", "pred_orientation",
@@ -121,7 +121,7 @@ def test_a_refused_xla_option_falls_back_to_the_defaults_with_a_warning(monkeypa
                                                                         caplog):
     monkeypatch.setattr(folded, "EIGEN_COMPILER_OPTIONS", (("xla_cpu_no_such_option_anywhere", "1"),))
     state, images = state_of("pooled", conv_impl="xla"), _images()
-    fn = inference.make_inference_fn(state, convolutions="eigen")
+    fn = forward.make_inference_fn(state, convolutions="eigen")
     with caplog.at_level(logging.WARNING):
         got = fn(images)
         again = fn(images)
@@ -168,7 +168,7 @@ def test_fast_inference_reads_the_moving_average(fast_compile, state_of):
     ema = jax.tree_util.tree_map(lambda p: p * (1.0 + 0.1 * rng.normal(size=p.shape)).astype(np.float32),
                                  state.params)
     state, images = state.replace(ema_params=ema), _images()
-    got, expected = inference.make_inference_fn(state)(images), inference_step(state, images)
+    got, expected = forward.make_inference_fn(state)(images), inference_step(state, images)
     _assert_same_predictions(got, expected, 1e-4)
     plain = inference_step(state.replace(ema_decay=0.0), images)
     assert np.abs(np.asarray(got["pred_motor"]) - np.asarray(plain["pred_motor"])).max() > 1e-3
@@ -182,7 +182,7 @@ def test_bfloat16_fast_inference_is_as_close_to_float32_as_the_bfloat16_referenc
     exact = inference_step(state_of("paper"), images)["pred_motor"]
     state = state_of("paper", dtype="bfloat16")
     reference = inference_step(state, images)["pred_motor"]
-    got = inference.make_inference_fn(state)(images)["pred_motor"]
+    got = forward.make_inference_fn(state)(images)["pred_motor"]
     own_error = np.abs(np.asarray(reference) - np.asarray(exact)).max()
     assert 0 < own_error < 0.05
     assert np.abs(np.asarray(got) - np.asarray(exact)).max() <= 2 * own_error
@@ -191,4 +191,4 @@ def test_bfloat16_fast_inference_is_as_close_to_float32_as_the_bfloat16_referenc
 @pytest.mark.slow
 def test_fast_inference_equals_inference_step_at_width_one(fast_compile, state_of):
     state, images = state_of("paper", width=1.0, conv_impl="auto"), _images(batch=1)
-    _assert_same_predictions(inference.make_inference_fn(state)(images), inference_step(state, images), 1e-4)
+    _assert_same_predictions(forward.make_inference_fn(state)(images), inference_step(state, images), 1e-4)

@@ -1,7 +1,7 @@
 """An inference-only forward pass of a trained PoseNet, faster on XLA:CPU than ``apply(train=False)``.
 
-:func:`make_inference_fn` turns a :class:`posenet.train.TrainState` into ``fn(images) -> predictions``
-with the values of :func:`posenet.train.inference_step` (up to float rounding), computed differently:
+:func:`make_inference_fn` turns a :class:`posenet.steps.TrainState` into ``fn(images) -> predictions``
+with the values of :func:`posenet.steps.inference_step` (up to float rounding), computed differently:
 BatchNorm folded into the convolutions once, outside jit, and the convolutions run on the kernels
 ``convolutions`` names (:data:`CONVOLUTIONS`: Eigen, Winograd, matrix products or ``lax.conv``; see
 :func:`posenet.cpu.folded.resolve_convolutions`).
@@ -46,22 +46,22 @@ def _foldable(model: Any) -> bool:
 
 
 def make_inference_fn(state: Any, convolutions: str = "auto") -> Callable[[jnp.ndarray], dict[str, jnp.ndarray]]:
-    """A jitted ``fn(images)`` with the values of ``posenet.train.inference_step(state, images)``.
+    """A jitted ``fn(images)`` with the values of ``posenet.steps.inference_step(state, images)``.
 
-    ``state``: a :class:`posenet.train.TrainState` whose model is a :class:`posenet.model.PoseNet` on an
-    :class:`InceptionV3` backbone; its :attr:`~posenet.train.TrainState.eval_variables` (the EMA
+    ``state``: a :class:`posenet.steps.TrainState` whose model is a :class:`posenet.model.PoseNet` on an
+    :class:`InceptionV3` backbone; its :attr:`~posenet.steps.TrainState.eval_variables` (the EMA
     parameters when ``state.ema_decay > 0``) are folded once, here. ``images`` float32 ``(B, S, S, 3)``,
     prepared. Returns ``{"pred_motor" (B, 8), "pred_position" (B, 3), "pred_orientation" (B, 4)}`` float32
-    in the target (normalised) space, as :func:`posenet.train.inference_step`. Later changes to ``state``
+    in the target (normalised) space, as :func:`posenet.steps.inference_step`. Later changes to ``state``
     are not seen. ``convolutions``: the kernels (:data:`CONVOLUTIONS`); the training config's
     ``model.conv_impl`` does not enter, since all kernels give the same values up to rounding.
     Another backbone: the jitted reference itself.
     """
-    from posenet import train as posenet_train  # train imports losses; keep this module light
+    from posenet import steps  # train imports losses; keep this module light
 
     model = getattr(state.apply_fn, "__self__", None)
     if not _foldable(model):
-        reference = jax.jit(posenet_train.inference_step)
+        reference = jax.jit(steps.inference_step)
         return lambda images: reference(state, images)
     backbone = model.backbone
     variables = state.eval_variables
@@ -72,7 +72,7 @@ def make_inference_fn(state: Any, convolutions: str = "auto") -> Callable[[jnp.n
     if backbone.include_top:
         weights["predictions"] = params["backbone"]["predictions"]
     head: PoseHead = pose_head(model)
-    lam = state.loss_fn.lam
+    lam = state.lam
 
     def run(weights, images):
         features = _features(plan, backbone, weights, images)
