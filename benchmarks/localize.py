@@ -13,7 +13,7 @@ second, with the best rounds too (``ratio_best_rounds``: Keras' rounds are bimod
 Flags: ``--convolutions`` (``posenet.forward.CONVOLUTIONS``), ``--compare-convolutions KIND ...`` (more
 fast-path sides, JSON ``<kind>_images_per_s``), ``--path fast|plain|both`` (``plain``: the jitted
 ``posenet.steps.inference_step``; ``both`` adds ``plain_images_per_s``, ``fast_over_plain``), ``--dtype``,
-``--keras-policy``, ``--xla-preset`` (:data:`benchmarks.train_step.XLA_PRESETS`), ``--keep-freed-memory``,
+``--keras-policy``, ``--xla-preset`` (:data:`benchmarks.prelude.XLA_PRESETS`), ``--keep-freed-memory``,
 ``--skip-keras``. ``--quick``: a smoke run of the same code with :data:`QUICK` (explicit flags win; not
 benchmark figures): batch 2 at 75x75, 2 rounds of 1 batch, Keras kept.
 
@@ -29,15 +29,16 @@ import os
 import statistics
 import time
 
-from benchmarks.train_step import MIN_RESOLUTION, XLA_PRESETS
+from benchmarks import prelude
+from benchmarks.prelude import MIN_RESOLUTION
 
 RESOLUTION = 224  # default --resolution, the scene configs' image_size
 # --quick (tests/benchmarks/test_quick.py): the same code path at the smallest sizes, Keras kept.
 QUICK = {"batch": 2, "resolution": MIN_RESOLUTION, "steps": 1, "rounds": 2, "warmup": 1}
 
 
-def _parse(argv=None) -> argparse.Namespace:
-    """The command line ``argv`` (default ``sys.argv[1:]``); ``--quick`` changes the defaults to :data:`QUICK`."""
+def _parser() -> argparse.ArgumentParser:
+    """This benchmark's own arguments (``benchmarks.prelude`` adds the shared ones and ``--quick``)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--resolution", type=int, default=RESOLUTION, help=f"image side, px (at least {MIN_RESOLUTION})")
@@ -52,25 +53,11 @@ def _parse(argv=None) -> argparse.Namespace:
                    choices=["eigen", "winograd", "matmul", "xla"],
                    help="more fast-path sides with these kernels, timed in the same rounds")
     p.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"], help="our compute dtype")
-    p.add_argument("--xla-preset", default="default", choices=sorted(XLA_PRESETS))
-    p.add_argument("--keras-policy", default="float32", choices=["float32", "mixed_bfloat16"])
     p.add_argument("--skip-keras", action="store_true", help="time our side only (ratio is null)")
-    p.add_argument("--keep-freed-memory", action=argparse.BooleanOptionalAction, default=True,
-                   help="posenet.cpu.host_memory.keep_freed_memory() for our process (Keras runs in its own, "
-                        "with the default malloc settings); default on")
-    p.add_argument("--quick", action="store_true", help=f"smoke-run settings {QUICK} (explicit flags win)")
-    if p.parse_known_args(argv)[0].quick:
-        p.set_defaults(**QUICK)
-    return p.parse_args(argv)
+    return p
 
 
-ARGS = _parse() if __name__ == "__main__" else None
-if ARGS is not None and XLA_PRESETS[ARGS.xla_preset]:
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + XLA_PRESETS[ARGS.xla_preset]).strip()
-if ARGS is not None and ARGS.keep_freed_memory:  # before JAX starts its threads
-    from posenet.cpu.host_memory import keep_freed_memory
-
-    ARGS.keep_freed_memory = keep_freed_memory()
+ARGS = prelude.parse(_parser(), QUICK) if __name__ == "__main__" else None  # before JAX is imported
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -155,36 +142,6 @@ class KerasSide:
         return time.perf_counter() - t0
 
 
-def _keras_worker(conn, args_dict, images) -> None:
-    """Body of the Keras process: build :class:`KerasSide`, then run batches on request until told to stop."""
-    side = KerasSide(argparse.Namespace(**args_dict), images)
-    conn.send(side.compile_s)
-    while (steps := conn.recv()) is not None:
-        conn.send(side.run(steps))
-
-
-class KerasProcess:
-    """:class:`KerasSide` in a spawned process (a fresh interpreter: TensorFlow's threads, none of JAX's,
-    and malloc's default settings), driven batch by batch so that the rounds interleave with ours."""
-
-    def __init__(self, args, images):
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_keras_worker, args=(child, vars(args), images), daemon=True)
-        self._proc.start()
-        self.compile_s = self._conn.recv()
-
-    def run(self, n) -> float:
-        self._conn.send(n)
-        return self._conn.recv()
-
-    def close(self) -> None:
-        self._conn.send(None)
-        self._proc.join(timeout=60)
-
-
 def main(args) -> dict:
     images = _images(args)
     sides = {"flax": FlaxSide(args, images, plain=args.path == "plain")}
@@ -193,18 +150,8 @@ def main(args) -> dict:
     for kind in args.compare_convolutions:
         sides[kind] = FlaxSide(args, images, convolutions=kind)
     if not args.skip_keras:
-        sides["keras"] = KerasProcess(args, images)
-    for side in sides.values():
-        side.run(args.warmup)
-    rates = {name: [] for name in sides}
-    for r in range(args.rounds):
-        order = list(sides) if r % 2 == 0 else list(sides)[::-1]
-        for name in order:
-            dt = sides[name].run(args.steps)
-            rates[name].append(args.batch * args.steps / dt)
-            print(f"round {r} {name}: {1000 * dt / args.steps:.0f} ms/batch, {rates[name][-1]:.2f} images/s", flush=True)
-    if "keras" in sides:
-        sides["keras"].close()
+        sides["keras"] = prelude.SpawnedSide(KerasSide, args, images)
+    rates = prelude.time_rounds(sides, args, "batch")
     median = {name: statistics.median(r) for name, r in rates.items()}
     flax_rate, keras_rate = median["flax"], median.get("keras")
     device = jax.devices()[0]

@@ -10,7 +10,7 @@ process (default malloc settings), driven round by round over a pipe; ours first
 :func:`posenet.cpu.host_memory.keep_freed_memory` (``--no-keep-freed-memory``: malloc as is).
 
 Flags: ``--dtype``, ``--width`` (ours; Keras has width 1.0 only), ``--conv-impl``, ``--keras-policy``,
-``--xla-preset`` (:data:`XLA_PRESETS`, set before JAX starts), ``--skip-keras`` (ours only). ``--quick``:
+``--xla-preset`` (:data:`benchmarks.prelude.XLA_PRESETS`, set before JAX starts), ``--skip-keras`` (ours only). ``--quick``:
 a smoke run of the same code with :data:`QUICK` (explicit flags win; not benchmark figures): batch 2 at
 75x75, 2 rounds of 1 step and ``--skip-keras`` (``--no-skip-keras`` keeps Keras, whose first step alone,
 tracing the gradient graph, takes over a minute of CPU even at that size).
@@ -30,25 +30,15 @@ import statistics
 import sys
 import time
 
-# XLA:CPU flag sets tried (results in docs/2026-12-cpu-performance.md); "default" is what a plain
-# `import jax` gets.
-XLA_PRESETS = {
-    "default": "",
-    # YNNPACK (XNNPACK's successor) runs convolutions, dots and reductions by default in this jaxlib;
-    # these keep it for convolutions and dots only, or switch it off (XLA's own emitters / Eigen).
-    "ynn_conv_dot": "--xla_cpu_experimental_ynn_fusion_type=individual_convolution,individual_dot",
-    "no_ynn": "--xla_cpu_experimental_ynn_fusion_type=",
-    "onednn": "--xla_cpu_use_onednn=true --xla_cpu_experimental_onednn_custom_call=true",
-    "xnnpack": "--xla_cpu_use_xnnpack=true",
-    "fast_math": "--xla_cpu_enable_fast_math=true",
-}
-MIN_RESOLUTION = 75  # keras.applications.InceptionV3 (and posenet.inception.MIN_INPUT_SIZE) refuse smaller
+from benchmarks import prelude
+from benchmarks.prelude import MIN_RESOLUTION
+
 # --quick (tests/benchmarks/test_quick.py): the same code path at the smallest sizes, Flax side only.
 QUICK = {"batch": 2, "resolution": MIN_RESOLUTION, "steps": 1, "rounds": 2, "warmup": 1, "skip_keras": True}
 
 
-def _parse(argv=None) -> argparse.Namespace:
-    """The command line ``argv`` (default ``sys.argv[1:]``); ``--quick`` changes the defaults to :data:`QUICK`."""
+def _parser() -> argparse.ArgumentParser:
+    """This benchmark's own arguments (``benchmarks.prelude`` adds the shared ones and ``--quick``)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--resolution", type=int, default=224)
@@ -57,28 +47,13 @@ def _parse(argv=None) -> argparse.Namespace:
     p.add_argument("--warmup", type=int, default=2, help="untimed steps per side after compilation")
     p.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"], help="Flax compute dtype")
     p.add_argument("--width", type=float, default=1.0, help="Flax width multiplier (Keras has 1.0 only)")
-    p.add_argument("--xla-preset", default="default", choices=sorted(XLA_PRESETS))
     p.add_argument("--conv-impl", default="auto", choices=["xla", "matmul", "auto"], help="config.model.conv_impl")
-    p.add_argument("--keras-policy", default="float32", choices=["float32", "mixed_bfloat16"],
-                   help="Keras dtype policy (mixed_bfloat16: bfloat16 compute, float32 variables)")
     p.add_argument("--skip-keras", action=argparse.BooleanOptionalAction, default=False,
                    help="time the Flax side only (ratio is null); --no-skip-keras keeps Keras under --quick")
-    p.add_argument("--keep-freed-memory", action=argparse.BooleanOptionalAction, default=True,
-                   help="posenet.cpu.host_memory.keep_freed_memory() for our process (Keras runs in its own, "
-                        "with the default malloc settings); default on")
-    p.add_argument("--quick", action="store_true", help=f"smoke-run settings {QUICK} (explicit flags win)")
-    if p.parse_known_args(argv)[0].quick:
-        p.set_defaults(**QUICK)
-    return p.parse_args(argv)
+    return p
 
 
-ARGS = _parse() if __name__ == "__main__" else None
-if ARGS is not None and XLA_PRESETS[ARGS.xla_preset]:
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + XLA_PRESETS[ARGS.xla_preset]).strip()
-if ARGS is not None and ARGS.keep_freed_memory:  # before JAX starts its threads
-    from posenet.cpu.host_memory import keep_freed_memory
-
-    ARGS.keep_freed_memory = keep_freed_memory()
+ARGS = prelude.parse(_parser(), QUICK) if __name__ == "__main__" else None  # before JAX is imported
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -162,53 +137,12 @@ class KerasSide:
         return time.perf_counter() - t0
 
 
-def _keras_worker(conn, args_dict, batch) -> None:
-    """Body of the Keras process: build :class:`KerasSide`, then run steps on request until told to stop."""
-    side = KerasSide(argparse.Namespace(**args_dict), batch)
-    conn.send(side.compile_s)
-    while (steps := conn.recv()) is not None:
-        conn.send(side.run(steps))
-
-
-class KerasProcess:
-    """:class:`KerasSide` in a process of its own (started with ``spawn``, so a fresh interpreter with
-    the C library's default malloc settings and TensorFlow's own threads, none of JAX's), driven step
-    batch by step batch so that the rounds still interleave with ours."""
-
-    def __init__(self, args, batch):
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_keras_worker, args=(child, vars(args), batch), daemon=True)
-        self._proc.start()
-        self.compile_s = self._conn.recv()
-
-    def run(self, n) -> float:
-        self._conn.send(n)
-        return self._conn.recv()
-
-    def close(self) -> None:
-        self._conn.send(None)
-        self._proc.join(timeout=60)
-
-
 def main(args) -> dict:
     batch = _batch(args)
     sides = {"flax": FlaxSide(args, batch)}
     if not args.skip_keras:
-        sides["keras"] = KerasProcess(args, batch)
-    for side in sides.values():
-        side.run(args.warmup)
-    rates = {name: [] for name in sides}
-    for r in range(args.rounds):
-        order = list(sides) if r % 2 == 0 else list(sides)[::-1]
-        for name in order:
-            dt = sides[name].run(args.steps)
-            rates[name].append(args.batch * args.steps / dt)
-            print(f"round {r} {name}: {1000 * dt / args.steps:.0f} ms/step, {rates[name][-1]:.2f} images/s", flush=True)
-    if "keras" in sides:
-        sides["keras"].close()
+        sides["keras"] = prelude.SpawnedSide(KerasSide, args, batch)
+    rates = prelude.time_rounds(sides, args, "step")
     flax_rate = statistics.median(rates["flax"])
     keras_rate = statistics.median(rates["keras"]) if "keras" in rates else None
     device = jax.devices()[0]

@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 import tensorflow_datasets as tfds
 
+import datasets  # noqa: F401  (registers the package's builders with TFDS)
+
 from datasets import features as features_lib
 from datasets import labels as labels_lib
 
@@ -103,8 +105,6 @@ class DatasetLocation:
 
     def builder(self) -> tfds.core.DatasetBuilder:
         """The TFDS builder at this location, prepared or not."""
-        import datasets  # noqa: F401  (registers the builders)
-
         return tfds.builder(self.name, data_dir=self.data_dir)
 
 

@@ -24,6 +24,18 @@ from datasets import points as points_lib
 from datasets import sources
 
 
+SCIPY_QUATERNIONS_NOTE = (  # the 1.0.1 release of the Cambridge and 7-Scenes builders
+    "Quaternions computed with scipy, differences of at most ~4e-16 from 1.0.0; float32 labels identical; a "
+    "quaternion with w == 0 exactly takes scipy's sign (first non-zero of x, y, z > 0).")
+
+
+def manual_download_instructions(get: str, put: str) -> str:
+    """A scene builder's ``MANUAL_DOWNLOAD_INSTRUCTIONS``: where to ``get`` the zip by hand when its link
+    is dead, and what to ``put`` in the manual directory."""
+    return (f"The builder downloads the scene zip itself; if the link is dead, {get} and put {put} in the "
+            "manual directory (default <data_dir>/downloads/manual/, or --manual_dir / config.manual_dir).")
+
+
 @dataclasses.dataclass(eq=False)
 class SceneConfig(tfds.core.BuilderConfig):
     """One scene of a real dataset.

@@ -13,6 +13,8 @@ import io
 import numpy as np
 from PIL import Image, ImageEnhance
 
+from datasets import sources
+
 PREPROCESSING_MODES = ("inception", "paper")
 #: Channel order of the network input: "rgb", or "bgr" as the notebook's cv2.imread gives.
 CHANNEL_ORDERS = ("rgb", "bgr")
@@ -134,8 +136,6 @@ def prepare_photo(data: bytes, transform: ImageTransform, *, short_side: int, jp
     evaluation pipeline prepares a stored test frame: ``sources.encode_frame`` (what the builders store:
     upright RGB, shorter side ``short_side``, JPEG ``jpeg_quality``), then ``transform.view(..., view)``
     (view 0: the evaluation transform itself)."""
-    from datasets import sources
-
     stored = sources.encode_frame(data, where=where, short_side=short_side, jpeg_quality=jpeg_quality)
     return transform.view(stored, view, where=where)
 

@@ -4,7 +4,7 @@ Runs the trained network of a workdir on the test split and writes, into the wor
 ``--output_dir``): ``results.json``, ``predictions.csv``, ``table1_row.md`` and ``figures/fig*.png``.
 ``--split=train`` or ``validation`` writes the same files into ``DIR/eval_<split>/`` instead (unless
 ``--output_dir`` is given), leaving the test reports alone. ``--tta=K`` and ``--sequence_smoothing=W``
-evaluate with test-time views or the sequence smoother (``experiments.inference.localizer``); ``--retrieval=1,5``
+evaluate with test-time views or the sequence smoother (``experiments.inference.estimate``); ``--retrieval=1,5``
 adds image retrieval in the run's feature space and the nearest-training-pose oracle
 (``experiments.evaluation.retrieval``). ``--workdir`` repeated evaluates an ensemble of runs of one config (the mean
 of their motors, their spread as the uncertainty) and then needs ``--output_dir``. With an uncertainty
@@ -19,20 +19,14 @@ import os
 from absl import app, flags
 
 from configs import scenes
-from experiments.evaluation import pipeline
-from experiments.evaluation import retrieval
-from experiments.core import rundir
+from experiments.core import cli, rundir
+from experiments.evaluation import pipeline, retrieval
 
-_WORKDIR = flags.DEFINE_multi_string("workdir", None, "Directory of an experiments.train run (repeatable: an "
-                                     "ensemble of runs of one config; needs --output_dir).")
-_CHECKPOINT = flags.DEFINE_string("checkpoint", None, "best | latest | STEP (default: config.eval_checkpoint).")
+_RUN = cli.define_prediction_flags("Directory of an experiments.train run (repeatable: an ensemble of runs of "
+                                   "one config; needs --output_dir).")
 _SPLIT = flags.DEFINE_enum("split", "test", ["test", "validation", "train"],
                            "Frames to evaluate: the test split, the held-out validation frames, or the "
                            "training frames (no augmentation; to tell under- from overfitting).")
-_TTA = flags.DEFINE_integer("tta", 1, "Test-time views averaged on the motor manifold (1 = off; see "
-                            "experiments.inference.localizer).")
-_SMOOTHING = flags.DEFINE_integer("sequence_smoothing", 0, "Window (frames) of the smoother over each test "
-                                  "sequence's motors (0 = off).")
 _RETRIEVAL = flags.DEFINE_list("retrieval", [], "Neighbour counts k of the retrieval reference (e.g. 1,5; "
                                "empty = off).")
 _OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (default: the workdir for the test "
@@ -42,14 +36,15 @@ _OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (defau
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
-    workdirs = list(_WORKDIR.value)
+    workdirs = list(_RUN.workdir.value)
     if len(workdirs) > 1 and not _OUTPUT.value:
         raise app.UsageError(f"{len(workdirs)} --workdir (an ensemble) need --output_dir: the reports belong to "
                              "none of the members")
     title = scenes.title(rundir.read_config(workdirs[0]).dataset)
-    results = pipeline.evaluate(workdirs if len(workdirs) > 1 else workdirs[0], _CHECKPOINT.value, _SPLIT.value, _OUTPUT.value, title=title,
-                                  tta=_TTA.value, sequence_smoothing=_SMOOTHING.value,
-                                  retrieval=retrieval.parse_ks(_RETRIEVAL.value))
+    results = pipeline.evaluate(workdirs if len(workdirs) > 1 else workdirs[0], _RUN.checkpoint.value, _SPLIT.value,
+                                _OUTPUT.value, title=title, tta=_RUN.tta.value,
+                                sequence_smoothing=_RUN.sequence_smoothing.value,
+                                retrieval=retrieval.parse_ks(_RETRIEVAL.value))
     print(results["table_markdown"])
     out = _OUTPUT.value or pipeline.default_output_dir(os.path.abspath(workdirs[0]), _SPLIT.value)
     print(f"results: {os.path.join(out, 'results.json')}; per-frame: {os.path.join(out, 'predictions.csv')}")

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from posenet.cpu.folded import CONVOLUTIONS, FoldedOps, JitWithOptions, Plan, fold_backbone, make_plan
 from posenet.heads import PoseHead, read_out
 from posenet.inception import InceptionV3, classifier, global_average_pool, inception_v3_body
+from posenet import steps
 from posenet.model import pose_head
 
 __all__ = ["CONVOLUTIONS", "make_inference_fn"]
@@ -57,8 +58,6 @@ def make_inference_fn(state: Any, convolutions: str = "auto") -> Callable[[jnp.n
     ``model.conv_impl`` does not enter, since all kernels give the same values up to rounding.
     Another backbone: the jitted reference itself.
     """
-    from posenet import steps  # train imports losses; keep this module light
-
     model = getattr(state.apply_fn, "__self__", None)
     if not _foldable(model):
         reference = jax.jit(steps.inference_step)

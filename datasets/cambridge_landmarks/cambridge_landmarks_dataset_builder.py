@@ -91,8 +91,7 @@ class Builder(scene_builder.SceneBuilder):
     VERSION = tfds.core.Version("1.1.0")
     RELEASE_NOTES = {
         "1.0.0": "First release: 6 scenes, camera-to-world quaternions, cleaned poses.",
-        "1.0.1": "Quaternions computed with scipy, differences of at most ~4e-16 from 1.0.0; float32 labels "
-                 "identical; a quaternion with w == 0 exactly takes scipy's sign (first non-zero of x, y, z > 0).",
+        "1.0.1": scene_builder.SCIPY_QUATERNIONS_NOTE,
         "1.1.0": "New features points, points_valid (a sample of the cleaned reconstruction.nvm points each frame "
                  "observes) and intrinsics (nvm focal scaled to the stored image); the scene's cleaned cloud in "
                  "scene_points.npz; metadata 'points'. Images and poses unchanged.",
@@ -104,15 +103,13 @@ class Builder(scene_builder.SceneBuilder):
         dataset="Cambridge Landmarks", markers=LABEL_FILES, contents="(and seqN/frameNNNNN.png images)"
     )
     ORIENTATION = "camera-to-world unit quaternion wxyz, w >= 0 (conjugate of the file's WPQR)"
-    MANUAL_DOWNLOAD_INSTRUCTIONS = (
-        "The builder downloads the scene zip itself; if the link is dead, download it by hand from the "
-        "University of Cambridge repository (https://www.repository.cam.ac.uk, search 'Cambridge Landmarks' "
-        "or use the handle URLs in datasets/cambridge_landmarks/README.md: KingsCollege 1810/251342, "
-        "OldHospital 1810/251340, ShopFacade 1810/251336, StMarysChurch 1810/251294, GreatCourt "
-        "1810/251291, Street 1810/251292) and put either '<Scene>.zip' itself or its extracted '<Scene>/' "
-        "folder (with dataset_train.txt, dataset_test.txt and the seq*/ image folders) in the manual "
-        "directory (default <data_dir>/downloads/manual/, or --manual_dir / config.manual_dir)."
-    )
+    MANUAL_DOWNLOAD_INSTRUCTIONS = scene_builder.manual_download_instructions(
+        get="download it by hand from the University of Cambridge repository (https://www.repository.cam.ac.uk, "
+            "search 'Cambridge Landmarks' or use the handle URLs in datasets/cambridge_landmarks/README.md: "
+            "KingsCollege 1810/251342, OldHospital 1810/251340, ShopFacade 1810/251336, StMarysChurch "
+            "1810/251294, GreatCourt 1810/251291, Street 1810/251292)",
+        put="either '<Scene>.zip' itself or its extracted '<Scene>/' folder (with dataset_train.txt, "
+            "dataset_test.txt and the seq*/ image folders)")
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
         tree = self._scene_tree(dl_manager)

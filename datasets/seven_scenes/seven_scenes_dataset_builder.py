@@ -131,8 +131,7 @@ class Builder(scene_builder.SceneBuilder):
     VERSION = tfds.core.Version("1.2.0")
     RELEASE_NOTES = {
         "1.0.0": "First release: 7 scenes, official splits, camera-to-world quaternions.",
-        "1.0.1": "Quaternions computed with scipy, differences of at most ~4e-16 from 1.0.0; float32 labels "
-                 "identical; a quaternion with w == 0 exactly takes scipy's sign (first non-zero of x, y, z > 0).",
+        "1.0.1": scene_builder.SCIPY_QUATERNIONS_NOTE,
         "1.1.0": "New features points, points_valid (a sample of each frame's depth map back-projected to the "
                  "world) and intrinsics (depth camera, scaled to the stored image); the scene cloud (union of "
                  "the samples) in scene_points.npz; metadata 'points'. Images and poses unchanged.",
@@ -146,13 +145,12 @@ class Builder(scene_builder.SceneBuilder):
         dataset="7-Scenes", markers=SPLIT_FILES, contents="and seq-XX.zip (or seq-XX/) sequences"
     )
     ORIENTATION = "camera-to-world unit quaternion wxyz, w >= 0 (from the 4x4 pose matrices)"
-    MANUAL_DOWNLOAD_INSTRUCTIONS = (
-        "The builder downloads the scene zip itself; if the link is dead, get '<scene>.zip' (chess, fire, "
-        "heads, office, pumpkin, redkitchen, stairs) from Microsoft Research's 'RGB-D Dataset 7-Scenes' page "
-        "(https://www.microsoft.com/en-us/research/project/rgb-d-dataset-7-scenes/) and put either the zip "
-        "or its extracted '<scene>/' folder (TrainSplit.txt, TestSplit.txt, seq-XX.zip or seq-XX/) in the "
-        "manual directory (default <data_dir>/downloads/manual/, or --manual_dir / config.manual_dir)."
-    )
+    MANUAL_DOWNLOAD_INSTRUCTIONS = scene_builder.manual_download_instructions(
+        get="get '<scene>.zip' (chess, fire, heads, office, pumpkin, redkitchen, stairs) from Microsoft "
+            "Research's 'RGB-D Dataset 7-Scenes' page "
+            "(https://www.microsoft.com/en-us/research/project/rgb-d-dataset-7-scenes/)",
+        put="either the zip or its extracted '<scene>/' folder (TrainSplit.txt, TestSplit.txt, seq-XX.zip or "
+            "seq-XX/)")
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
         tree = self._scene_tree(dl_manager)

@@ -13,6 +13,7 @@ loaded config in hand and before any override is looked up.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import re
 import sys
@@ -100,3 +101,26 @@ def define_config_file(name: str, default: str | None, help_string: str, *,
     if default is not None:  # parsed now, by the checking parser, unless the command line names a file
         flags.FLAGS.set_default(name, default)
     return holder
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictionFlags:
+    """The flags ``evaluate`` and ``localize`` share (:func:`define_prediction_flags`), as absl flag holders."""
+
+    workdir: flags.FlagHolder
+    checkpoint: flags.FlagHolder
+    tta: flags.FlagHolder
+    sequence_smoothing: flags.FlagHolder
+
+
+def define_prediction_flags(workdir_help: str) -> PredictionFlags:
+    """Defines ``--workdir`` (repeatable: an ensemble), ``--checkpoint``, ``--tta`` and
+    ``--sequence_smoothing`` for the calling entry point (each runs in a process of its own, so a flag is
+    defined once per process)."""
+    return PredictionFlags(
+        workdir=flags.DEFINE_multi_string("workdir", None, workdir_help),
+        checkpoint=flags.DEFINE_string("checkpoint", None, "best | latest | STEP (default: config.eval_checkpoint)."),
+        tta=flags.DEFINE_integer("tta", 1, "Test-time views averaged on the motor manifold (1 = off; "
+                                 "experiments.inference.estimate)."),
+        sequence_smoothing=flags.DEFINE_integer("sequence_smoothing", 0, "Window (frames) of the smoother over each "
+                                                "sequence's motors (0 = off)."))

@@ -21,6 +21,7 @@ import ml_collections
 import numpy as np
 from absl import logging
 
+from configs import default
 from datasets import targets
 from experiments.core import checkpointing
 from posenet import steps
@@ -110,8 +111,6 @@ def read_config(workdir: str) -> ml_collections.ConfigDict:
     such field defaults to the behaviour from before it existed) and logged; unknown fields are left for
     ``experiments.core.config_check`` to refuse.
     """
-    from configs import default
-
     path = _run_file(workdir, CONFIG_FILE)
     with open(path) as f:
         saved = json.load(f)

@@ -13,6 +13,7 @@ from typing import Any, Callable, Mapping
 import jax
 import numpy as np
 from absl import logging
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 DATA_AXIS = "data"
@@ -54,8 +55,6 @@ def in_process_order(fn: Callable[[], Any]) -> Any:
     processes write it at once); returns its result."""
     if jax.process_count() == 1:
         return fn()
-    from jax.experimental import multihost_utils
-
     result = fn() if jax.process_index() == 0 else None
     multihost_utils.sync_global_devices("experiments.core.sharding.in_process_order")
     return fn() if jax.process_index() != 0 else result
@@ -103,6 +102,4 @@ def to_host(tree: Any) -> Any:
     """Fetches (possibly multi-process sharded) arrays to full numpy arrays on every process."""
     if jax.process_count() == 1:
         return jax.device_get(tree)
-    from jax.experimental import multihost_utils
-
     return multihost_utils.process_allgather(tree, tiled=True)

@@ -24,6 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import cga
+from datasets import frames, streams, targets
+from experiments.core import sharding
 
 
 def make_feature_fn(state) -> Callable[[jax.Array], jax.Array]:
@@ -108,9 +110,6 @@ def evaluate_retrieval(config, state, normalization, mesh, test: dict, ks: Seque
     The reference frames are the run's training frames (``datasets.frames.select_frames(config, "train")``,
     centre crop, no augmentation) with their label motors; their features are computed here.
     """
-    from datasets import frames, streams, targets
-    from experiments.core import sharding
-
     train = frames.select_frames(config, "train")
     features_fn = make_feature_fn(state)
     batches, table = streams.make_eval_dataset(config, "train", normalization, num_workers=0)

@@ -1,6 +1,7 @@
 """The files of ``experiments.localize``: the images it is given and the poses it writes.
 
-:func:`expand_images` turns ``--images`` arguments (files, directories, globs) into files in natural order;
+:func:`localize_to_file` is what the command does. :func:`expand_images` turns ``--images`` arguments
+(files, directories, globs) into files in natural order;
 :func:`write_poses` writes the ``--format=poses`` CSV (``image_path, x, y, z, qw, qx, qy, qz``, then the
 motor coefficients and the uncertainty columns when asked; :func:`untrusted` marks the poses over a
 threshold), :func:`write_cambridge` the layout of Cambridge Landmarks' ``dataset_*.txt``.
@@ -13,9 +14,11 @@ import glob
 import os
 
 import numpy as np
+from absl import logging
 
 import cga
 from datasets import labels as labels_lib
+from experiments.inference import estimate
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -87,3 +90,57 @@ def untrusted(sigmas: dict, max_position: float | None, max_rotation: float | No
     if max_rotation is not None:
         out |= np.asarray(sigmas["rotation_sigma_deg"]) > max_rotation
     return out
+
+
+def output_options(run, fmt: str, motors: bool, tta: int, sequence_smoothing: int, max_position: float | None,
+                   max_rotation: float | None) -> bool:
+    """Checks ``localize``'s output options against ``run``'s uncertainty estimator; returns whether the
+    uncertainty columns are written.
+
+    Raises:
+      ValueError: columns the Cambridge layout does not have, or thresholds without an estimator (or with
+        smoothing).
+    """
+    thresholds = max_position is not None or max_rotation is not None
+    if fmt == "cambridge" and (motors or thresholds):
+        raise ValueError("--motors and --max_*_sigma add columns, which the Cambridge layout does not have: use "
+                         "--format=poses")
+    estimator = run.estimator(tta)
+    if thresholds and (estimator is None or sequence_smoothing > 1):
+        raise ValueError("--max_position_sigma / --max_rotation_sigma need an uncertainty estimator on (several "
+                         "--workdir, --tta > 1 or a run with a learned variance) and no --sequence_smoothing")
+    with_sigmas = estimator is not None and fmt == "poses"
+    if with_sigmas and sequence_smoothing > 1:
+        logging.warning("--sequence_smoothing=%d: smoothed poses have no uncertainty estimator, so the %s columns "
+                        "are not written", sequence_smoothing, " and ".join(estimate.SIGMAS))
+        return False
+    return with_sigmas
+
+
+def localize_to_file(run, images: list[str], out: str, *, fmt: str = "poses", motors: bool = False, tta: int = 1,
+                     sequence_smoothing: int = 0, skip_unreadable: bool = False, max_position: float | None = None,
+                     max_rotation: float | None = None) -> dict:
+    """What ``python -m experiments.localize`` does: the poses of ``images`` by ``run`` (an
+    ``experiments.inference.run.Run`` or ``Ensemble``) written to ``out`` in ``fmt`` (``"poses"``:
+    :func:`write_poses`, with the motors, the uncertainty columns when an estimator is on and the
+    ``untrusted`` marks of :func:`untrusted`; ``"cambridge"``: :func:`write_cambridge`). Returns ``{"poses",
+    "estimator", "untrusted"}`` (the estimator whose sigmas were written, or None; the count marked).
+
+    Raises:
+      ValueError: what :func:`output_options` raises, or an unreadable image (unless ``skip_unreadable``).
+    """
+    with_sigmas = output_options(run, fmt, motors, tta, sequence_smoothing, max_position, max_rotation)
+    result = run.localize_files(images, tta, sequence_smoothing, skip_unreadable=skip_unreadable, progress=True,
+                                uncertainty=with_sigmas)
+    kept, positions, quaternions, motor_values = result[:4]
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    marks = None
+    if fmt == "cambridge":
+        write_cambridge(out, kept, positions, quaternions)
+    else:
+        sigmas = result[4] if with_sigmas else None
+        thresholds = max_position is not None or max_rotation is not None
+        marks = untrusted(sigmas, max_position, max_rotation) if thresholds else None
+        write_poses(out, kept, positions, quaternions, motor_values if motors else None, sigmas, marks)
+    return {"poses": len(kept), "estimator": run.estimator(tta) if with_sigmas else None,
+            "untrusted": None if marks is None else int(marks.sum())}

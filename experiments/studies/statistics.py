@@ -11,6 +11,7 @@ percentiles, the two-sided p-value ``min(1, 2 min(P*(d <= 0), P*(d >= 0)))`` wit
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
 
 
 def median_difference(a: np.ndarray, b: np.ndarray) -> float:
@@ -156,8 +157,6 @@ def seed_level_t_test(a, b) -> dict:
     """The paired t-test over seeds of the per-seed median differences ``d_s = median(a[s]) - median(b[s])``
     (errors ``(S, N)``): ``{"mean", "t", "p_value", "seeds"}``, two-sided, ``S - 1`` degrees of freedom.
     All ``d_s`` equal: p 1 when they are 0, else 0 (no spread, a sure sign); one seed: p None."""
-    from scipy import stats
-
     a, b = _check(a, b)
     d = np.median(a, axis=-1) - np.median(b, axis=-1)
     mean = float(np.mean(d))

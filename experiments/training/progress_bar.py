@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import jax
+from tqdm import tqdm
 
 
 class ProgressBar:
@@ -11,8 +12,6 @@ class ProgressBar:
     def __init__(self, enabled: bool, total: int, initial: int):
         self._bar = None
         if enabled and jax.process_index() == 0:
-            from tqdm import tqdm
-
             self._bar = tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, smoothing=0.1)
 
     def update(self) -> None:

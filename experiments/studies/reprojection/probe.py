@@ -20,6 +20,7 @@ import numpy as np
 import optax
 from scipy.spatial.transform import Rotation
 
+from datasets import frames as frames_lib
 from posenet import reprojection
 
 
@@ -87,8 +88,6 @@ def probe(frames: dict, angles, clip_px: float, min_depth: float, steps: int = 2
 def measure(config, angles, num_frames: int, steps: int = 2000, seed: int = 0) -> dict:
     """:func:`probe` on ``num_frames`` evenly spaced training frames of ``config``'s dataset (its
     validation walks left out), with its ``reprojection_clip_px`` and ``reprojection_min_depth``."""
-    from datasets import frames as frames_lib
-
     train = frames_lib.select_frames(config, "train")
     rows = frames_lib.subsample_rows(len(train.position), int(num_frames))
     table = {"position": train.position[rows], "orientation": train.orientation[rows],
