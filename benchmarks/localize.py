@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import time
 
@@ -118,17 +117,8 @@ class KerasSide:
     """The authors' notebook model (random weights) and ``model.predict``."""
 
     def __init__(self, args, images):
-        import keras
-
         t0 = time.perf_counter()
-        keras.utils.set_random_seed(0)
-        keras.mixed_precision.set_global_policy(args.keras_policy)
-        base = keras.applications.InceptionV3(
-            weights=None, classifier_activation=None, input_shape=(args.resolution, args.resolution, 3)
-        )
-        x = keras.layers.Dense(2048)(base.layers[-1].output)
-        out = keras.layers.Dense(8, dtype="float32")(x)
-        self.model = keras.Model(inputs=base.input, outputs=out)
+        self.model = prelude.notebook_keras_model(args)
         self.images, self.batch = images, args.batch
         self.model.predict(self.images, batch_size=self.batch, verbose=0)
         self.compile_s = time.perf_counter() - t0
@@ -153,10 +143,8 @@ def main(args) -> dict:
         sides["keras"] = prelude.SpawnedSide(KerasSide, args, images)
     rates = prelude.time_rounds(sides, args, "batch")
     median = {name: statistics.median(r) for name, r in rates.items()}
-    flax_rate, keras_rate = median["flax"], median.get("keras")
-    device = jax.devices()[0]
     extra = {} if "plain" not in median else {
-        "plain_images_per_s": round(median["plain"], 3), "fast_over_plain": round(flax_rate / median["plain"], 3)}
+        "plain_images_per_s": round(median["plain"], 3), "fast_over_plain": round(median["flax"] / median["plain"], 3)}
     for kind in args.compare_convolutions:
         extra[f"{kind}_images_per_s"] = round(median[kind], 3)
     if "keras" in rates:  # Keras' rounds are bimodal (about 0.8 s or 1.3 s a batch): its best round too
@@ -164,25 +152,8 @@ def main(args) -> dict:
         extra.update(flax_best_round_images_per_s=round(best["flax"], 3),
                      keras_best_round_images_per_s=round(best["keras"], 3),
                      ratio_best_rounds=round(best["flax"] / best["keras"], 3))
-    return {
-        "flax_images_per_s": round(flax_rate, 3),
-        "keras_images_per_s": None if keras_rate is None else round(keras_rate, 3),
-        "ratio": None if keras_rate is None else round(flax_rate / keras_rate, 3),
-        "batch": args.batch,
-        "dtype": args.dtype,
-        "device": f"{device.platform}:{getattr(device, 'device_kind', '')} ({os.cpu_count()} cpus)",
-        "resolution": args.resolution,
-        "keras_dtype": args.keras_policy,
-        "rounds": args.rounds,
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "keep_freed_memory": bool(getattr(args, "keep_freed_memory", False)),
-        "flax_compile_s": round(sides["flax"].compile_s, 1),
-        "keras_build_s": None if "keras" not in sides else round(sides["keras"].compile_s, 1),
-        "path": args.path,
-        "convolutions": args.convolutions,
-        **extra,
-    }
-
+    return {**prelude.common_result(rates, sides, args), "dtype": args.dtype, "keras_dtype": args.keras_policy,
+            "rounds": args.rounds, "path": args.path, "convolutions": args.convolutions, **extra}
 
 if __name__ == "__main__":
     result = main(ARGS)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
+import statistics
 from typing import Sequence
 
 # XLA:CPU flag sets tried (results in docs/2026-12-cpu-performance.md); "default" is what a plain
@@ -105,3 +106,40 @@ def time_rounds(sides: dict, args: argparse.Namespace, unit: str) -> dict[str, l
         if isinstance(side, SpawnedSide):
             side.close()
     return rates
+
+
+def common_result(rates: dict[str, list[float]], sides: dict, args: argparse.Namespace) -> dict:
+    """The keys every Keras-comparing benchmark's JSON has: the median images per second of ``"flax"`` and
+    ``"keras"`` (None when skipped) and their ratio, batch, resolution, device, XLA flags, the malloc
+    setting, and the two sides' compile / build seconds."""
+    import jax  # started by now (after parse()); imported here, since this module must not start it
+
+    flax = statistics.median(rates["flax"])
+    keras = statistics.median(rates["keras"]) if "keras" in rates else None
+    device = jax.devices()[0]
+    return {
+        "flax_images_per_s": round(flax, 3),
+        "keras_images_per_s": None if keras is None else round(keras, 3),
+        "ratio": None if keras is None else round(flax / keras, 3),
+        "batch": args.batch, "resolution": args.resolution,
+        "device": f"{device.platform}:{getattr(device, 'device_kind', '')} ({os.cpu_count()} cpus)",
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "keep_freed_memory": bool(getattr(args, "keep_freed_memory", False)),
+        "flax_compile_s": round(sides["flax"].compile_s, 1),
+        "keras_build_s": None if "keras" not in sides else round(sides["keras"].compile_s, 1),
+    }
+
+
+def notebook_keras_model(args: argparse.Namespace):
+    """The authors' notebook model with random weights, in ``args.keras_policy``: Keras' InceptionV3 on
+    ``args.resolution`` px, its 1000 logits -> Dense(2048) -> Dense(8) (float32 outputs, as Keras advises
+    for the loss). Imports Keras (TensorFlow): call it in the spawned process."""
+    import keras  # TensorFlow's, only in the Keras side's own process
+
+    keras.utils.set_random_seed(0)
+    keras.mixed_precision.set_global_policy(args.keras_policy)
+    s = args.resolution
+    base = keras.applications.InceptionV3(classifier_activation=None, weights=None,
+                                          input_tensor=keras.Input(shape=(s, s, 3)))
+    x = keras.layers.Dense(2048)(base.layers[-1].output)
+    return keras.Model(inputs=base.input, outputs=keras.layers.Dense(8, dtype="float32")(x))

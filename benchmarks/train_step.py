@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import statistics
 import sys
 import time
 
@@ -109,19 +107,14 @@ class FlaxSide:
 
 
 class KerasSide:
+    """The authors' notebook model (random weights) trained with ``train_on_batch``: Adam, the notebook's
+    schedule, MSE."""
+
     def __init__(self, args, batch):
-        import keras
+        import keras  # TensorFlow's, only in the Keras side's own process
 
         t0 = time.perf_counter()
-        keras.utils.set_random_seed(0)
-        keras.mixed_precision.set_global_policy(args.keras_policy)
-        s = args.resolution
-        base = keras.applications.InceptionV3(
-            classifier_activation=None, weights=None, input_tensor=keras.Input(shape=(s, s, 3))
-        )
-        x = keras.layers.Dense(2048)(base.layers[-1].output)
-        out = keras.layers.Dense(8, dtype="float32")(x)  # float32 outputs for the loss, as Keras advises
-        self.model = keras.Model(inputs=base.input, outputs=out)
+        self.model = prelude.notebook_keras_model(args)
         schedule = keras.optimizers.schedules.ExponentialDecay(1e-4, decay_steps=10000, decay_rate=0.9, staircase=True)
         self.model.compile(optimizer=keras.optimizers.Adam(learning_rate=schedule), loss="mse")
         self.x, self.y = batch["image"], batch["motor"]
@@ -143,24 +136,8 @@ def main(args) -> dict:
     if not args.skip_keras:
         sides["keras"] = prelude.SpawnedSide(KerasSide, args, batch)
     rates = prelude.time_rounds(sides, args, "step")
-    flax_rate = statistics.median(rates["flax"])
-    keras_rate = statistics.median(rates["keras"]) if "keras" in rates else None
-    device = jax.devices()[0]
-    return {
-        "flax_images_per_s": round(flax_rate, 3),
-        "keras_images_per_s": None if keras_rate is None else round(keras_rate, 3),
-        "ratio": None if keras_rate is None else round(flax_rate / keras_rate, 3),
-        "batch": args.batch,
-        "resolution": args.resolution,
-        "device": f"{device.platform}:{getattr(device, 'device_kind', '')} ({os.cpu_count()} cpus)",
-        "flax_dtype": args.dtype,
-        "flax_conv_impl": args.conv_impl,
-        "keras_policy": args.keras_policy,
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "keep_freed_memory": bool(getattr(args, "keep_freed_memory", False)),
-        "flax_compile_s": round(sides["flax"].compile_s, 1),
-        "keras_build_s": None if "keras" not in sides else round(sides["keras"].compile_s, 1),
-    }
+    return {**prelude.common_result(rates, sides, args), "flax_dtype": args.dtype, "flax_conv_impl": args.conv_impl,
+            "keras_policy": args.keras_policy}
 
 
 if __name__ == "__main__":
