@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -93,10 +94,27 @@ def uninterrupted(tiny_env, tmp_path_factory):
     return str(parent / "run")
 
 
+STORED_RUNS = os.path.join(REPO, "tests", "fixtures", "predictions", "runs")
+
+
+@pytest.fixture(scope="session")
+def stored_runs(tiny_env, tmp_path_factory):
+    """The three stored tiny runs of ``tests/fixtures/predictions`` (width 0.03, 12 steps: ``a`` and ``b``,
+    seeds 0 and 1 of one config, and ``learned``, with a learned motor variance), copied, their
+    ``data_dir`` the session's tiny dataset (the same frames): trained runs without training them."""
+    root = tmp_path_factory.mktemp("stored_runs")
+    for name in ("a", "b", "learned"):
+        target = root / name
+        shutil.copytree(os.path.join(STORED_RUNS, name), target)
+        path = target / "config.json"
+        config = json.loads(path.read_text())
+        config.update(data_dir=tiny_env["data_dir"], compilation_cache_dir=tiny_env["cache_dir"])
+        path.write_text(json.dumps(config))
+    return root
+
+
 def copy_run(workdir: str, target) -> str:
     """A copy of the run directory ``workdir`` at ``target`` (returned as str)."""
-    import shutil
-
     shutil.copytree(workdir, target)
     return str(target)
 

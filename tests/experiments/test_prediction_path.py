@@ -9,41 +9,25 @@ from __future__ import annotations
 import csv
 import json
 import os
-import shutil
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 import experiments
-from conftest import REPO, subprocess_env
+from conftest import REPO
+from experiments.evaluation import pipeline
 
 FIXTURE = os.path.join(REPO, "tests", "fixtures", "predictions")
 RTOL, ATOL = 1e-5, 1e-6
-EVALUATIONS = {"plain": (["a"], []), "tta3": (["a"], ["--tta=3"]), "ensemble": (["a", "b"], []),
-               "learned": (["learned"], []), "smoothing3": (["a"], ["--sequence_smoothing=3"]),
-               "learned_tta3": (["learned"], ["--tta=3"])}
+EVALUATIONS = {"plain": (["a"], {}), "tta3": (["a"], {"tta": 3}), "ensemble": (["a", "b"], {}),
+               "learned": (["learned"], {}), "smoothing3": (["a"], {"sequence_smoothing": 3}),
+               "learned_tta3": (["learned"], {"tta": 3})}  # what make.py ran through python -m experiments.evaluate
 
 
 @pytest.fixture(scope="module")
 def expected():
     with open(os.path.join(FIXTURE, "expected.json")) as f:
         return json.load(f)
-
-
-@pytest.fixture(scope="module")
-def stored_runs(tiny_env, tmp_path_factory):
-    """The fixture's runs, copied, their ``data_dir`` the session's tiny dataset (the same frames)."""
-    root = tmp_path_factory.mktemp("stored_runs")
-    for name in ("a", "b", "learned"):
-        target = root / name
-        shutil.copytree(os.path.join(FIXTURE, "runs", name), target)
-        path = target / "config.json"
-        config = json.loads(path.read_text())
-        config.update(data_dir=tiny_env["data_dir"], compilation_cache_dir=tiny_env["cache_dir"])
-        path.write_text(json.dumps(config))
-    return root
 
 
 def _close(actual, wanted, what):
@@ -55,10 +39,10 @@ def _close(actual, wanted, what):
 @pytest.mark.xdist_group("tiny_scene")
 @pytest.mark.parametrize("case", list(EVALUATIONS))
 def test_evaluate_predicts_what_it_did_before(case, stored_runs, expected, tmp_path):
-    members, flags = EVALUATIONS[case]
+    members, options = EVALUATIONS[case]
     out = tmp_path / "eval"
-    subprocess.run([sys.executable, "-m", "experiments.evaluate", *[f"--workdir={stored_runs / m}" for m in members],
-                    f"--output_dir={out}", *flags], check=True, env=subprocess_env(), cwd=REPO, capture_output=True)
+    workdirs = [str(stored_runs / m) for m in members]
+    pipeline.evaluate(workdirs if len(workdirs) > 1 else workdirs[0], output_dir=str(out), **options)
     wanted = expected["evaluate"][case]
     with open(out / "predictions.csv") as f:
         rows = list(csv.DictReader(f))

@@ -292,33 +292,31 @@ def test_new_photos_are_undistorted_with_the_scenes_camera_as_its_frames_were(ca
 
 
 def test_rendered_photos_reconstruct_build_train_and_localize(upright, tmp_path):
-    """The whole path on the module's scene: build ``colmap_scene``, train a few steps, localize its test
-    frames, evaluate (model units: no scale was given)."""
+    """The whole path on the module's scene: ``train`` with ``configs/own_scene.py:SCENE_DIR`` (the command
+    a user types) builds ``colmap_scene`` and trains a few steps; the run localizes the scene's test frames
+    and evaluates them (model units: no scale was given)."""
+    import tensorflow_datasets as tfds
+
+    import experiments
+    from experiments.evaluation import pipeline
+
     scene = upright["scene"]
     overrides = ["--config.image_size=75", "--config.model.width=0.1", "--config.batch_size=4",
                  "--config.num_train_steps=4", "--config.num_workers=0", "--config.eval_every_epochs=0",
                  "--config.progress_bar=False", "--config.cache_train_images=False"]
     workdir = str(tmp_path / "run")
-    env = dict(os.environ, PYTHONPATH=REPO)
     subprocess.run([sys.executable, "-m", "experiments.train", f"--config=configs/own_scene.py:{scene}",
-                    f"--workdir={workdir}", *overrides], cwd=REPO, check=True, env=env, capture_output=True)
+                    f"--workdir={workdir}", *overrides], cwd=REPO, check=True, env=dict(os.environ, PYTHONPATH=REPO),
+                   capture_output=True)
     with open(os.path.join(workdir, "config.json")) as f:
         config = json.load(f)
     assert config["dataset"] == "colmap_scene" and config["lam"] == upright["report"]["lambda_analysis"]["lam"]
-    import tensorflow_datasets as tfds
-
-    import datasets  # noqa: F401
-
     test = tfds.builder("colmap_scene", data_dir=config["data_dir"]).as_data_source("test")
     held_out = [os.path.join(scene, "images", t.decode() if isinstance(t, bytes) else t)
                 for t in (e["image_path"] for e in test)]
     assert 2 <= len(held_out) <= 3  # frames 4, 12 (and 20) of the walk, those registered
-    out = str(tmp_path / "poses.csv")
-    subprocess.run([sys.executable, "-m", "experiments.localize", f"--workdir={workdir}",
-                    *[f"--images={p}" for p in held_out], f"--out={out}"], cwd=REPO, check=True, env=env,
-                   capture_output=True)
-    with open(out) as f:
-        assert len(f.read().strip().splitlines()) == 1 + len(held_out)
-    done = subprocess.run([sys.executable, "-m", "experiments.evaluate", f"--workdir={workdir}"], cwd=REPO,
-                          env=env, capture_output=True, text=True, check=True)
-    assert "Position errors (labelled m) are in model units" in done.stdout
+    positions, quaternions = experiments.load_run(workdir).localize(held_out)
+    assert positions.shape == (len(held_out), 3) and np.all(np.isfinite(quaternions))
+    results = pipeline.evaluate(workdir)
+    assert results["units"].startswith("model units")
+    assert "Position errors (labelled m) are in model units" in results["table_markdown"]

@@ -418,6 +418,7 @@ class FakeRuns:
         self.trained, self.evaluated, self.test_value, self.kill_at = [], [], test_value, kill_at
         monkeypatch.setattr(loop, "train_and_evaluate", self.train)
         monkeypatch.setattr(pipeline, "evaluate", self.evaluate)
+        monkeypatch.setattr(runner, "release_memory", lambda: None)  # gc.collect costs 0.3 s a run here
 
     def train(self, config, workdir):
         if self.kill_at is not None and len(self.trained) == self.kill_at:

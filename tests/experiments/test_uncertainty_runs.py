@@ -15,35 +15,28 @@ import pytest
 
 import cga
 import tiny_pose_scene
-from conftest import REPO, copy_run, make_config, subprocess_env
+from conftest import REPO, copy_run, subprocess_env
 from datasets import sources
 from experiments.evaluation import pipeline
 from experiments.inference import exporter
 from experiments.inference import estimate
 from experiments.inference import run as run_lib
-from experiments.training import loop
 from experiments.evaluation import uncertainty_metrics
 from posenet import uncertainty
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("tiny_scene")]
 
 
-def _train(tiny_env, root, **overrides) -> str:
-    workdir = str(root / "run")
-    loop.train_and_evaluate(make_config(tiny_env, **overrides), workdir)
-    return workdir
+@pytest.fixture(scope="module")
+def learned(stored_runs):
+    """A 12-step tiny run whose head also predicts a motor variance (stored: tests/fixtures/predictions)."""
+    return str(stored_runs / "learned")
 
 
 @pytest.fixture(scope="module")
-def learned(tiny_env, tmp_path_factory):
-    """A 12-step tiny run whose head also predicts a motor variance."""
-    return _train(tiny_env, tmp_path_factory.mktemp("learned"), **{"model.uncertainty": "motor_variance"})
-
-
-@pytest.fixture(scope="module")
-def other_seed(tiny_env, tmp_path_factory):
-    """The tiny config trained with seed 1 (the ensemble's second member)."""
-    return _train(tiny_env, tmp_path_factory.mktemp("seed1"), seed=1)
+def pair(stored_runs):
+    """Two 12-step tiny runs of one config, seeds 0 and 1: an ensemble (stored)."""
+    return str(stored_runs / "a"), str(stored_runs / "b")
 
 
 @pytest.fixture(scope="module")
@@ -90,9 +83,9 @@ def test_the_learned_variance_is_propagated_to_metres_and_degrees(learned, photo
     assert np.all(np.isfinite(sigmas["rotation_sigma_deg"])) and np.all(sigmas["rotation_sigma_deg"] > 0)
 
 
-def test_an_ensemble_is_the_mean_of_its_members_and_their_spread(uninterrupted, other_seed, photos, tmp_path):
-    first, second = (run_lib.load_run(w, batch_size=8) for w in (uninterrupted, other_seed))
-    ensemble = run_lib.load_run([uninterrupted, other_seed], batch_size=8)
+def test_an_ensemble_is_the_mean_of_its_members_and_their_spread(pair, photos, tmp_path):
+    first, second = (run_lib.load_run(w, batch_size=8) for w in pair)
+    ensemble = run_lib.load_run(list(pair), batch_size=8)
     assert ensemble.estimator() == "ensemble" and ensemble.workdir == [first.workdir, second.workdir]
     motors = np.stack([first.motors(photos), second.motors(photos)])
     mean = np.asarray(cga.mean(motors, axis=0).coeffs)
@@ -101,7 +94,7 @@ def test_an_ensemble_is_the_mean_of_its_members_and_their_spread(uninterrupted, 
     t = np.stack([first.pose(m)[0] for m in motors])
     rms = np.sqrt(np.mean(np.sum((t - positions) ** 2, axis=-1), axis=0))  # members about the mean, metres
     np.testing.assert_allclose(sigmas["position_sigma_m"], rms, rtol=1e-3, atol=1e-6)
-    twins = run_lib.load_run([uninterrupted, copy_run(uninterrupted, tmp_path / "twin")], batch_size=8)
+    twins = run_lib.load_run([pair[0], copy_run(pair[0], tmp_path / "twin")], batch_size=8)
     # identical members: no spread but float32 rounding of the mean motor (1.5e-6 m here, on 2026-12-23's main too)
     np.testing.assert_allclose(twins.localize(photos, uncertainty=True)[2]["position_sigma_m"], 0.0, atol=1e-5)
 
@@ -124,9 +117,9 @@ def _localize(args, tmp_path):
     return proc, out
 
 
-def test_localize_writes_the_sigma_columns_and_marks_untrusted_poses(uninterrupted, other_seed, photos, tmp_path):
+def test_localize_writes_the_sigma_columns_and_marks_untrusted_poses(uninterrupted, pair, photos, tmp_path):
     images = f"--images={os.path.dirname(photos[0])}"
-    proc, out = _localize([f"--workdir={uninterrupted}", f"--workdir={other_seed}", images,
+    proc, out = _localize([f"--workdir={pair[0]}", f"--workdir={pair[1]}", images,
                            "--max_position_sigma=0"], tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     with open(out) as f:
@@ -142,7 +135,7 @@ def test_localize_writes_the_sigma_columns_and_marks_untrusted_poses(uninterrupt
     assert proc.returncode != 0 and "need an uncertainty estimator" in proc.stderr
 
 
-def test_evaluate_reports_every_estimator_it_has(learned, uninterrupted, other_seed, tmp_path):
+def test_evaluate_reports_every_estimator_it_has(learned, pair, tmp_path):
     results = pipeline.evaluate(learned, output_dir=str(tmp_path / "learned"), tta=3)
     assert set(results["uncertainty"]) == {"learned", "tta"}
     entry = results["uncertainty"]["learned"]
@@ -158,8 +151,8 @@ def test_evaluate_reports_every_estimator_it_has(learned, uninterrupted, other_s
     assert (figures / uncertainty_metrics.REJECTION_FIGURE).is_file()
     assert (figures / uncertainty_metrics.RELIABILITY_FIGURE).is_file()
     with pytest.raises(ValueError, match="needs output_dir"):
-        pipeline.evaluate([uninterrupted, other_seed])
-    both = pipeline.evaluate([uninterrupted, other_seed], output_dir=str(tmp_path / "ensemble"))
+        pipeline.evaluate(list(pair))
+    both = pipeline.evaluate(list(pair), output_dir=str(tmp_path / "ensemble"))
     assert set(both["uncertainty"]) == {"ensemble"} and len(both["ensemble"]) == 2
     assert both["num_test_frames"] == results["num_test_frames"]
 
