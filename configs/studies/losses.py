@@ -151,7 +151,7 @@ def methods() -> dict:
     return {
         # lam: the scene's lambda_analysis value (x1), 10x below it, and (third pass) 0.03, past the edge x0.1
         "motor_mse": _method("motor_mse", "motor", ("lam_factor", (0.03, 0.1, 1.0))),
-        # beta: the scene's balanced beta (the mean pose's two terms equal, study_lib.balanced_beta), 10x
+        # beta: the scene's balanced beta (the mean pose's two terms equal, grid.balanced_beta), 10x
         # above it (rotations fall further than positions while training), and (third pass) 0.3, past the
         # edge x1. PoseNet's published ranges (250 and 1000) left positions at the mean pose on the
         # courtyard: withdrawn and not counted, docs/study.md.
