@@ -1,1 +1,3 @@
-"""inference"""
+"""Inference (layer 1): the one restored run (``run``: ``restore``, ``load_run``, ``Run``), its estimates
+(``estimate``: views, ensemble members, smoothing, sigmas in metres and degrees), the localizer interface
+(``localizer``), ensembles (``ensemble``), the export (``exporter``) and ``localize``'s files (``pose_files``)."""

@@ -1,1 +1,1 @@
-"""studies/reprojection"""
+"""The reprojection loss's probe (``probe``; ``python -m experiments.reprojection_diagnosis``)."""

@@ -1,1 +1,1 @@
-"""studies/uncertainty"""
+"""The uncertainty measurement's runs (``runs``; ``python -m experiments.uncertainty_measure``)."""
