@@ -149,6 +149,34 @@ def get_config() -> ml_collections.ConfigDict:
     config.figure_rotor_convention = "cga"  # Rotors drawn in Figure 4 (rotor scatter): "cga" (ours) or
     #                                         "notebook" (the notebook's map w + x e13 + y e23 + z e12).
 
+    # ---- calibration of the uncertainty sigmas (experiments.inference.calibration) ----
+    config.calibration = ml_collections.ConfigDict()
+    config.calibration.levels = (0.68, 0.95)  # Coverage levels alpha of the split-conformal bounds: a frame's
+    #                                           bound scale_alpha * sigma holds its error with probability
+    #                                           >= alpha; 0.68 / 0.95 as the 1 / 2 sigma of a Gaussian.
+
+    # ---- refinement on a map of the training images (experiments.refinement, docs/refinement.md) ----
+    config.refinement = ml_collections.ConfigDict()
+    config.refinement.max_features = 8192  # SIFT features per frame at most (COLMAP's default).
+    config.refinement.map_neighbours = 10  # Map frames each map frame is matched with (nearest by pose).
+    config.refinement.ratio = 0.8  # Lowe's ratio test of a descriptor match (mutual nearest neighbours).
+    config.refinement.max_epipolar_px = 2.0  # A map match is kept when its Sampson distance to the epipolar
+    #                                         geometry of the two known poses is below this (pixels).
+    config.refinement.min_pair_matches = 12  # A map pair with fewer kept matches is dropped.
+    config.refinement.min_triangulation_deg = 1.5  # A map point needs rays at least this far apart (COLMAP's
+    #                                                triangulator default).
+    config.refinement.max_reprojection_px = 4.0  # ... and must reproject within this in every frame (COLMAP's).
+    config.refinement.view_depth_m = 0.0  # Depth (m) along the optical axes in the pose distance that picks
+    #                                       frames seeing one place; 0 = the median depth of the training
+    #                                       frames' stored points (else a quarter of the training extent).
+    config.refinement.frames = 8  # Map frames a query is matched with, nearest to its prior (--refine_frames).
+    config.refinement.min_inliers = 30  # Fewer PnP inliers than this keeps the prior (--refine_min_inliers).
+    config.refinement.ransac_max_error_px = 4.0  # PnP RANSAC inlier threshold (pixels).
+    config.refinement.max_shift_fraction = 0.5  # A refined centre farther than this share of the training
+    #                                             positions' extent (bounding-box diagonal) from the prior
+    #                                             keeps the prior.
+    config.refinement.max_turn_deg = 45.0  # A refined rotation farther than this from the prior keeps it.
+
     # ---- lambda analysis (experiments.lambda_analysis) ----
     config.lambda_analysis = ml_collections.ConfigDict()
     config.lambda_analysis.lams = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0)  # Grid (m).

@@ -9,7 +9,11 @@ adds image retrieval in the run's feature space and the nearest-training-pose or
 (``experiments.evaluation.retrieval``). ``--workdir`` repeated evaluates an ensemble of runs of one config (the mean
 of their motors, their spread as the uncertainty) and then needs ``--output_dir``. With an uncertainty
 estimator on (an ensemble, ``--tta`` > 1, a run with a learned variance) ``results.json`` has an
-``"uncertainty"`` entry (docs/uncertainty.md). Prints the Markdown table and where the files are.
+``"uncertainty"`` entry (docs/uncertainty.md), each estimator's coverage of its bounds calibrated on the
+validation split. ``--refine=MAP_DIR`` also refines each frame's pose on a map (``experiments.build_map``;
+``--refine_frames``, ``--refine_min_inliers``): a ``"refinement"`` entry (docs/refinement.md).
+``--dataset=NAME`` evaluates on another dataset whose training split is the run's. Prints the Markdown
+table and where the files are.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ _SPLIT = flags.DEFINE_enum("split", "test", ["test", "validation", "train"],
                            "training frames (no augmentation; to tell under- from overfitting).")
 _RETRIEVAL = flags.DEFINE_list("retrieval", [], "Neighbour counts k of the retrieval reference (e.g. 1,5; "
                                "empty = off).")
+_DATASET = flags.DEFINE_string("dataset", None, "Evaluate on this dataset instead of the run's (one whose training "
+                               "split is the run's, e.g. synthetic_scene/courtyard_unlike).")
 _OUTPUT = flags.DEFINE_string("output_dir", None, "Where to write results (default: the workdir for the test "
                               "split, DIR/eval_<split> for the others).")
 
@@ -44,8 +50,15 @@ def main(argv):
     results = pipeline.evaluate(workdirs if len(workdirs) > 1 else workdirs[0], _RUN.checkpoint.value, _SPLIT.value,
                                 _OUTPUT.value, title=title, tta=_RUN.tta.value,
                                 sequence_smoothing=_RUN.sequence_smoothing.value,
-                                retrieval=retrieval.parse_ks(_RETRIEVAL.value))
+                                retrieval=retrieval.parse_ks(_RETRIEVAL.value), refine=_RUN.refine.value,
+                                refine_frames=_RUN.refine_frames.value,
+                                refine_min_inliers=_RUN.refine_min_inliers.value, dataset=_DATASET.value)
     print(results["table_markdown"])
+    if "refinement" in results:
+        r = results["refinement"]
+        print(f"refined {100 * r['share_refined']:.0f}% on {_RUN.refine.value}: median {r['median_position_m']:.3f} m, "
+              f"{r['median_rotation_deg']:.2f} deg (regressed {r['regressed_median_position_m']:.3f} m, "
+              f"{r['regressed_median_rotation_deg']:.2f} deg), {r['seconds_per_query']:.2f} s per query")
     out = _OUTPUT.value or pipeline.default_output_dir(os.path.abspath(workdirs[0]), _SPLIT.value)
     print(f"results: {os.path.join(out, 'results.json')}; per-frame: {os.path.join(out, 'predictions.csv')}")
     print(f"figures: {os.path.join(out, pipeline.FIGURES_DIR)}/")

@@ -15,6 +15,12 @@ Uncertainty (docs/uncertainty.md): with an estimator on (several ``--workdir``, 
 with K > 1; or a run with a learned variance) the poses CSV gets ``position_sigma_m`` and
 ``rotation_sigma_deg`` columns (predicted RMS errors, metres and degrees); ``--max_position_sigma`` /
 ``--max_rotation_sigma`` add an ``untrusted`` column, 1 for a pose over either threshold.
+
+Refinement (docs/refinement.md): ``--refine=MAP_DIR`` (a map of ``experiments.build_map``) refines each
+regressed pose on the map (``--refine_frames=K`` map frames nearest to it, ``--refine_min_inliers``;
+``--intrinsics=fx,fy,cx,cy`` of the photos, default the map's camera of their prepared size) and adds the
+columns ``refined`` (1 where the refined pose is written, 0 where the regressed one is kept) and
+``inliers``.
 """
 
 from __future__ import annotations
@@ -36,6 +42,9 @@ _MOTORS = flags.DEFINE_bool("motors", False, "Add the 8 raw motor coefficients (
 _SKIP = flags.DEFINE_bool("skip_unreadable", False, "Log and count unreadable images instead of stopping.")
 _MAX_POSITION = flags.DEFINE_float("max_position_sigma", None, "Mark poses whose position_sigma_m exceeds this "
                                    "(metres) as untrusted (needs an uncertainty estimator).")
+_INTRINSICS = flags.DEFINE_list("intrinsics", None, "fx,fy,cx,cy of the photos as given (pixels; the centre of the "
+                                "top-left pixel is 0,0) for --refine; default: the map's camera of the prepared "
+                                "photo's size.")
 _MAX_ROTATION = flags.DEFINE_float("max_rotation_sigma", None, "Mark poses whose rotation_sigma_deg exceeds this "
                                    "(degrees) as untrusted (needs an uncertainty estimator).")
 
@@ -50,11 +59,16 @@ def main(argv):
                    max_rotation=_MAX_ROTATION.value)
     try:
         pose_files.output_options(run, **options)
+        intrinsics = pose_files.parse_intrinsics(_INTRINSICS.value)
+        done = pose_files.localize_to_file(run, images, _OUT.value, skip_unreadable=_SKIP.value, refine=_RUN.refine.value,
+                                           intrinsics=intrinsics, refine_frames=_RUN.refine_frames.value,
+                                           refine_min_inliers=_RUN.refine_min_inliers.value, **options)
     except ValueError as err:
         raise app.UsageError(str(err)) from None
-    done = pose_files.localize_to_file(run, images, _OUT.value, skip_unreadable=_SKIP.value, **options)
     if done["untrusted"] is not None:
         print(f"{done['untrusted']} of {done['poses']} poses marked untrusted")
+    if "refined" in done:
+        print(f"{done['refined']} of {done['poses']} poses refined on {_RUN.refine.value} (the others regressed)")
     uncertain = f", uncertainty: {done['estimator']}" if done["estimator"] else ""
     print(f"{done['poses']} poses ({run.description}{uncertain}) -> {_OUT.value}")
 

@@ -19,7 +19,7 @@ MAY_IMPORT = {"cga": set(), "posenet": {"cga"}, "datasets": {"cga"}, "configs": 
               "experiments": {"cga", "posenet", "datasets", "configs"}}
 # The layers of experiments/: a module imports from its own layer or lower ones. Entry points
 # (experiments/<command>.py) are the top; experiments/__init__.py exports load_run (inference).
-LAYERS = {"core": 0, "training": 1, "inference": 1, "evaluation": 2, "own_scene": 3, "studies": 4}
+LAYERS = {"core": 0, "refinement": 0, "training": 1, "inference": 1, "evaluation": 2, "own_scene": 3, "studies": 4}
 ENTRY_LAYER = 5
 # Function-level imports allowed in experiments/: optional extras and heavy packages off the common path.
 OPTIONAL_HEAVY = {"pycolmap", "av", "pillow_heif", "tensorflow", "jax.experimental.jax2tf"}

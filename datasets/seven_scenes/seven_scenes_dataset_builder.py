@@ -13,9 +13,14 @@ camera-to-world matrix (``labels.parse_seven_scenes_pose``): its rotation is sto
 files are ignored. Dropped poses (non-finite, not a rotation, farther than ``max_abs_position``) are logged
 and listed in ``info.metadata["cleaning"]``.
 
-3D points (1.2.0): each frame stores a sample of its depth map back-projected to the world and the depth
-camera's intrinsics scaled to the stored image (:meth:`Builder._frame_example`); the union of the samples
-is the scene cloud (``features.SCENE_POINTS_FILE``).
+3D points (1.2.0): each frame stores a sample of its depth map back-projected to the world with the depth
+camera's intrinsics (:meth:`Builder._frame_example`); the union of the samples is the scene cloud
+(``features.SCENE_POINTS_FILE``). ``intrinsics`` (1.3.0) are the colour camera's, the camera of the stored
+image: focal :data:`COLOR_FOCAL_PX` (525 px) with the principal point at the centre of the 640x480 frame
+(the Kinect v1 RGB camera's nominal focal, the figure commonly used for 7-Scenes colour images, e.g. by the
+DSAC* and hloc pipelines), scaled to the stored image size; 1.1.0-1.2.0 stored the depth camera's 585 px.
+Colour and depth are not registered (separate sensors a few cm apart, the ``.pose.txt`` matrices are the
+depth sensor's), so projecting the depth points through the colour intrinsics is approximate.
 """
 
 from __future__ import annotations
@@ -36,6 +41,14 @@ from datasets import sources
 _URL = "http://download.microsoft.com/download/2/8/5/28564B23-0828-408F-8631-23B1EFF1DAC8/{scene}.zip"
 SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
 _COLOR = re.compile(r"^frame-(?P<frame>\d+)\.color\.png$")
+#: Colour camera (Kinect v1 RGB) nominal focal, px at 640x480, as commonly used for 7-Scenes colour images
+#: (e.g. DSAC*, hloc); not calibrated per scene, not registered to the depth camera. The depth camera's
+#: 585 px, which back-projects the depth maps, is ``points.SEVEN_SCENES_DEPTH_INTRINSICS``.
+COLOR_FOCAL_PX = 525.0
+#: Colour camera ``(fx, fy, cx, cy)`` of a :data:`COLOR_SIZE` frame, principal point at the image centre:
+#: the stored ``intrinsics`` (scaled to the stored image size).
+COLOR_SIZE = (640, 480)
+COLOR_INTRINSICS = (COLOR_FOCAL_PX, COLOR_FOCAL_PX, COLOR_SIZE[0] / 2.0, COLOR_SIZE[1] / 2.0)
 
 
 @dataclasses.dataclass(eq=False)
@@ -128,7 +141,7 @@ def _frame_files(tree: sources.Tree) -> tuple[dict[str, tuple[str, int]], dict[s
 class Builder(scene_builder.SceneBuilder):
     """7-Scenes, one config per scene (see the module docstring)."""
 
-    VERSION = tfds.core.Version("1.2.0")
+    VERSION = tfds.core.Version("1.3.0")
     RELEASE_NOTES = {
         "1.0.0": "First release: 7 scenes, official splits, camera-to-world quaternions.",
         "1.0.1": scene_builder.SCIPY_QUATERNIONS_NOTE,
@@ -137,6 +150,10 @@ class Builder(scene_builder.SceneBuilder):
                  "the samples) in scene_points.npz; metadata 'points'. Images and poses unchanged.",
         "1.2.0": "Each frame's depth points are spread over the map (datasets.points.sample_pixels); 1.1.0 took "
                  "them evenly spaced in raster order, from four columns only. Images and poses unchanged.",
+        "1.3.0": "The intrinsics feature is the colour camera's (focal 525 px, principal point at the centre of "
+                 "640x480, scaled to the stored image) instead of the depth camera's 585 px. Nothing else "
+                 "changed: images, poses, points (still back-projected with the depth camera's 585 px) and the "
+                 "scene cloud are those of 1.2.0.",
     }
     BUILDER_CONFIGS = list(SCENE_CONFIGS)
     DEFAULT_BUILDER_CONFIG_NAME = "chess"
@@ -164,11 +181,12 @@ class Builder(scene_builder.SceneBuilder):
             cleaning[split] = labels_lib.DropLog()
             generators[split] = self._generate_examples(list(zip(splits[split], sequences)), cleaning[split])
         self._record_metadata(tree, {}, sequences=splits, points={
-            "source": "depth maps (.depth.png, mm; 0 and 65535 invalid), depth camera fx = fy = 585, "
-                      "(cx, cy) = (320, 240) at 640x480",
+            "source": "depth maps (.depth.png, mm; 0 and 65535 invalid), depth camera (fx, fy, cx, cy) = "
+                      f"{points_lib.SEVEN_SCENES_DEPTH_INTRINSICS} at {points_lib.SEVEN_SCENES_DEPTH_SIZE}",
             "points_per_frame": features_lib.POINTS_PER_FRAME,
-            "intrinsics": "depth camera scaled to the stored image size (the stored image is the unregistered "
-                          "colour camera's); pixel centres at integers",
+            "intrinsics": f"colour camera (fx, fy, cx, cy) = {COLOR_INTRINSICS} at {COLOR_SIZE} (nominal Kinect v1 "
+                          "RGB focal, not registered to the depth camera) scaled to the stored image size; pixel "
+                          "centres at integers",
         })
         self._cleaning = cleaning
         self._scene_points: list[np.ndarray] = []
@@ -200,12 +218,12 @@ class Builder(scene_builder.SceneBuilder):
 
         ``points`` is a sample spread over the depth map (``points.sample_pixels``) of at most
         ``features.POINTS_PER_FRAME`` of its pixels (16-bit PNG, millimetres; 0 and 65535 skipped),
-        back-projected with the depth camera's intrinsics (focal 585 px, principal point (320, 240) for
-        640x480, scaled to the depth map's size) and mapped to the world by the frame's cleaned pose (the
-        ``.pose.txt`` matrices are the depth sensor's). ``intrinsics`` are the depth camera's scaled to the
-        stored image size: the stored image is the colour camera's, which is not registered to the depth
-        sensor (focal ~525 px, a few cm away), so projections through them are approximate, but they go with
-        the label pose. The sample is also kept for the scene cloud.
+        back-projected with the depth camera's intrinsics (``points.SEVEN_SCENES_DEPTH_INTRINSICS``: 585 px,
+        principal point (320, 240) for 640x480, scaled to the depth map's size) and mapped to the world by
+        the frame's cleaned pose (the ``.pose.txt`` matrices are the depth sensor's). ``intrinsics`` are the
+        colour camera's (:data:`COLOR_INTRINSICS`, 525 px) scaled to the stored image size, the camera of the
+        stored image; it is not registered to the depth sensor (a few cm away), so projections of the points
+        through them with the label pose are approximate. The sample is also kept for the scene cloud.
         """
         config = self.builder_config
         image_path = f"{name}/{path}"
@@ -233,8 +251,8 @@ class Builder(scene_builder.SceneBuilder):
             sequence=name,
             frame=files[1],
             points=sample,
-            camera=points_lib.SEVEN_SCENES_DEPTH_INTRINSICS,
-            camera_size=points_lib.SEVEN_SCENES_DEPTH_SIZE,
+            camera=COLOR_INTRINSICS,
+            camera_size=COLOR_SIZE,
         )
 
     def _record_cleaning(self) -> None:

@@ -17,14 +17,13 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from datasets.synthetic_scene import synthetic_scene_dataset_builder as ssb
-from datasets.synthetic_scene import trajectories
 
 CONFIGS = {c.name: c for c in ssb.Builder.BUILDER_CONFIGS}
 
 
 def sheet(config: ssb.SyntheticSceneConfig, split: str = "train", count: int = 16, columns: int = 4) -> Image.Image:
     """A (rows * H, columns * W) RGB image of ``count`` frames evenly spaced over ``split``'s walks."""
-    seqs = trajectories.make_sequences(config.trajectory)[split]
+    seqs = ssb.make_sequences(config)[split]
     refs = [(s, f) for s in seqs for f in range(len(s.positions))]
     pick = [refs[i] for i in np.linspace(0, len(refs) - 1, count).round().astype(int)]
     positions = np.stack([s.positions[f] for s, f in pick])

@@ -1,18 +1,23 @@
 """``synthetic_scene``: camera poses and images rendered from a procedural 3D scene; nothing to download.
 
-Two configs:
+Three configs:
 
 - ``courtyard``: outdoor, a 40 x 30 m square ringed by distinct buildings (King's College-like scale),
   455 x 256 frames (16:9), 60 degree horizontal field of view.
 - ``room``: indoor, a 6.4 x 5.6 m furnished room (7-Scenes-like scale), 341 x 256 frames (4:3), 57.5 degrees.
+- ``courtyard_unlike``: ``courtyard``'s scene, camera and training split (the same walks, so the same frames
+  and poses: a model trained on ``courtyard`` can be tested on it), with a test split of walks unlike the
+  training walks (``trajectories.COURTYARD_UNLIKE_TEST``): the square's diagonals, crossing the training
+  lanes, at eye heights 1.1 m and 2.5 m (training 1.62-1.76 m), two of the four looking sideways.
 
-Each split is a set of walking sequences (``train_00``, ...; ``test_00``, ...) on separate lanes, see
-``trajectories``. Features are ``datasets.features.pose_features()``: ``position`` is the camera centre in
-the world frame (metres, z up), ``orientation`` the camera-to-world unit quaternion ``(w, x, y, z)`` with
-``w >= 0`` for an OpenCV camera frame (looks along +z, x right, y down); ``points`` are surface points the
-frame's pixels see (1.4.0, :func:`surface_points`), ``intrinsics`` the config's pinhole. The conventions,
-the trajectory parameters, the per-sequence frame counts, the smallest train/test camera distance and the
-scene's emblem landmarks (known 3D points) are in ``info.metadata``. Deterministic: the same version gives
+Each split is a set of walking sequences (``train_00``, ...; ``test_00``, ...) on separate lanes (the
+``courtyard_unlike`` test split: polyline walks, ``config.test_walks``), see ``trajectories``. Features are
+``datasets.features.pose_features()``: ``position`` is the camera centre in the world frame (metres, z up),
+``orientation`` the camera-to-world unit quaternion ``(w, x, y, z)`` with ``w >= 0`` for an OpenCV camera
+frame (looks along +z, x right, y down); ``points`` are surface points the frame's pixels see (1.4.0,
+:func:`surface_points`), ``intrinsics`` the config's pinhole. The conventions, the trajectory parameters
+(and ``test_walks`` where set), the per-sequence frame counts, the smallest train/test camera distance and
+the scene's emblem landmarks (known 3D points) are in ``info.metadata``. Deterministic: the same version gives
 the same poses and byte-identical record files on a given machine and jax version (:class:`Builder`).
 """
 
@@ -52,6 +57,8 @@ class SyntheticSceneConfig(tfds.core.BuilderConfig):
       width, height: image size in pixels (the shorter side is the dataset's 256).
       hfov_deg: horizontal field of view (degrees); square pixels, centred principal point.
       trajectory: the walks (``trajectories.TrajectoryConfig``).
+      test_walks: if set, the test split is these polyline walks instead of the trajectory's test lanes
+        (``trajectories.make_sequences``); the training split is the trajectory's either way.
       frame_stride: keep every ``frame_stride``-th frame of each walk (1 = all). Frame numbers, poses and
         pixels of the kept frames are those of the full build, so a strided build is a subset of it
         (used by the tests for speed).
@@ -65,6 +72,7 @@ class SyntheticSceneConfig(tfds.core.BuilderConfig):
     height: int = 256
     hfov_deg: float = 60.0
     trajectory: trajectories.TrajectoryConfig | None = None
+    test_walks: trajectories.PolylineWalks | None = None
     frame_stride: int = 1
     min_train_test_distance: float = 0.4
     clearance: float = 0.3
@@ -88,6 +96,18 @@ ROOM = SyntheticSceneConfig(
     scene="room", width=341, height=256, hfov_deg=57.5, trajectory=trajectories.ROOM,
     min_train_test_distance=0.04, clearance=0.25,
 )
+# The test cameras are >= 0.47 m above or below every training camera (heights), wherever they cross a lane.
+COURTYARD_UNLIKE = dataclasses.replace(
+    COURTYARD, name="courtyard_unlike",
+    description="courtyard's scene and training split; test walks unlike training: diagonal crossings, eye "
+                "heights 1.1 and 2.5 m, two looking sideways; 455x256.",
+    test_walks=trajectories.COURTYARD_UNLIKE_TEST, min_train_test_distance=0.4,
+)
+
+
+def make_sequences(config: SyntheticSceneConfig) -> dict[str, list[trajectories.Sequence]]:
+    """The walks of ``config``'s splits (``trajectories.make_sequences`` of its trajectory and test walks)."""
+    return trajectories.make_sequences(config.trajectory, config.test_walks)
 
 
 def scene_arrays(name: str) -> materials.SceneArrays:
@@ -209,7 +229,8 @@ def deterministic_example_serialization():
 
 
 class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder):
-    """DatasetBuilder for the rendered synthetic scenes (``synthetic_scene/courtyard``, ``synthetic_scene/room``).
+    """DatasetBuilder for the rendered synthetic scenes (``synthetic_scene/courtyard``, ``synthetic_scene/room``,
+    ``synthetic_scene/courtyard_unlike``).
 
     Records are written as TFRecord plus an identical ArrayRecord copy (``WithArrayRecordCopy``), like the
     other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work. Deterministic: the same
@@ -235,7 +256,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                  "near the left edge, which leaves the pose unconstrained by the reprojection loss. Images, "
                  "poses and intrinsics unchanged.",
     }
-    BUILDER_CONFIGS = [COURTYARD, ROOM]
+    BUILDER_CONFIGS = [COURTYARD, ROOM, COURTYARD_UNLIKE]
 
     def _download_and_prepare(self, dl_manager, download_config=None):
         with deterministic_example_serialization():
@@ -253,6 +274,8 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
             frame_stride=int(config.frame_stride),
             trajectory=dataclasses.asdict(config.trajectory),
         )
+        if config.test_walks is not None:  # only where set: the other configs' metadata is unchanged
+            metadata["test_walks"] = dataclasses.asdict(config.test_walks)
         return self.dataset_info_from_configs(
             description=__doc__,
             features=pose_features(),
@@ -263,7 +286,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
         del dl_manager  # nothing to download
         config: SyntheticSceneConfig = self.builder_config
-        sequences = trajectories.make_sequences(config.trajectory)
+        sequences = make_sequences(config)
         gap = check_trajectories(config, sequences)
         meta = self.info.metadata
         meta["min_train_test_distance_m"] = float(gap)

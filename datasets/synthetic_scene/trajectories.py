@@ -16,6 +16,11 @@ its heading follows the walking direction plus two slow look-around oscillations
 centre; pitch and roll oscillate slowly. Frames are spaced evenly along the arc. No randomness: every
 phase is a fixed function of the lane index, so trajectories are the same on every machine (float64).
 
+Polyline walks (:class:`PolylineWalks`, :func:`polyline_sequences`) are walks of another kind, for a test
+split unlike the training walks (``synthetic_scene/courtyard_unlike``): straight segments between given
+waypoints (e.g. diagonal crossings of the square, bent around the monument), at their own eye height, the
+view turned by a fixed yaw from the walking direction (0 looks along the walk, +-90 sideways).
+
 Frames: world z up, metres, radians internally; rotations via ``camera.look_rotation`` (OpenCV camera).
 """
 
@@ -171,20 +176,94 @@ def _plans(cfg: TrajectoryConfig) -> dict[str, list[_WalkPlan]]:
     return {"train": train, "test": test}
 
 
-def make_sequences(cfg: TrajectoryConfig) -> dict[str, list[Sequence]]:
+def make_sequences(cfg: TrajectoryConfig, test_walks: PolylineWalks | None = None) -> dict[str, list[Sequence]]:
     """All walks of a scene: ``{"train": [train_00, ...], "test": [test_00, ...]}``.
 
     Each split's ``train_frames`` / ``test_frames`` are shared among its walks in proportion to their
-    lengths (see :func:`_plans` for the walks, their phases and directions).
+    lengths (see :func:`_plans` for the walks, their phases and directions). With ``test_walks`` the test
+    split is :func:`polyline_sequences` of it instead of ``cfg``'s test lanes (``cfg.test_*`` are then
+    unused); the training walks are the same either way.
     """
     if len(cfg.train_lanes) != len(cfg.train_heights) or len(cfg.test_lanes) != len(cfg.test_heights):
         raise ValueError("TrajectoryConfig: need one height per lane (train_heights, test_heights)")
     out = {}
     for split, plans in _plans(cfg).items():
+        if split == "test" and test_walks is not None:
+            out[split] = polyline_sequences(test_walks, split)
+            continue
         total = cfg.train_frames if split == "train" else cfg.test_frames
         counts = _split_counts([_lane_curve(cfg, p.fraction, p.lane_index)[1][-1] for p in plans], total)
         out[split] = [_walk(cfg, f"{split}_{i:02d}", p, int(n)) for i, (p, n) in enumerate(zip(plans, counts))]
     return out
+
+
+@dataclasses.dataclass(frozen=True)
+class PolylineWalk:
+    """One walk along straight segments (lengths in metres, angles in degrees).
+
+    Attributes:
+      waypoints: (x, y) of the path's corners, walked in order (at least two).
+      height: eye height (m above the ground), plus the head bob of :class:`PolylineWalks`.
+      look: yaw of the view from the walking direction, counter-clockwise seen from above (0 looks along
+        the walk, +90 to the walker's left, -90 to the right).
+      pitch: elevation of the view above the horizon.
+    """
+
+    waypoints: tuple[tuple[float, float], ...]
+    height: float
+    look: float = 0.0
+    pitch: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class PolylineWalks:
+    """A split of polyline walks (:func:`polyline_sequences`).
+
+    Attributes:
+      walks: one sequence each, in order.
+      frames: total frames, shared between the walks in proportion to their lengths.
+      turn: the walking direction at arc length ``s`` is that of the chord from ``s - turn`` to ``s + turn``
+        (clamped to the path), so the view turns smoothly over about ``2 turn`` metres at a corner (m).
+      bob, step: vertical head bob (m) and step length (m), as for the lanes.
+    """
+
+    walks: tuple[PolylineWalk, ...]
+    frames: int
+    turn: float
+    bob: float
+    step: float
+
+
+def _polyline(waypoints) -> tuple[np.ndarray, np.ndarray]:
+    """Corners (k, 2) of an open polyline and their cumulative arc length (k,) (m)."""
+    pts = np.asarray(waypoints, np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+        raise ValueError(f"PolylineWalk: waypoints must be at least two (x, y) pairs, got {waypoints!r}")
+    return pts, np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=-1))])
+
+
+def _interp_open(pts, cum, s):
+    """Point(s) (…, 2) at arc length(s) ``s`` (clamped to the ends) on an open polyline."""
+    return np.stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])], axis=-1)
+
+
+def _polyline_walk(cfg: PolylineWalks, walk: PolylineWalk, name: str, n: int) -> Sequence:
+    pts, cum = _polyline(walk.waypoints)
+    walked = (np.arange(n) + 0.5) * cum[-1] / n  # frames evenly spaced, as on the lanes
+    ahead = _interp_open(pts, cum, walked + cfg.turn) - _interp_open(pts, cum, walked - cfg.turn)
+    yaw = np.arctan2(ahead[:, 1], ahead[:, 0]) + np.deg2rad(walk.look)
+    z = walk.height + cfg.bob * np.sin(2 * np.pi * walked / cfg.step)
+    rotations = camera.look_rotation(yaw, np.full(n, np.deg2rad(walk.pitch)), np.zeros(n))
+    return Sequence(name=name, positions=np.concatenate([_interp_open(pts, cum, walked), z[:, None]], axis=-1),
+                    rotations=rotations, quaternions=rotations_lib.quaternion_from_matrix(rotations), arc=walked)
+
+
+def polyline_sequences(cfg: PolylineWalks, split: str = "test") -> list[Sequence]:
+    """The walks of ``cfg`` as sequences ``<split>_00, ...``: frames evenly spaced along each walk, the
+    camera at ``height + bob sin(2 pi s / step)`` looking ``look`` degrees off the (smoothed) walking
+    direction, ``pitch`` up, no roll. Deterministic (no phases, no randomness)."""
+    counts = _split_counts([_polyline(w.waypoints)[1][-1] for w in cfg.walks], cfg.frames)
+    return [_polyline_walk(cfg, w, f"{split}_{i:02d}", int(n)) for i, (w, n) in enumerate(zip(cfg.walks, counts))]
 
 
 def min_train_test_distance(sequences: dict[str, list[Sequence]]) -> float:
@@ -209,6 +288,22 @@ COURTYARD = TrajectoryConfig(
     wobble=0.04, wobble_cycles=3, yaw_amp=(24.0, 6.0), yaw_period=(30.0, 9.0), inward_bias=0.0,
     pitch_mean=1.0, pitch_amp=4.0, pitch_period=11.0, roll_amp=2.0, roll_period=8.0, bob=0.025, step=0.75,
     return_walks=True,
+)
+
+# Test walks unlike the courtyard's training walks (``synthetic_scene/courtyard_unlike``): the square's two
+# diagonals, each walked both ways from inside the trees at the corners (x = +-13 m, y = +-9.75 m, out past
+# the outermost lane) through the inner lane's interior, bent around the monument through a point 4 m to
+# one side of it (each walk another side, >= 1.7 m from any box). Eye heights 1.1 m and 2.5 m (training:
+# 1.62-1.76 m; 1.1 keeps the 1.0 m clearance above the ground with the bob); two walks look along the walk,
+# two look sideways (+-90 deg; training looks along it, within +-30 deg). 336 frames, 0.4 m apart.
+COURTYARD_UNLIKE_TEST = PolylineWalks(
+    walks=(
+        PolylineWalk(waypoints=((-13.0, -9.75), (2.4, -3.2), (13.0, 9.75)), height=1.1, look=0.0),
+        PolylineWalk(waypoints=((13.0, -9.75), (2.4, 3.2), (-13.0, 9.75)), height=2.5, look=0.0),
+        PolylineWalk(waypoints=((13.0, 9.75), (-2.4, 3.2), (-13.0, -9.75)), height=2.5, look=90.0),
+        PolylineWalk(waypoints=((-13.0, 9.75), (-2.4, -3.2), (13.0, -9.75)), height=1.1, look=-90.0),
+    ),
+    frames=336, turn=2.0, bob=0.025, step=0.75,
 )
 
 ROOM = TrajectoryConfig(

@@ -111,11 +111,15 @@ class PredictionFlags:
     checkpoint: flags.FlagHolder
     tta: flags.FlagHolder
     sequence_smoothing: flags.FlagHolder
+    refine: flags.FlagHolder
+    refine_frames: flags.FlagHolder
+    refine_min_inliers: flags.FlagHolder
 
 
 def define_prediction_flags(workdir_help: str) -> PredictionFlags:
-    """Defines ``--workdir`` (repeatable: an ensemble), ``--checkpoint``, ``--tta`` and
-    ``--sequence_smoothing`` for the calling entry point (each runs in a process of its own, so a flag is
+    """Defines ``--workdir`` (repeatable: an ensemble), ``--checkpoint``, ``--tta``,
+    ``--sequence_smoothing`` and the refinement's ``--refine``, ``--refine_frames``,
+    ``--refine_min_inliers`` for the calling entry point (each runs in a process of its own, so a flag is
     defined once per process)."""
     return PredictionFlags(
         workdir=flags.DEFINE_multi_string("workdir", None, workdir_help),
@@ -123,4 +127,10 @@ def define_prediction_flags(workdir_help: str) -> PredictionFlags:
         tta=flags.DEFINE_integer("tta", 1, "Test-time views averaged on the motor manifold (1 = off; "
                                  "experiments.inference.estimate)."),
         sequence_smoothing=flags.DEFINE_integer("sequence_smoothing", 0, "Window (frames) of the smoother over each "
-                                                "sequence's motors (0 = off)."))
+                                                "sequence's motors (0 = off)."),
+        refine=flags.DEFINE_string("refine", None, "A map directory (python -m experiments.build_map): refine each "
+                                   "pose on it (docs/refinement.md); default off."),
+        refine_frames=flags.DEFINE_integer("refine_frames", None, "Map frames a query is matched with (default "
+                                           "config.refinement.frames)."),
+        refine_min_inliers=flags.DEFINE_integer("refine_min_inliers", None, "Fewer PnP inliers keep the regressed "
+                                                "pose (default config.refinement.min_inliers)."))

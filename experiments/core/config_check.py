@@ -153,6 +153,20 @@ RULES: dict[str, Rule] = {
     "eval_checkpoint": Rule(_checkpoint_name, "'best', 'latest' or a step number >= 0"),
     "paper_decode_with_gt_norm": boolean(),
     "figure_rotor_convention": one_of(("cga", "notebook")),
+    "calibration.levels": sequence(number(0.0, 1.0, low_open=True, high_open=True), nonempty=True),
+    "refinement.max_features": integer(1),
+    "refinement.map_neighbours": integer(1),
+    "refinement.ratio": number(0.0, 1.0, low_open=True),
+    "refinement.max_epipolar_px": _POSITIVE,
+    "refinement.min_pair_matches": integer(2),
+    "refinement.min_triangulation_deg": number(0.0, 90.0, high_open=True),
+    "refinement.max_reprojection_px": _POSITIVE,
+    "refinement.view_depth_m": _NON_NEGATIVE,
+    "refinement.frames": integer(1),
+    "refinement.min_inliers": integer(4),
+    "refinement.ransac_max_error_px": _POSITIVE,
+    "refinement.max_shift_fraction": _POSITIVE,
+    "refinement.max_turn_deg": number(0.0, 180.0, low_open=True),
     "lambda_analysis.lams": sequence(_POSITIVE, nonempty=True),
     "lambda_analysis.depths": sequence(_POSITIVE, nonempty=True),
     "lambda_analysis.forward_axis": integer(0, 2),
@@ -185,6 +199,11 @@ def _combinations(c: dict[str, Any]) -> list[str]:
         errors.append(
             f"config.eval_every_epochs = {c['eval_every_epochs']} validates, but config.validation_fraction = 0.0 "
             "holds out no frames: set validation_fraction > 0 or eval_every_epochs = 0")
+    percents = [round(100 * level) for level in c["calibration.levels"]]
+    if len(set(percents)) != len(percents):
+        errors.append(
+            f"config.calibration.levels = {c['calibration.levels']!r}: the levels name their bounds and "
+            f"coverages by whole percent ({percents}), so no two may round to the same percent")
     return errors
 
 

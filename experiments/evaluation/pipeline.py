@@ -22,11 +22,14 @@ import numpy as np
 from absl import logging
 
 import cga
+from datasets import frames
 from experiments.core import sharding
-from experiments.evaluation import baselines, plots, point_cloud, reporting, uncertainty_metrics
+from experiments.evaluation import baselines, plots, point_cloud, refined, reporting, uncertainty_metrics
 from experiments.evaluation import retrieval as retrieval_lib  # evaluate()'s argument is named retrieval
 from experiments.evaluation.predictions import Scene, predict, scene_of
+from experiments.inference import calibration
 from experiments.inference.run import Run, restore_members
+from experiments.refinement import refine as refine_lib
 from posenet import metrics
 
 FIGURES_DIR = plots.FIGURES_DIR
@@ -224,9 +227,115 @@ def _workdirs(workdir, output_dir: str | None) -> list[str]:
     return workdirs
 
 
+@dataclasses.dataclass
+class Estimates:
+    """A split's predictions as ``evaluate`` reports them: :func:`predict`'s ``pred``, ``sigmas`` (estimator ->
+    ``SIGMAS`` (N,)), ``batches`` and ``seconds``; the decoded ``poses``; the per-frame ``columns`` of
+    :func:`frame_errors`; and with a map, the refinement's output ``refined`` and its poses' errors
+    ``refined_errors`` (``experiments.evaluation.refined``), else None."""
+
+    pred: dict
+    sigmas: dict
+    batches: object
+    seconds: float
+    poses: Poses
+    columns: dict
+    refined: dict | None = None
+    refined_errors: dict | None = None
+
+    def estimator_errors(self, name: str) -> dict[str, np.ndarray]:
+        """The errors ``(N,)`` an estimator's sigmas predict: the refined poses' for ``"refinement"``."""
+        source = self.refined_errors if name == refine_lib.ESTIMATOR else self.columns
+        return {k: source[k] for k in ("position_error_m", "rotation_error_deg")}
+
+    def all_sigmas(self) -> dict:
+        out = dict(self.sigmas)
+        if self.refined is not None:
+            out[refine_lib.ESTIMATOR] = refined.sigmas(self.refined)
+        return out
+
+
+def estimates(runs: Sequence[Run], split: str, tta: int, sequence_smoothing: int, map_=None,
+              settings: refine_lib.Settings | None = None) -> Estimates:
+    """:class:`Estimates` of ``split`` (the one path of ``evaluate`` and of its calibration)."""
+    run = runs[0]
+    pred, sigmas, batches, seconds = predict(runs, split, tta, sequence_smoothing)
+    poses = Poses.of(pred, run.normalization)
+    columns = frame_errors(run, pred, pred["pred_motor"], poses.position, poses.orientation)
+    out = Estimates(pred, sigmas, batches, seconds, poses, columns)
+    if map_ is not None:
+        out.refined = refined.refine_split(run.config, split, pred["image_path"], poses.position, poses.orientation,
+                                           map_, settings)
+        out.refined_errors = refined.errors(out.refined, poses.gt_position, poses.gt_orientation)
+    return out
+
+
+def _calibration_context(runs: Sequence[Run], name: str, tta: int, sequence_smoothing: int, map_,
+                         settings) -> tuple[str, str]:
+    """``(file, key)`` of estimator ``name``'s calibration: in the map's folder for the refinement, else in
+    the first run's workdir; the key names what the sigmas depend on."""
+    context = dict(dataset=str(runs[0].config.dataset), members=[r.workdir for r in runs],
+                   checkpoints=[int(r.step) for r in runs], tta=int(tta), sequence_smoothing=int(sequence_smoothing))
+    if name == refine_lib.ESTIMATOR:
+        context.update(map=map_.directory, **{f"refine_{k}": v for k, v in settings.to_dict().items()})
+        folder = map_.directory
+    else:
+        folder = runs[0].workdir
+    return calibration.file_in(folder), calibration.context_key(name, **context)
+
+
+def calibrations(runs: Sequence[Run], names: Sequence[str], tta: int, sequence_smoothing: int, map_=None,
+                 settings=None, validation: Estimates | None = None) -> dict[str, dict]:
+    """Each estimator of ``names``' split-conformal calibration (``experiments.inference.calibration``),
+    read from where it is stored, else fitted on the validation split (its :class:`Estimates`, made here
+    once when not given) and stored. An empty validation split gives no calibrations (logged)."""
+    out, missing = {}, []
+    for name in names:
+        path, key = _calibration_context(runs, name, tta, sequence_smoothing, map_, settings)
+        found = calibration.load(path, key)
+        if found is not None:
+            logging.info("calibration of %s: %s (%s)", name, path, key)
+            out[name] = found
+        else:
+            missing.append((name, path, key))
+    if not missing:
+        return out
+    if not len(frames.select_frames(runs[0].config, "validation")):
+        logging.warning("no validation frames: the %s sigmas are not calibrated", ", ".join(n for n, _, _ in missing))
+        return out
+    if validation is None:
+        logging.info("fitting the calibration of %s on the validation split", ", ".join(n for n, _, _ in missing))
+        validation = estimates(runs, "validation", tta, sequence_smoothing, map_, settings)
+    sigmas = validation.all_sigmas()
+    for name, path, key in missing:
+        fitted_on = (f"validation split of {runs[0].config.dataset} ({len(validation.pred['image_path'])} frames; "
+                     f"{len(runs)} run(s), tta={tta}" + (f", refined on {map_.directory}" if name == refine_lib.ESTIMATOR
+                                                         else "") + ")")
+        usable = np.isfinite(np.asarray(sigmas[name]["position_sigma_m"], np.float64)).sum()
+        if not usable:
+            logging.warning("no validation frame has a %s sigma (e.g. none was refined): its bounds are not "
+                            "calibrated", name)
+            continue
+        out[name] = calibration.fit(sigmas[name], validation.estimator_errors(name), runs[0].config.calibration.levels,
+                                    estimator=name, fitted_on=fitted_on)
+        calibration.store(path, key, out[name])
+        logging.info("calibration of %s fitted on %d validation frames: %s (%s)", name, out[name]["num_frames"], path, key)
+    return out
+
+
+def _use_dataset(runs: Sequence[Run], dataset: str | None) -> None:
+    """Points every run at ``dataset`` (another builder config whose training split is the run's: its
+    statistics are checked by ``scene_of``)."""
+    if dataset:
+        for r in runs:
+            r.config.dataset = str(dataset)
+
+
 def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
              output_dir: str | None = None, title: str | None = None, tta: int = 1,
-             sequence_smoothing: int = 0, retrieval: Sequence[int] = ()) -> dict:
+             sequence_smoothing: int = 0, retrieval: Sequence[int] = (), refine=None,
+             refine_frames: int | None = None, refine_min_inliers: int | None = None,
+             dataset: str | None = None) -> dict:
     """Evaluates ``workdir``'s ``checkpoint`` ("best", "latest" or a step; default config.eval_checkpoint).
 
     Args:
@@ -241,50 +350,70 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
         sequence order (0 or 1 = off).
       retrieval: neighbour counts k (e.g. ``(1, 5)``; () = off): also report retrieval in the run's feature
         space and the nearest-training-pose oracle (:func:`retrieval_results`; an ensemble's first member).
+      refine: a map directory (``experiments.build_map``): also refine each frame's pose on it
+        (``experiments.evaluation.refined``; ``refine_frames``, ``refine_min_inliers`` in place of
+        ``config.refinement.frames``, ``min_inliers``): ``results.json["refinement"]``, the ``refined*``
+        and ``inliers`` columns, and the estimator ``"refinement"``.
+      dataset: evaluate on this dataset instead of the run's (e.g. ``synthetic_scene/courtyard_unlike``,
+        whose training split is the run's; checked by the training statistics).
 
     Returns the results dict (also written as ``results.json``) with an extra ``table_markdown`` entry.
-    With an uncertainty estimator on (an ensemble, ``tta > 1``, a learned variance) it has
-    ``"uncertainty": {estimator: experiments.evaluation.uncertainty_metrics.entry}``, ``predictions.csv`` the
-    estimators' sigma columns and ``figures/`` their rejection curves.
+    With an uncertainty estimator on (an ensemble, ``tta > 1``, a learned variance, a refinement) it has
+    ``"uncertainty": {estimator: experiments.evaluation.uncertainty_metrics.entry}``, with the coverage of
+    the bounds calibrated on the validation split (:func:`calibrations`); ``predictions.csv`` the
+    estimators' sigma and bound columns and ``figures/`` their rejection curves.
 
     Raises:
       ValueError: not a training workdir, no such checkpoint, an invalid run config, or a dataset whose
         training statistics no longer match the run's ``position_normalization.json``; an ensemble without
-        ``output_dir`` or whose members differ.
+        ``output_dir`` or whose members differ; ``refine`` not a complete map.
     """
     workdirs = _workdirs(workdir, output_dir)
+    map_ = refine_lib.load(refine) if refine is not None else None  # a bad map is refused before any work
     runs = restore_members(workdirs, checkpoint)
+    _use_dataset(runs, dataset)
     run, config = runs[0], runs[0].config
+    settings = refine_lib.Settings.of(config.refinement, refine_frames, refine_min_inliers) if map_ else None
     scene = scene_of(run)
     out_dir = os.path.abspath(output_dir) if output_dir else default_output_dir(run.workdir, split)
     os.makedirs(out_dir, exist_ok=True)
     title = title or config.dataset
 
-    pred, sigmas, batches, seconds = predict(runs, split, tta, sequence_smoothing)
+    found = estimates(runs, split, tta, sequence_smoothing, map_, settings)
+    pred, sigmas, poses, columns = found.pred, found.all_sigmas(), found.poses, found.columns
     averaged = tta > 1 or sequence_smoothing > 1 or len(runs) > 1
-    poses = Poses.of(pred, run.normalization)
-    columns = frame_errors(run, pred, pred["pred_motor"], poses.position, poses.orientation)
     cloud, cloud_figure = point_cloud.report(pred, run.normalization, run.lam, averaged, title)
     results = results_of(run, scene, split, pred, poses, columns, tta=tta, sequence_smoothing=sequence_smoothing,
-                         seconds=seconds)
+                         seconds=found.seconds)
     if len(runs) > 1:
         results["ensemble"] = [{"workdir": r.workdir, "checkpoint": r.checkpoint, "step": r.step} for r in runs]
+    if map_ is not None:
+        regressed = {k: columns[k] for k in ("position_error_m", "rotation_error_deg")}
+        results["refinement"] = refined.block(found.refined, found.refined_errors, regressed, map_)
+        results["refinement_settings"] = {"map_dir": map_.directory, **settings.to_dict()}
+    fitted = calibrations(runs, list(sigmas), tta, sequence_smoothing, map_, settings,
+                          validation=found if split == "validation" else None) if sigmas else {}
     if sigmas:
-        results["uncertainty"] = uncertainty_metrics.report(sigmas, columns)
+        results["uncertainty"] = {name: uncertainty_metrics.entry(name, value, found.estimator_errors(name),
+                                                                  fitted.get(name))
+                                  for name, value in sigmas.items()}
     if cloud is not None:
         results["point_cloud"] = cloud
         columns["point_sq_error_m2"] = np.array([np.nan if v is None else v for v in cloud["per_frame_m2"]])
     if retrieval:
-        entries, reference_columns = retrieval_results(run, pred, batches, retrieval)
+        entries, reference_columns = retrieval_results(run, pred, found.batches, retrieval)
         results.update(entries)
         columns.update(reference_columns)
     if scene.units != "metres":
         mark_units(results, scene.units, out_dir)
     errors = {k: columns[k] for k in ("position_error_m", "rotation_error_deg")}
-    columns.update(uncertainty_metrics.columns(sigmas))
+    if map_ is not None:
+        columns.update(refined.columns(found.refined, found.refined_errors))
+    columns.update(uncertainty_metrics.columns(sigmas, fitted))
     table = write_reports(out_dir, title, run, scene, results, pred, poses, columns, cloud_figure)
-    uncertainty_metrics.write_figures(os.path.join(out_dir, FIGURES_DIR), title, sigmas, errors)
+    regressor_sigmas = {k: v for k, v in sigmas.items() if k != refine_lib.ESTIMATOR}
+    uncertainty_metrics.write_figures(os.path.join(out_dir, FIGURES_DIR), title, regressor_sigmas, errors)
     logging.info("evaluated %s step %d on %d %s frames in %.1f s", ", ".join(workdirs), run.step,
-                 len(pred["image_path"]), split, seconds)
+                 len(pred["image_path"]), split, found.seconds)
     results["table_markdown"] = table
     return results

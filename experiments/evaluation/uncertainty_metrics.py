@@ -7,7 +7,9 @@ their mean), ``"tta"`` (``tta > 1``: the views' spread), ``"learned"`` (a run tr
 :func:`entry` is ``results.json["uncertainty"][name]`` (Spearman correlations, error-rejection curves
 against the oracle and random orders with their areas, and for the learned variance calibration and
 reliability; :mod:`posenet.uncertainty` computes them), :func:`columns` its ``predictions.csv`` columns and
-:func:`write_figures` ``figures/uncertainty_rejection.png`` (and ``uncertainty_reliability.png``).
+:func:`write_figures` ``figures/uncertainty_rejection.png`` (and ``uncertainty_reliability.png``). Given a
+split-conformal calibration of an estimator (:mod:`experiments.inference.calibration`, fitted on other
+frames), its entry adds the coverage of the calibrated bounds on these frames and its columns the bounds.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 from absl import logging
 
 from experiments.evaluation import plots
+from experiments.inference import calibration as conformal
 from experiments.inference.estimate import ESTIMATORS, SIGMAS
 from posenet import uncertainty
 
@@ -35,7 +38,14 @@ def _finite(sigmas: dict, errors: dict) -> tuple[np.ndarray, ...]:
     return (*(a[kept] for a in arrays), kept)
 
 
-def entry(name: str, sigmas: dict, errors: dict) -> dict:
+def calibrated_on(calibration: dict) -> str:
+    """What a calibration is, in words: ``"split-conformal scales of position and rotation sigmas at 68/95 %,
+    <its fitted_on>"``."""
+    levels = "/".join(str(conformal.percent(a)) for a in calibration["levels"])
+    return f"split-conformal scales of position and rotation sigmas at {levels} %, {calibration['fitted_on']}"
+
+
+def entry(name: str, sigmas: dict, errors: dict, calibration: dict | None = None) -> dict:
     """``results.json["uncertainty"][name]`` for per-frame ``sigmas`` (:data:`SIGMAS` ``(N,)``) and the
     evaluation's per-frame ``errors`` (``position_error_m``, ``rotation_error_deg`` ``(N,)``).
 
@@ -46,8 +56,14 @@ def entry(name: str, sigmas: dict, errors: dict) -> dict:
     ``rejection_area_position_m`` / ``rejection_area_rotation_deg`` (``{"uncertainty", "oracle",
     "random"}``, lower is better) and, for ``"learned"``, ``calibration`` (shares within the 68 % and 95 %
     quantiles of the chi-3 model, with the expected shares) and ``reliability_position_m`` /
-    ``reliability_rotation_deg`` (predicted against observed RMS error in 10 bins).
+    ``reliability_rotation_deg`` (predicted against observed RMS error in 10 bins). With ``calibration``
+    (:func:`experiments.inference.calibration.fit` of this estimator on other frames), also
+    ``coverage_position_68``, ``coverage_position_95``, ``coverage_rotation_68``, ``coverage_rotation_95``
+    (shares of these frames within the calibrated bounds; nominal: the level) and ``calibrated_on``
+    (:func:`calibrated_on`). The learned variance's ``calibration`` is its chi-3 model, a different thing.
     """
+    if calibration is not None and calibration["estimator"] != name:
+        raise ValueError(f"uncertainty {name!r}: given the calibration of {calibration['estimator']!r}")
     ps, rs, pe, re, kept = _finite(sigmas, errors)
     if not kept.any():
         raise ValueError(f"uncertainty {name!r}: no frame has a finite sigma and error")
@@ -67,21 +83,43 @@ def entry(name: str, sigmas: dict, errors: dict) -> dict:
         out["calibration"] = uncertainty.calibration(pe, ps, re, rs)
         for key, sigma, error in (("position_m", ps, pe), ("rotation_deg", rs, re)):
             out[f"reliability_{key}"] = {k: v.tolist() for k, v in uncertainty.reliability(sigma, error).items()}
+    if calibration is not None:
+        out.update(conformal.coverage(calibration, sigmas, errors))
+        out["calibrated_on"] = calibrated_on(calibration)
     return out
 
 
-def columns(all_sigmas: dict[str, dict]) -> dict[str, np.ndarray]:
-    """``predictions.csv`` columns ``<estimator>_position_sigma_m`` and ``<estimator>_rotation_sigma_deg``."""
-    return {f"{name}_{key}": np.asarray(sigmas[key], np.float64)
-            for name, sigmas in all_sigmas.items() for key in SIGMAS}
+def _check_calibrations(all_sigmas: dict[str, dict], calibrations: dict[str, dict] | None) -> dict[str, dict]:
+    calibrations = calibrations or {}
+    stray = set(calibrations) - set(all_sigmas)
+    if stray:
+        raise ValueError(f"calibrations of estimators {sorted(stray)} without their sigmas "
+                         f"(the sigmas are of {sorted(all_sigmas)})")
+    return calibrations
 
 
-def report(all_sigmas: dict[str, dict], errors: dict) -> dict:
-    """``results.json["uncertainty"]``: :func:`entry` of every estimator in ``all_sigmas`` (name -> sigmas)."""
+def columns(all_sigmas: dict[str, dict], calibrations: dict[str, dict] | None = None) -> dict[str, np.ndarray]:
+    """``predictions.csv`` columns ``<estimator>_position_sigma_m`` and ``<estimator>_rotation_sigma_deg``
+    and, for an estimator in ``calibrations`` (name -> calibration), its bounds
+    ``<estimator>_position_bound_68_m``, ``..._95_m``, ``<estimator>_rotation_bound_68_deg``, ``..._95_deg``."""
+    calibrations = _check_calibrations(all_sigmas, calibrations)
+    out = {}
+    for name, sigmas in all_sigmas.items():
+        out.update({f"{name}_{key}": np.asarray(sigmas[key], np.float64) for key in SIGMAS})
+        if name in calibrations:
+            out.update({f"{name}_{key}": bound
+                        for key, bound in conformal.bounds(calibrations[name], sigmas).items()})
+    return out
+
+
+def report(all_sigmas: dict[str, dict], errors: dict, calibrations: dict[str, dict] | None = None) -> dict:
+    """``results.json["uncertainty"]``: :func:`entry` of every estimator in ``all_sigmas`` (name -> sigmas),
+    with its calibration where ``calibrations`` (name -> :func:`experiments.inference.calibration.fit`) has one."""
     unknown = set(all_sigmas) - set(ESTIMATORS)
     if unknown:
         raise ValueError(f"unknown uncertainty estimators {sorted(unknown)}: expected some of {ESTIMATORS}")
-    return {name: entry(name, sigmas, errors) for name, sigmas in all_sigmas.items()}
+    calibrations = _check_calibrations(all_sigmas, calibrations)
+    return {name: entry(name, sigmas, errors, calibrations.get(name)) for name, sigmas in all_sigmas.items()}
 
 
 def write_figures(figures_dir: str, title: str, all_sigmas: dict[str, dict], errors: dict) -> list[str]:

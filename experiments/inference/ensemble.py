@@ -81,6 +81,9 @@ class Ensemble(Localizer):
     def pose(self, motors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.members[0].pose(motors)
 
+    def stored_pixels(self, image):
+        return self.members[0].stored_pixels(image)
+
     def estimate(self, views: Sequence[np.ndarray]) -> dict[str, np.ndarray]:
         """:meth:`experiments.inference.localizer.Localizer.estimate`: every member's motors of every view,
         combined (their mean pose and spread)."""

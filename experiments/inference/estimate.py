@@ -11,7 +11,8 @@ A member's views are averaged on the motor manifold (``posenet.uncertainty.ensem
 - ``"tta"``: the views' spread about their mean (one run, ``V > 1``);
 - ``"learned"``: the learned variance of the first view (one run trained with
   ``config.model.uncertainty = "motor_variance"``), propagated to the pose
-  (``posenet.uncertainty.predicted_error_quantiles``).
+  (``posenet.uncertainty.predicted_error_quantiles``);
+- ``"refinement"``: not made here: a refined pose's PnP covariance (``experiments.refinement.refine``).
 
 :func:`primary` is the one ``localize`` reports when several are on (``ensemble``, then ``tta``, then
 ``learned``; ``evaluate`` reports them all). :func:`smooth` replaces each motor by the ``cga.mean`` of a
@@ -30,7 +31,9 @@ import cga
 from posenet import uncertainty
 
 SIGMAS = ("position_sigma_m", "rotation_sigma_deg")  # an estimator's per-image sigmas, metres and degrees
-ESTIMATORS = ("ensemble", "tta", "learned")  # in the order primary() prefers them
+ESTIMATORS = ("ensemble", "tta", "learned", "refinement")  # in the order primary() prefers them; "refinement":
+#                                                            the PnP covariance of a refined pose
+#                                                            (experiments.refinement.refine)
 
 
 def in_metres(position_sigma, rotation_sigma_deg, scale) -> dict:

@@ -21,6 +21,8 @@ from tqdm import tqdm
 
 from datasets import sources, transforms
 from experiments.inference import estimate
+from experiments.refinement import features as features_lib
+from experiments.refinement import refine as refine_lib
 
 Image = Union[str, os.PathLike, bytes, np.ndarray]
 SIGMAS = estimate.SIGMAS
@@ -87,13 +89,21 @@ class Localizer:
         return self.estimate([self.prepare(images, view) for view in range(tta)])["motor"]
 
     def localize(self, images: Sequence[Image], tta: int = 1, sequence_smoothing: int = 0,
-                 uncertainty: bool = False):
+                 uncertainty: bool = False, refine=None, intrinsics=None, refine_frames: int | None = None,
+                 refine_min_inliers: int | None = None):
         """Camera poses of ``images``: positions ``(B, 3)`` (camera centres, world, metres) and quaternions
         ``(B, 4)`` (camera-to-world ``(w, x, y, z)``, ``w >= 0``), float64. ``tta=K``: K test-time views
         averaged on the motor manifold; ``sequence_smoothing=W``: each pose the ``cga.mean`` of a window of
         W images (in the order given, one walk). ``uncertainty=True`` adds a third item,
         ``{"position_sigma_m" (B,), "rotation_sigma_deg" (B,)}``: the predicted RMS errors of
-        :meth:`estimator` (ValueError without one)."""
+        :meth:`estimator` (ValueError without one).
+
+        ``refine=MAP_DIR`` (a map of ``experiments.build_map``, or a loaded
+        ``experiments.refinement.refine.Map``) refines each pose on it (:meth:`refine_poses`;
+        ``intrinsics``, ``refine_frames`` and ``refine_min_inliers`` as there): the poses returned are the
+        refined ones where refined, the regressed ones exactly elsewhere, and the third item is
+        :meth:`refine_poses`' dict (``refined``, ``inliers``, ``seconds``; with ``uncertainty`` the
+        sigmas of each pose returned: the refinement's where refined, :meth:`estimator`'s elsewhere)."""
         check_tta(tta)
         if uncertainty:
             self.require_estimator(tta, sequence_smoothing)
@@ -101,9 +111,44 @@ class Localizer:
         position, quaternion = out["position"], out["quaternion"]
         if sequence_smoothing > 1:
             position, quaternion = self.pose(estimate.smooth(out["motor"], sequence_smoothing))
+        sigmas = {k: out[k] for k in SIGMAS} if uncertainty else None
+        if refine is not None:
+            done = self.refine_poses(images, position, quaternion, refine, intrinsics, refine_frames,
+                                     refine_min_inliers, sigmas)
+            return done.pop("position"), done.pop("quaternion"), done
         if not uncertainty:
             return position, quaternion
-        return position, quaternion, {k: out[k] for k in SIGMAS}
+        return position, quaternion, sigmas
+
+    def refine_poses(self, images: Sequence[Image], position: np.ndarray, quaternion: np.ndarray, refine,
+                     intrinsics=None, refine_frames: int | None = None, refine_min_inliers: int | None = None,
+                     sigmas: dict | None = None) -> dict[str, np.ndarray]:
+        """The regressed poses (``position`` ``(B, 3)`` m, ``quaternion`` ``(B, 4)``) of ``images`` refined on
+        the map ``refine`` (``experiments.refinement.refine``): each image prepared as the map's frames were
+        stored (:meth:`stored_pixels`); its camera ``intrinsics`` (``(fx, fy, cx, cy)`` px of the photo as
+        given, one for all or ``(B, 4)``), else the map's camera of the prepared size (ValueError naming
+        ``--intrinsics`` when there is none); ``refine_frames`` / ``refine_min_inliers`` in place of
+        ``config.refinement.frames`` / ``min_inliers``.
+
+        Returns ``position`` ``(B, 3)``, ``quaternion`` ``(B, 4)`` (the regressed rows exactly where kept),
+        ``refined`` ``(B,)`` bool, ``inliers`` ``(B,)`` int, ``seconds`` ``(B,)`` (each image's refinement);
+        with ``sigmas`` (the regressed poses' :data:`SIGMAS`) also :data:`SIGMAS` of the poses returned."""
+        map_ = refine_lib.load(refine)
+        settings = refine_lib.Settings.of(self.config.refinement, refine_frames, refine_min_inliers)
+        given = None if intrinsics is None else np.broadcast_to(np.asarray(intrinsics, np.float64), (len(images), 4))
+        greys, cameras = [], []
+        for k, image in enumerate(images):
+            rgb, size, where = self.stored_pixels(image)
+            prepared_size = (rgb.shape[1], rgb.shape[0])
+            cameras.append(refine_lib.query_intrinsics(map_, prepared_size, None if given is None else given[k], size,
+                                                       where))
+            greys.append(features_lib.grey_of(rgb))
+        done = refine_lib.refine(map_, greys, np.array(cameras).reshape(-1, 4), position, quaternion, settings)
+        out = {k: done[k] for k in ("position", "quaternion", "refined", "inliers", "seconds")}
+        if sigmas is not None:
+            for key in SIGMAS:
+                out[key] = np.where(done["refined"], done[key], np.asarray(sigmas[key], np.float64))
+        return out
 
     def localize_files(self, paths: Sequence[str], tta: int = 1, sequence_smoothing: int = 0,
                        skip_unreadable: bool = False, progress: bool = False, uncertainty: bool = False):

@@ -19,6 +19,7 @@ from absl import logging
 import cga
 from datasets import labels as labels_lib
 from experiments.inference import estimate
+from experiments.refinement import refine as refine_lib
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -48,11 +49,12 @@ def expand_images(arguments: list[str]) -> list[str]:
 
 
 def write_poses(path: str, images: list[str], positions, quaternions, motors=None, sigmas=None,
-                untrusted=None) -> None:
+                untrusted=None, refinement=None) -> None:
     """The ``--format=poses`` CSV: positions ``(N, 3)`` (world, metres), quaternions ``(N, 4)``; optionally
     the motor coefficients ``(N, 8)``, the uncertainty ``sigmas`` (``{"position_sigma_m": (N,),
-    "rotation_sigma_deg": (N,)}``, columns of those names) and ``untrusted`` ``(N,)`` bools (a column
-    ``untrusted``, 1 for a pose over a ``--max_*_sigma`` threshold)."""
+    "rotation_sigma_deg": (N,)}`` and any bound columns, columns of those names), ``untrusted`` ``(N,)``
+    bools (a column ``untrusted``, 1 for a pose over a ``--max_*_sigma`` threshold) and ``refinement``
+    (``{"refined" (N,) bool, "inliers" (N,) int}``: columns ``refined`` (1 or 0) and ``inliers``)."""
     header = ["image_path", "x", "y", "z", "qw", "qx", "qy", "qz"]
     columns = [positions, quaternions]
     if motors is not None:
@@ -64,12 +66,33 @@ def write_poses(path: str, images: list[str], positions, quaternions, motors=Non
     if untrusted is not None:
         header.append("untrusted")
         columns.append(np.asarray(untrusted, np.float64).reshape(-1, 1))
+    if refinement is not None:
+        header += ["refined", "inliers"]
+        columns += [np.asarray(refinement[k], np.float64).reshape(-1, 1) for k in ("refined", "inliers")]
     table = np.concatenate([np.asarray(c, np.float64) for c in columns], axis=1)
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(header)
         for image, row in zip(images, table):
             writer.writerow([image] + [f"{v:.9g}" for v in row])  # untrusted: 1 or 0
+
+
+def parse_intrinsics(values) -> np.ndarray | None:
+    """``--intrinsics`` (four numbers ``fx, fy, cx, cy``, pixels) as float64 ``(4,)``, or None when not given.
+
+    Raises:
+      ValueError: not four numbers, or a non-positive focal length.
+    """
+    if not values:
+        return None
+    try:
+        numbers = np.array([float(v) for v in values], np.float64)
+    except ValueError:
+        numbers = np.zeros(0)
+    if numbers.shape != (4,) or not np.all(np.isfinite(numbers)) or np.any(numbers[:2] <= 0):
+        raise ValueError(f"--intrinsics={','.join(map(str, values))}: expected fx,fy,cx,cy (four numbers, pixels, "
+                         "focal lengths > 0)")
+    return numbers
 
 
 def write_cambridge(path: str, images: list[str], positions, quaternions) -> None:
@@ -119,28 +142,43 @@ def output_options(run, fmt: str, motors: bool, tta: int, sequence_smoothing: in
 
 def localize_to_file(run, images: list[str], out: str, *, fmt: str = "poses", motors: bool = False, tta: int = 1,
                      sequence_smoothing: int = 0, skip_unreadable: bool = False, max_position: float | None = None,
-                     max_rotation: float | None = None) -> dict:
+                     max_rotation: float | None = None, refine: str | None = None, intrinsics=None,
+                     refine_frames: int | None = None, refine_min_inliers: int | None = None) -> dict:
     """What ``python -m experiments.localize`` does: the poses of ``images`` by ``run`` (an
     ``experiments.inference.run.Run`` or ``Ensemble``) written to ``out`` in ``fmt`` (``"poses"``:
     :func:`write_poses`, with the motors, the uncertainty columns when an estimator is on and the
     ``untrusted`` marks of :func:`untrusted`; ``"cambridge"``: :func:`write_cambridge`). Returns ``{"poses",
     "estimator", "untrusted"}`` (the estimator whose sigmas were written, or None; the count marked).
+    ``refine=MAP_DIR`` refines each pose on the map (``Localizer.refine_poses``, with ``intrinsics``,
+    ``refine_frames``, ``refine_min_inliers``): the poses written are the refined ones where refined, the
+    ``refined`` and ``inliers`` columns say which, and the result gains ``"refined"`` (the count); the
+    sigmas written are each pose's (the refinement's where refined).
 
     Raises:
       ValueError: what :func:`output_options` raises, or an unreadable image (unless ``skip_unreadable``).
     """
     with_sigmas = output_options(run, fmt, motors, tta, sequence_smoothing, max_position, max_rotation)
+    map_ = refine_lib.load(refine) if refine is not None else None  # a bad map is refused before any work
     result = run.localize_files(images, tta, sequence_smoothing, skip_unreadable=skip_unreadable, progress=True,
                                 uncertainty=with_sigmas)
     kept, positions, quaternions, motor_values = result[:4]
+    sigmas = result[4] if with_sigmas else None
+    refinement = None
+    if map_ is not None:
+        refinement = run.refine_poses(kept, positions, quaternions, map_, intrinsics, refine_frames,
+                                      refine_min_inliers, sigmas)
+        positions, quaternions = refinement["position"], refinement["quaternion"]
+        sigmas = {k: refinement[k] for k in estimate.SIGMAS} if with_sigmas else None
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     marks = None
     if fmt == "cambridge":
         write_cambridge(out, kept, positions, quaternions)
     else:
-        sigmas = result[4] if with_sigmas else None
         thresholds = max_position is not None or max_rotation is not None
         marks = untrusted(sigmas, max_position, max_rotation) if thresholds else None
-        write_poses(out, kept, positions, quaternions, motor_values if motors else None, sigmas, marks)
-    return {"poses": len(kept), "estimator": run.estimator(tta) if with_sigmas else None,
+        write_poses(out, kept, positions, quaternions, motor_values if motors else None, sigmas, marks, refinement)
+    done = {"poses": len(kept), "estimator": run.estimator(tta) if with_sigmas else None,
             "untrusted": None if marks is None else int(marks.sum())}
+    if refinement is not None:
+        done["refined"] = int(refinement["refined"].sum())
+    return done

@@ -25,6 +25,7 @@ from typing import Any, Sequence
 import jax
 import ml_collections
 import numpy as np
+import PIL.Image
 from absl import logging
 
 from datasets import sources, targets, transforms
@@ -108,6 +109,20 @@ class Run(Localizer):
                 data = sources.png_bytes(self._undistort(upright))
             out[k] = transforms.prepare_photo(data, self._transform, where=where, view=view, **self.input_format)
         return out
+
+    def stored_pixels(self, image: Image) -> tuple[np.ndarray, tuple[int, int], str]:
+        """``(rgb, size, where)``: ``image`` as the dataset stores a frame, before JPEG (upright RGB uint8
+        ``(H, W, 3)``, undistorted for a user's undistorted scene, shorter side ``input_format["short_side"]``),
+        the size ``(W, H)`` of the photo as given, and its name for messages. The refinement's query."""
+        data, where = read_image_bytes(image)
+        upright = sources.decode_image(data, where=where)
+        given = upright.size
+        if self._undistort is not None:
+            upright = PIL.Image.fromarray(self._undistort(np.asarray(upright)))
+        size = sources.resized_size(upright.width, upright.height, int(self.input_format["short_side"]))
+        if size != upright.size:
+            upright = upright.resize(size, PIL.Image.Resampling.BICUBIC)
+        return np.asarray(upright, np.uint8), given, where
 
     def predict(self, prepared: np.ndarray) -> dict[str, np.ndarray]:
         """Prepared inputs ``(B, S, S, 3)`` -> ``motor`` ``(B, 8)`` (target space), ``position`` ``(B, 3)``

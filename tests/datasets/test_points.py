@@ -78,8 +78,9 @@ def test_seven_scenes_points_are_the_depth_map_back_projected_by_the_label_pose(
     camera = np.array([z * (1 - cx) / f, z * (0 - cy) / f, z])
     matrix = dummy_data_generation.pose_matrix(3, 1)
     np.testing.assert_allclose(example["points"][0], matrix[:3, :3] @ camera + matrix[:3, 3], atol=1e-5)
+    # The stored intrinsics are the colour camera's (525 px, version 1.3.0), not the depth camera's above.
     np.testing.assert_allclose(example["intrinsics"], points_lib.scale_intrinsics(
-        (585, 585, 320, 240), (640, 480), (341, 256)), rtol=1e-6)
+        (525, 525, 320, 240), (640, 480), (341, 256)), rtol=1e-6)
 
 
 def test_seven_scenes_scene_cloud_is_the_union_of_the_frames_samples(fire):

@@ -193,3 +193,19 @@ def test_non_finite_pose_is_dropped_logged_and_counted(tmp_path, caplog):
     assert cleaning["train"]["dropped"][0]["image_path"] == "seq-02/frame-000000.color.png"
     assert "non-finite" in cleaning["train"]["dropped"][0]["reason"]
     assert any("seq-02/frame-000000.pose.txt" in r.getMessage() for r in caplog.records)
+
+
+def test_stored_intrinsics_are_the_colour_cameras_525_px_not_the_depth_cameras_585(redkitchen):
+    """Version 1.3.0: ``intrinsics`` belong to the stored colour image (focal 525 px, principal point (320,
+    240) at 640x480), scaled to 341x256 with pixel centres kept (u -> (u + 0.5) s - 0.5), by hand."""
+    sx, sy = 341 / 640, 256 / 480
+    colour = [525 * sx, 525 * sy, 320.5 * sx - 0.5, 240.5 * sy - 0.5]
+    depth = [585 * sx, 585 * sy, 320.5 * sx - 0.5, 240.5 * sy - 0.5]
+    assert str(redkitchen.version) == "1.3.0" and "intrinsics" in seven_scenes.Builder.RELEASE_NOTES["1.3.0"]
+    for split in ("train", "test"):
+        for path, example in examples(redkitchen, split).items():
+            assert example["image"].shape == (256, 341, 3)
+            np.testing.assert_allclose(example["intrinsics"], colour, rtol=1e-6, err_msg=path)
+            assert abs(example["intrinsics"][0] - depth[0]) > 30 and abs(example["intrinsics"][1] - depth[1]) > 30
+    assert "525" in redkitchen.info.metadata["points"]["intrinsics"]
+    assert "585" in redkitchen.info.metadata["points"]["source"]  # the depth camera still back-projects the points

@@ -69,13 +69,13 @@ def record_files(data_dir: pathlib.Path) -> dict[str, bytes]:
 # --- builder -------------------------------------------------------------------------------------------
 
 
-def test_builder_is_registered_with_both_configs_and_a_version():
-    for name in ("courtyard", "room"):
+def test_builder_is_registered_with_its_configs_and_a_version():
+    for name in ("courtyard", "room", "courtyard_unlike"):
         builder = tfds.builder(f"synthetic_scene/{name}", data_dir="/nonexistent_synthetic_scene_dir")
         assert isinstance(builder, ssb.Builder)
         assert builder.builder_config.name == name
         assert str(builder.version) == "1.4.0"
-    assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room"]
+    assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room", "courtyard_unlike"]
 
 
 @pytest.mark.parametrize("name", ["courtyard", "room"])
@@ -488,3 +488,123 @@ def test_renderer_matches_a_direct_ray_box_intersection():
                 best_face = 6 * (kk + 1) + 2 * a + int(d[i, a] < 0)
         np.testing.assert_allclose(t[i], best, rtol=1e-5, atol=1e-5)
         assert face[i] == best_face
+
+
+# --- courtyard_unlike: courtyard's training walks, test walks unlike them -------------------------------
+
+
+UNLIKE = ssb.COURTYARD_UNLIKE
+
+
+def _view_off_walk_deg(seq: trajectories.Sequence) -> np.ndarray:
+    """(n - 1,) angle (deg) in the ground plane between the camera's optical axis (third column of R) and
+    the direction the camera centre moves to the next frame."""
+    move = np.diff(seq.positions[:, :2], axis=0)
+    view = seq.rotations[:-1, :2, 2]
+    cos = np.sum(move * view, -1) / (np.linalg.norm(move, axis=-1) * np.linalg.norm(view, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def test_unlike_training_walks_are_the_courtyards_exactly():
+    courtyard, unlike = trajectories.make_sequences(trajectories.COURTYARD), ssb.make_sequences(UNLIKE)
+    assert UNLIKE.trajectory is ssb.COURTYARD.trajectory and ssb.COURTYARD.test_walks is None
+    assert [s.name for s in unlike["train"]] == [s.name for s in courtyard["train"]]
+    for a, b in zip(courtyard["train"], unlike["train"]):
+        for field in ("positions", "rotations", "quaternions", "arc"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    for field in ("scene", "width", "height", "hfov_deg", "frame_stride", "clearance"):
+        assert getattr(UNLIKE, field) == getattr(ssb.COURTYARD, field), field
+    # courtyard's own test walks are still the lanes (the config without test_walks is unchanged).
+    for a, b in zip(courtyard["test"], ssb.make_sequences(ssb.COURTYARD)["test"]):
+        np.testing.assert_array_equal(a.positions, b.positions)
+        np.testing.assert_array_equal(a.quaternions, b.quaternions)
+
+
+def test_unlike_test_walks_differ_from_training_in_height_view_and_path():
+    seqs = ssb.make_sequences(UNLIKE)
+    cfg = UNLIKE.trajectory
+    test, train = seqs["test"], seqs["train"]
+    assert [s.name for s in test] == [f"test_{i:02d}" for i in range(4)]
+    assert 300 <= sum(len(s.positions) for s in test) <= 350
+    # Heights: every test camera is at least 0.4 m above or below every training camera.
+    train_z = np.concatenate([s.positions[:, 2] for s in train])
+    for s in test:
+        z = s.positions[:, 2]
+        assert min(np.abs(z - train_z.min()).min(), np.abs(z - train_z.max()).min()) > 0.4
+        assert z.max() < train_z.min() or z.min() > train_z.max()
+    assert {round(float(np.median(s.positions[:, 2])), 1) for s in test} == {1.1, 2.5}
+    # Viewing direction: training looks along the walk (within ~30 deg), two test walks look sideways.
+    assert max(np.percentile(_view_off_walk_deg(s), 99) for s in train) < 35.0
+    off = [float(np.median(_view_off_walk_deg(s))) for s in test]
+    assert sorted(off) == pytest.approx([0.0, 0.0, 90.0, 90.0], abs=2.0)
+    # Paths: each test walk goes corner to corner (opposite quadrants), crossing every training lane from
+    # outside the outermost (lane fraction > 1) to inside the innermost (< 0) and out again.
+    for s in test:
+        start, end = s.positions[0, :2], s.positions[-1, :2]
+        assert np.all(np.sign(start) == -np.sign(end)) and np.linalg.norm(end - start) > 30.0
+        fraction = _lane_fraction(cfg, s.positions[:, :2])
+        assert fraction[0] > 1.0 and fraction[-1] > 1.0 and fraction.min() < 0.0
+    # A walk, not a jump: frames about 0.4 m apart, the view turning at most a few degrees a frame.
+    for s in test:
+        steps = np.linalg.norm(np.diff(s.positions, axis=0), axis=-1)
+        assert steps.max() < 0.45 and steps.min() > 0.35
+        turns = Rotation.from_matrix(s.rotations[1:]).inv() * Rotation.from_matrix(s.rotations[:-1])
+        assert np.degrees(turns.magnitude()).max() < 5.0
+        np.testing.assert_allclose(matrices(s.quaternions), s.rotations, atol=1e-12)
+        assert np.all(s.quaternions[:, 0] >= 0)
+
+
+def test_unlike_cameras_pass_the_clearance_and_train_test_distance_checks():
+    seqs = ssb.make_sequences(UNLIKE)
+    gap = ssb.check_trajectories(UNLIKE, seqs)
+    assert gap == trajectories.min_train_test_distance(seqs) >= UNLIKE.min_train_test_distance == 0.4
+    # The straight diagonal through the monument is refused: polyline corners are what keep it clear.
+    diagonal = trajectories.PolylineWalk(waypoints=((-13.0, -9.75), (13.0, 9.75)), height=2.5)
+    straight = dataclasses.replace(UNLIKE.test_walks, walks=(diagonal,))
+    bad = dataclasses.replace(UNLIKE, name="bad_unlike", test_walks=straight)
+    with pytest.raises(ValueError, match=r"test_00 frame \d+ is .* m from box \d+, expected >= 1.0 m"):
+        ssb.check_trajectories(bad, ssb.make_sequences(bad))
+
+
+def test_polyline_walk_by_hand():
+    """Two frames on one 4 m segment along +y: at arc 1 and 3 m, height 2 m (no bob), looking 90 deg left
+    of the walk, i.e. along -x."""
+    walks = trajectories.PolylineWalks(walks=(trajectories.PolylineWalk(((1.0, 0.0), (1.0, 4.0)), 2.0, look=90.0),),
+                                       frames=2, turn=0.5, bob=0.0, step=1.0)
+    (seq,) = trajectories.polyline_sequences(walks)
+    assert seq.name == "test_00"
+    np.testing.assert_allclose(seq.positions, [[1.0, 1.0, 2.0], [1.0, 3.0, 2.0]])
+    np.testing.assert_allclose(seq.arc, [1.0, 3.0])
+    np.testing.assert_allclose(seq.rotations[:, :, 2], [[-1.0, 0.0, 0.0]] * 2, atol=1e-12)  # forward
+    np.testing.assert_allclose(seq.rotations[:, :, 1], [[0.0, 0.0, -1.0]] * 2, atol=1e-12)  # down
+    with pytest.raises(ValueError, match="at least two"):
+        one_point = trajectories.PolylineWalk(waypoints=((0.0, 0.0),), height=1.0)
+        trajectories.polyline_sequences(dataclasses.replace(walks, walks=(one_point,)))
+
+
+@pytest.fixture(scope="module")
+def unlike_built(tmp_path_factory):
+    data_dir = tmp_path_factory.mktemp("tfds_courtyard_unlike")
+    config = dataclasses.replace(UNLIKE, name=f"courtyard_unlike_stride{STRIDE}", frame_stride=STRIDE)
+    builder = ssb.Builder(config=config, data_dir=str(data_dir))
+    builder.download_and_prepare()
+    return data_dir, builder, config
+
+
+def test_unlike_build_stores_courtyards_training_records_byte_for_byte(built, unlike_built):
+    courtyard_dir, courtyard_builder, _ = built["courtyard"]
+    data_dir, builder, config = unlike_built
+    mine, courtyard = ({k: v for k, v in record_files(d).items() if "-train." in k} for d in (data_dir, courtyard_dir))
+    assert len(mine) == 2 and mine == courtyard  # TFRecord + ArrayRecord, the same bytes
+    assert "test_walks" not in courtyard_builder.info.metadata  # only the new config records its test walks
+    seqs = ssb.make_sequences(config)
+    expected = {(s.name, int(f)): s for s in seqs["test"] for f in ssb.kept_frames(config, s)}
+    got = list(builder.as_data_source(split="test"))
+    assert {(text(e["sequence"]), int(e["frame"])) for e in got} == set(expected) and len(got) == len(expected)
+    for e in got:
+        seq = expected[(text(e["sequence"]), int(e["frame"]))]
+        np.testing.assert_array_equal(e["position"], seq.positions[int(e["frame"])])
+        np.testing.assert_array_equal(e["orientation"], seq.quaternions[int(e["frame"])])
+    meta = ssb.Builder(config=config, data_dir=str(data_dir)).info.metadata
+    assert meta["min_train_test_distance_m"] >= 0.4
+    assert [w["height"] for w in meta["test_walks"]["walks"]] == [w.height for w in UNLIKE.test_walks.walks]

@@ -47,7 +47,10 @@ def test_evaluate_predicts_what_it_did_before(case, stored_runs, expected, tmp_p
     with open(out / "predictions.csv") as f:
         rows = list(csv.DictReader(f))
     assert [r["image_path"] for r in rows] == wanted["image_path"]
-    assert set(rows[0]) - {"image_path"} == set(wanted["columns"]), case
+    # Since issue 37 an estimator's calibrated bounds are columns too (they did not exist before).
+    bounds = {f"{e}_{b}" for e in wanted["uncertainty"] for b in ("position_bound_68_m", "position_bound_95_m",
+                                                                  "rotation_bound_68_deg", "rotation_bound_95_deg")}
+    assert set(rows[0]) - {"image_path"} == set(wanted["columns"]) | bounds, case
     for column, values in wanted["columns"].items():
         _close([float(r[column]) for r in rows], values, f"{case}: predictions.csv {column}")
     results = json.loads((out / "results.json").read_text())
