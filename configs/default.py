@@ -169,7 +169,8 @@ def get_config() -> ml_collections.ConfigDict:
     config.refinement.view_depth_m = 0.0  # Depth (m) along the optical axes in the pose distance that picks
     #                                       frames seeing one place; 0 = the median depth of the training
     #                                       frames' stored points (else a quarter of the training extent).
-    config.refinement.frames = 8  # Map frames a query is matched with, nearest to its prior (--refine_frames).
+    config.refinement.frames = 16  # Map frames a query is matched with, nearest to its prior (--refine_frames;
+    #                                chosen on the courtyard's validation walks, docs/refinement.md).
     config.refinement.min_inliers = 30  # Fewer PnP inliers than this keeps the prior (--refine_min_inliers).
     config.refinement.ransac_max_error_px = 4.0  # PnP RANSAC inlier threshold (pixels).
     config.refinement.max_shift_fraction = 0.5  # A refined centre farther than this share of the training

@@ -14,7 +14,11 @@ counts unreadable files instead of stopping at the first.
 Uncertainty (docs/uncertainty.md): with an estimator on (several ``--workdir``, an ensemble; ``--tta=K``
 with K > 1; or a run with a learned variance) the poses CSV gets ``position_sigma_m`` and
 ``rotation_sigma_deg`` columns (predicted RMS errors, metres and degrees); ``--max_position_sigma`` /
-``--max_rotation_sigma`` add an ``untrusted`` column, 1 for a pose over either threshold.
+``--max_rotation_sigma`` add an ``untrusted`` column, 1 for a pose over either threshold. The bounds
+calibrated on the run's validation split (``position_bound_68_m``, ``position_bound_95_m``,
+``rotation_bound_68_deg``, ``rotation_bound_95_deg``) are written too: read from the run's
+``calibration.json`` (the map's for refined poses), fitted there first when the dataset is prepared on this
+machine.
 
 Refinement (docs/refinement.md): ``--refine=MAP_DIR`` (a map of ``experiments.build_map``) refines each
 regressed pose on the map (``--refine_frames=K`` map frames nearest to it, ``--refine_min_inliers``;
@@ -29,8 +33,10 @@ from __future__ import annotations
 from absl import app, flags
 
 from experiments.core import cli
+from experiments.evaluation import pipeline
 from experiments.inference import pose_files
 from experiments.inference import run as run_lib
+from experiments.refinement import refine as refine_lib
 
 _RUN = cli.define_prediction_flags("Directory of an experiments.train run (repeatable: an ensemble of runs of "
                                    "one config, with its spread as the uncertainty).")
@@ -60,9 +66,15 @@ def main(argv):
     try:
         pose_files.output_options(run, **options)
         intrinsics = pose_files.parse_intrinsics(_INTRINSICS.value)
+        map_ = refine_lib.load(_RUN.refine.value) if _RUN.refine.value else None
+        settings = refine_lib.Settings.of(run.config.refinement, _RUN.refine_frames.value,
+                                          _RUN.refine_min_inliers.value) if map_ else None
+        calibrations = pipeline.localizer_calibrations(run, _RUN.tta.value, _RUN.sequence_smoothing.value, map_,
+                                                       settings)
         done = pose_files.localize_to_file(run, images, _OUT.value, skip_unreadable=_SKIP.value, refine=_RUN.refine.value,
                                            intrinsics=intrinsics, refine_frames=_RUN.refine_frames.value,
-                                           refine_min_inliers=_RUN.refine_min_inliers.value, **options)
+                                           refine_min_inliers=_RUN.refine_min_inliers.value,
+                                           calibrations=calibrations, **options)
     except ValueError as err:
         raise app.UsageError(str(err)) from None
     if done["untrusted"] is not None:

@@ -1,6 +1,6 @@
 """``synthetic_scene``: camera poses and images rendered from a procedural 3D scene; nothing to download.
 
-Three configs:
+Four configs:
 
 - ``courtyard``: outdoor, a 40 x 30 m square ringed by distinct buildings (King's College-like scale),
   455 x 256 frames (16:9), 60 degree horizontal field of view.
@@ -9,6 +9,8 @@ Three configs:
   and poses: a model trained on ``courtyard`` can be tested on it), with a test split of walks unlike the
   training walks (``trajectories.COURTYARD_UNLIKE_TEST``): the square's diagonals, crossing the training
   lanes, at eye heights 1.1 m and 2.5 m (training 1.62-1.76 m), two of the four looking sideways.
+- ``courtyard_small``: every 6th frame of ``courtyard``'s walks (the same pixels and poses; 250 training and
+  59 test frames): quick to render, for tests, the refinement benchmark's ``--quick`` form and a first try.
 
 Each split is a set of walking sequences (``train_00``, ...; ``test_00``, ...) on separate lanes (the
 ``courtyard_unlike`` test split: polyline walks, ``config.test_walks``), see ``trajectories``. Features are
@@ -102,6 +104,11 @@ COURTYARD_UNLIKE = dataclasses.replace(
     description="courtyard's scene and training split; test walks unlike training: diagonal crossings, eye "
                 "heights 1.1 and 2.5 m, two looking sideways; 455x256.",
     test_walks=trajectories.COURTYARD_UNLIKE_TEST, min_train_test_distance=0.4,
+)
+
+COURTYARD_SMALL = dataclasses.replace(
+    COURTYARD, name="courtyard_small", frame_stride=6,
+    description="courtyard with every 6th frame of each walk (the same pixels and poses); 455x256.",
 )
 
 
@@ -256,7 +263,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                  "near the left edge, which leaves the pose unconstrained by the reprojection loss. Images, "
                  "poses and intrinsics unchanged.",
     }
-    BUILDER_CONFIGS = [COURTYARD, ROOM, COURTYARD_UNLIKE]
+    BUILDER_CONFIGS = [COURTYARD, ROOM, COURTYARD_UNLIKE, COURTYARD_SMALL]
 
     def _download_and_prepare(self, dl_manager, download_config=None):
         with deterministic_example_serialization():

@@ -153,6 +153,15 @@ def results_of(run: Run, scene: Scene, split: str, pred: dict, poses: Poses, err
     }
 
 
+def split_features(run: Run, batches) -> np.ndarray:
+    """``(N, F)``: the run's retrieval features (``retrieval.make_feature_fn``) of the real frames of an
+    evaluated split's padded ``batches``, in order."""
+    features_fn = retrieval_lib.make_feature_fn(run.state)
+    return np.concatenate([np.asarray(sharding.to_host(features_fn(sharding.global_batch({"image": b["image"]}, run.mesh)
+                                                                   ["image"])))[np.asarray(b["mask"]) > 0]
+                           for b in batches])
+
+
 def retrieval_results(run: Run, pred: dict, batches,
                       ks: Sequence[int]) -> tuple[dict, dict[str, np.ndarray]]:
     """``(entries, columns)``: the ``results.json`` entries of retrieval with ``ks`` neighbours and of the
@@ -167,10 +176,7 @@ def retrieval_results(run: Run, pred: dict, batches,
         columns[f"{name}_rotation_error_deg"] = errors["rotation_error_deg"]
         return _summaries(errors)
 
-    features_fn = retrieval_lib.make_feature_fn(run.state)
-    features = [np.asarray(sharding.to_host(features_fn(sharding.global_batch({"image": b["image"]}, run.mesh)
-                                                        ["image"])))[np.asarray(b["mask"]) > 0] for b in batches]
-    test = {"position": pred["position"].astype(np.float64), "features": np.concatenate(features)}
+    test = {"position": pred["position"].astype(np.float64), "features": split_features(run, batches)}
     entries = retrieval_lib.evaluate_retrieval(run.config, run.state, run.normalization, run.mesh, test,
                                                retrieval_lib.parse_ks(ks), summaries)
     return entries, columns
@@ -321,6 +327,31 @@ def calibrations(runs: Sequence[Run], names: Sequence[str], tta: int, sequence_s
         calibration.store(path, key, out[name])
         logging.info("calibration of %s fitted on %d validation frames: %s (%s)", name, out[name]["num_frames"], path, key)
     return out
+
+
+def localizer_calibrations(localizer, tta: int, sequence_smoothing: int, map_=None, settings=None) -> dict[str, dict]:
+    """The calibrations ``localize`` applies: of ``localizer``'s estimator (``Localizer.estimator(tta)``) and,
+    with a map, of the refinement; read where :func:`calibrations` stores them, else fitted on the run's
+    validation split when its dataset is prepared on this machine. Otherwise none (logged: run
+    ``evaluate`` once where the dataset is)."""
+    runs = list(getattr(localizer, "members", [localizer]))
+    names = [n for n in (localizer.estimator(tta), refine_lib.ESTIMATOR if map_ is not None else None) if n]
+    if not names:
+        return {}
+    stored = {}
+    for name in names:
+        path, key = _calibration_context(runs, name, tta, sequence_smoothing, map_, settings)
+        found = calibration.load(path, key)
+        if found is not None:
+            stored[name] = found
+    if len(stored) == len(names):
+        return stored
+    if not frames.DatasetLocation.of(runs[0].config).builder().is_prepared():
+        logging.warning("%s: no stored calibration of %s and the dataset %s is not prepared here: the bounds are not "
+                        "written (run experiments.evaluate once where the dataset is)", runs[0].workdir,
+                        ", ".join(sorted(set(names) - set(stored))), runs[0].config.dataset)
+        return stored
+    return calibrations(runs, names, tta, sequence_smoothing, map_, settings)
 
 
 def _use_dataset(runs: Sequence[Run], dataset: str | None) -> None:

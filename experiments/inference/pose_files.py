@@ -18,7 +18,7 @@ from absl import logging
 
 import cga
 from datasets import labels as labels_lib
-from experiments.inference import estimate
+from experiments.inference import calibration, estimate
 from experiments.refinement import refine as refine_lib
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -75,6 +75,20 @@ def write_poses(path: str, images: list[str], positions, quaternions, motors=Non
         writer.writerow(header)
         for image, row in zip(images, table):
             writer.writerow([image] + [f"{v:.9g}" for v in row])  # untrusted: 1 or 0
+
+
+def calibrated_bounds(calibrations: dict, estimator: str, sigmas: dict, refinement: dict | None) -> dict:
+    """Per-pose bounds ``(N,)`` (``calibration.bounds``' keys): ``estimator``'s calibration, and the
+    refinement's for the refined poses; NaN where the needed calibration is missing."""
+    n = len(sigmas["position_sigma_m"])
+    refined = refinement["refined"] if refinement is not None else np.zeros(n, bool)
+    out = {}
+    for name, rows in ((estimator, ~refined), (refine_lib.ESTIMATOR, refined)):
+        if name not in calibrations or not rows.any():
+            continue
+        for key, values in calibration.bounds(calibrations[name], sigmas).items():
+            out.setdefault(key, np.full(n, np.nan))[rows] = values[rows]
+    return out
 
 
 def parse_intrinsics(values) -> np.ndarray | None:
@@ -143,7 +157,8 @@ def output_options(run, fmt: str, motors: bool, tta: int, sequence_smoothing: in
 def localize_to_file(run, images: list[str], out: str, *, fmt: str = "poses", motors: bool = False, tta: int = 1,
                      sequence_smoothing: int = 0, skip_unreadable: bool = False, max_position: float | None = None,
                      max_rotation: float | None = None, refine: str | None = None, intrinsics=None,
-                     refine_frames: int | None = None, refine_min_inliers: int | None = None) -> dict:
+                     refine_frames: int | None = None, refine_min_inliers: int | None = None,
+                     calibrations: dict | None = None) -> dict:
     """What ``python -m experiments.localize`` does: the poses of ``images`` by ``run`` (an
     ``experiments.inference.run.Run`` or ``Ensemble``) written to ``out`` in ``fmt`` (``"poses"``:
     :func:`write_poses`, with the motors, the uncertainty columns when an estimator is on and the
@@ -152,7 +167,9 @@ def localize_to_file(run, images: list[str], out: str, *, fmt: str = "poses", mo
     ``refine=MAP_DIR`` refines each pose on the map (``Localizer.refine_poses``, with ``intrinsics``,
     ``refine_frames``, ``refine_min_inliers``): the poses written are the refined ones where refined, the
     ``refined`` and ``inliers`` columns say which, and the result gains ``"refined"`` (the count); the
-    sigmas written are each pose's (the refinement's where refined).
+    sigmas written are each pose's (the refinement's where refined). ``calibrations`` (estimator ->
+    ``experiments.inference.calibration.fit``) adds each pose's calibrated bounds
+    (``position_bound_68_m`` ...; the refinement's where refined, the estimator's elsewhere).
 
     Raises:
       ValueError: what :func:`output_options` raises, or an unreadable image (unless ``skip_unreadable``).
@@ -169,6 +186,8 @@ def localize_to_file(run, images: list[str], out: str, *, fmt: str = "poses", mo
                                       refine_min_inliers, sigmas)
         positions, quaternions = refinement["position"], refinement["quaternion"]
         sigmas = {k: refinement[k] for k in estimate.SIGMAS} if with_sigmas else None
+    if sigmas is not None and calibrations:
+        sigmas = {**sigmas, **calibrated_bounds(calibrations, run.estimator(tta), sigmas, refinement)}
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     marks = None
     if fmt == "cambridge":

@@ -18,6 +18,8 @@ import sys
 
 import pytest
 
+from benchmarks import refine
+
 REPO = pathlib.Path(__file__).resolve().parents[2]
 TIMEOUT_S = 900  # per benchmark; a busy 2-core machine needed 15 s to 5 min for each
 OUTPUT_TAIL_CHARS = 3000  # of stdout and stderr shown when a run fails
@@ -40,6 +42,11 @@ EXPECTED = {
         {"flax_images_per_s", "keras_images_per_s", "ratio", "batch", "resolution", "device", "flax_dtype",
          "flax_conv_impl", "keras_policy", "xla_flags", "keep_freed_memory", "flax_compile_s", "keras_build_s"},
         {"flax_images_per_s"},
+    ),
+    "refine": (
+        set(refine.KEYS),
+        {"network_seconds_per_query", "regressed_refine_seconds_per_query", "retrieval_refine_seconds_per_query",
+         "mean_pose_refine_seconds_per_query", "map_frames", "map_points"},
     ),
     "localize": (
         {"flax_images_per_s", "keras_images_per_s", "ratio", "batch", "dtype", "device", "resolution",

@@ -1,9 +1,7 @@
-"""Config of the refinement tests: the tiny network (``tiny_config``) on ``refine_scene`` (a strided
-rendered courtyard), validation on one walk, and a refinement that searches the whole small map (so
-that a barely trained network's prior still finds its place: the tests are of the refinement, not of
-the prior).
-
-Importing it registers ``refine_scene``; it also works as ``--config=tests/experiments/refine_config.py``.
+"""Config of the refinement tests: the tiny network (``tiny_config``) on ``synthetic_scene/courtyard_small``
+(every 6th frame of the rendered courtyard), validation on one walk, and a refinement that searches a
+quarter of the small map (so that a barely trained network's prior still finds its place: the tests are
+of the refinement, not of the prior). Also works as ``--config=tests/experiments/refine_config.py``.
 """
 
 import os
@@ -11,13 +9,12 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-import refine_scene  # noqa: E402  (registers the builder)
 import tiny_config  # noqa: E402
 
 
 def get_config():
     config = tiny_config.get_config()
-    config.dataset = refine_scene.NAME
+    config.dataset = "synthetic_scene/courtyard_small"
     config.validation_mode = "sequences"
     config.validation_sequences = ("train_01",)
     config.num_epochs = 1

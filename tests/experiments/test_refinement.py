@@ -1,5 +1,5 @@
 """Refinement on a map of the training images (issue 37), on a small rendered courtyard
-(``refine_scene``): the map's points lie on the renderer's surfaces, perturbed priors come back, a query
+(``synthetic_scene/courtyard_small``): the map's points lie on the renderer's surfaces, perturbed priors come back, a query
 that sees nothing keeps its prior exactly, the map refuses folders that are not its own, and ``localize
 --refine`` agrees with ``evaluate --refine``."""
 
@@ -26,7 +26,7 @@ from experiments.refinement import features, mapping
 from experiments.refinement import refine as refine_lib
 from experiments.training import loop
 
-pycolmap = pytest.importorskip("pycolmap")
+import pycolmap  # noqa: E402  (installed with the test extra)
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("refine_scene")]
 
 
@@ -210,7 +210,11 @@ def test_localize_refine_agrees_with_evaluate_refine(scene_config, scene_map, sc
         paths.append((str(path), test.image_path[k]))
     run = run_lib.load_run(scene_run, checkpoint="latest")
     csv_path = str(tmp_path / "poses.csv")
-    done = pose_files.localize_to_file(run, [p for p, _ in paths], csv_path, refine=scene_map[0], tta=2)
+    settings = refine_lib.Settings.of(run.config.refinement)
+    calibrations = pipeline.localizer_calibrations(run, 2, 0, refine_lib.load(scene_map[0]), settings)
+    assert set(calibrations) == {"tta", "refinement"}  # evaluate's, read back: one context key for both
+    done = pose_files.localize_to_file(run, [p for p, _ in paths], csv_path, refine=scene_map[0], tta=2,
+                                       calibrations=calibrations)
     with open(csv_path) as f:
         localized = list(csv.DictReader(f))
     assert done["refined"] == sum(int(float(r["refined"])) for r in localized) > 0
@@ -225,5 +229,8 @@ def test_localize_refine_agrees_with_evaluate_refine(scene_config, scene_map, sc
             assert np.linalg.norm(position - expected) < 0.05
             agree += 1
     assert agree >= 0.8 * sum(float(evaluated[n]["refined"]) > 0 for _, n in paths)
+    for row in localized:  # each pose's bound: the refinement's scale where refined, the views' elsewhere
+        scale = calibrations["refinement" if float(row["refined"]) else "tta"]["scales"]["position_95"]
+        assert float(row["position_bound_95_m"]) == pytest.approx(scale * float(row["position_sigma_m"]), rel=1e-6)
     stored = json.load(open(os.path.join(scene_map[0], "calibration.json")))
     assert stored["kind"] == "cga-posenet calibration" and any(k.startswith("refinement[") for k in stored["entries"])

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from experiments.refinement import features, geometry
 from experiments.refinement import refine as refine_lib
 
-pycolmap = pytest.importorskip("pycolmap")
+import pycolmap  # noqa: E402  (installed with the test extra)
 
 
 def random_poses(n: int, seed: int = 0):

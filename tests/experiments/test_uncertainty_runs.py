@@ -124,8 +124,15 @@ def test_localize_writes_the_sigma_columns_and_marks_untrusted_poses(uninterrupt
     assert proc.returncode == 0, proc.stderr[-3000:]
     with open(out) as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0])[-3:] == ["position_sigma_m", "rotation_sigma_deg", "untrusted"] and len(rows) == 5
+    bounds = ["position_bound_68_m", "position_bound_95_m", "rotation_bound_68_deg", "rotation_bound_95_deg"]
+    assert list(rows[0])[-7:] == ["position_sigma_m", "rotation_sigma_deg", *bounds, "untrusted"] and len(rows) == 5
     assert all(r["untrusted"] == ("1" if float(r["position_sigma_m"]) > 0 else "0") for r in rows)
+    # The bounds: the ensemble's calibration, fitted on the validation split and stored with the first run.
+    stored = json.load(open(os.path.join(pair[0], "calibration.json")))
+    (key, fitted), = [(k, v) for k, v in stored["entries"].items() if k.startswith("ensemble[")]
+    for r in rows:
+        assert float(r["position_bound_68_m"]) == pytest.approx(fitted["scales"]["position_68"] * float(r["position_sigma_m"]),
+                                                                rel=1e-6, abs=1e-9)
     assert "uncertainty: ensemble" in proc.stdout and "marked untrusted" in proc.stdout
     proc, out = _localize([f"--workdir={uninterrupted}", images], tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]

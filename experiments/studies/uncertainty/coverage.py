@@ -1,0 +1,116 @@
+"""Coverage and ranking of each estimator's sigmas on evaluated test walks, before and after the
+split-conformal calibration (docs/uncertainty.md, issue 37).
+
+Reads an evaluation's ``predictions.csv`` (``experiments.evaluate`` with an estimator on and its
+calibration fitted on the validation split): per estimator, the frames' sigmas
+``<estimator>_position_sigma_m`` / ``_rotation_sigma_deg``, their calibrated bounds
+``<estimator>_position_bound_68_m`` ... and the errors they predict (``position_error_m`` /
+``rotation_error_deg``; for ``refinement`` the refined poses' ``refined_*``, over the refined frames).
+For each metric: Spearman's rank correlation of sigma and error (a calibration scales every sigma by one
+factor, so it leaves the ranking as it is), the share of frames within the raw sigma read as a Gaussian's
+1 and 2 sigma (before calibration) and within the 68 % and 95 % calibrated bounds (after). Intervals: 95 %
+block bootstrap over each walk's frames (``experiments.studies.statistics.block_resample``, the study's
+block length for the scene), ``samples`` resamples.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+
+import numpy as np
+from scipy import stats
+
+from experiments.inference import calibration
+from experiments.studies import statistics
+
+METRICS = {"position": ("position_sigma_m", "position_error_m", "m"),
+           "rotation": ("rotation_sigma_deg", "rotation_error_deg", "deg")}
+NAIVE = {68: 1.0, 95: 2.0}  # before calibration: the sigma read as a Gaussian's 1 and 2 sigma
+
+
+def read_columns(eval_dir: str) -> dict[str, np.ndarray]:
+    """``predictions.csv`` of an evaluation as float64 columns ``(N,)`` (``image_path`` as str)."""
+    with open(os.path.join(eval_dir, "predictions.csv")) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{eval_dir}/predictions.csv: no frames")
+    return {k: (np.array([r[k] for r in rows], object) if k == "image_path"
+                else np.array([float(r[k]) for r in rows], np.float64)) for k in rows[0]}
+
+
+def estimators(columns: dict) -> list[str]:
+    """The estimators with sigma and bound columns in ``columns``."""
+    return [k[: -len("_position_sigma_m")] for k in columns
+            if k.endswith("_position_sigma_m") and k.replace("_sigma_m", "_bound_68_m") in columns]
+
+
+def _walks(image_paths: np.ndarray) -> np.ndarray:
+    return np.array([os.path.dirname(str(p)) or "all" for p in image_paths], object)
+
+
+def _interval(values_fn, groups, block: int, samples: int, seed: int) -> list[float]:
+    rng = np.random.default_rng(seed)
+    indices = statistics.block_resample(rng, groups, block, (samples,))
+    replicates = np.array([values_fn(i) for i in indices])
+    return [float(v) for v in np.nanpercentile(replicates, [2.5, 97.5])]
+
+
+def estimator_rows(columns: dict, name: str, block: int, samples: int = 2000, seed: int = 0) -> dict:
+    """``{metric: {"frames", "spearman", "spearman_ci", "naive_<level>", "naive_<level>_ci",
+    "calibrated_<level>", "calibrated_<level>_ci"}}`` of estimator ``name`` (module docstring)."""
+    prefix = "refined_" if name == "refinement" else ""
+    out = {}
+    for metric, (sigma_key, error_key, unit) in METRICS.items():
+        sigma = columns[f"{name}_{sigma_key}"]
+        error = columns[f"{prefix}{error_key}"]
+        bounds = {level: columns[f"{name}_{metric}_bound_{level}_{unit}"] for level in NAIVE}
+        keep = np.isfinite(sigma) & (sigma > 0) & np.isfinite(error)
+        walks = _walks(columns["image_path"])[keep]
+        sigma, error = sigma[keep], error[keep]
+        bounds = {level: b[keep] for level, b in bounds.items()}
+        groups = statistics.walk_blocks(walks, block)
+        row = {"frames": int(len(sigma)), "spearman": float(stats.spearmanr(sigma, error)[0])}
+        row["spearman_ci"] = _interval(lambda i: stats.spearmanr(sigma[i], error[i])[0], groups, block, samples, seed)
+        for level, factor in NAIVE.items():
+            naive = error <= factor * sigma
+            calibrated = error <= bounds[level]
+            row[f"naive_{level}"] = float(naive.mean())
+            row[f"naive_{level}_ci"] = _interval(lambda i: naive[i].mean(), groups, block, samples, seed)
+            row[f"calibrated_{level}"] = float(calibrated.mean())
+            row[f"calibrated_{level}_ci"] = _interval(lambda i: calibrated[i].mean(), groups, block, samples, seed)
+            row[f"calibrated_{level}_wilson_iid"] = list(calibration.coverage_interval(calibrated))
+        row["median_error_over_sigma"] = float(np.median(error / sigma))
+        out[metric] = row
+    return out
+
+
+def table(evaluations, samples: int = 2000) -> dict:
+    """``{label: {estimator: estimator_rows}}`` for ``evaluations``, a sequence of ``(label, eval dir, block
+    length of its scene)``; several evaluations may share a label (the estimators of each are merged)."""
+    out: dict[str, dict] = {}
+    for label, eval_dir, block in evaluations:
+        columns = read_columns(eval_dir)
+        found = {name: estimator_rows(columns, name, block, samples) for name in estimators(columns)}
+        clash = set(found) & set(out.get(label, {}))
+        if clash:
+            raise ValueError(f"{label}: estimator {sorted(clash)[0]} given twice ({eval_dir})")
+        out.setdefault(label, {}).update(found)
+    return out
+
+
+def markdown(results: dict) -> str:
+    """The coverage table of :func:`table` (one row per evaluation, estimator and metric)."""
+    def ci(row, key):
+        lo, hi = row[f"{key}_ci"]
+        return f"{row[key]:.2f} [{lo:.2f}, {hi:.2f}]"
+
+    lines = ["| test walks | estimator | metric | frames | Spearman | within 1 / 2 sigma (raw) | within 68 % / 95 % "
+             "bound (calibrated) |", "|---|---|---|---|---|---|---|"]
+    for label, by_estimator in results.items():
+        for name, metrics in by_estimator.items():
+            for metric, row in metrics.items():
+                lines.append(f"| {label} | {name} | {metric} | {row['frames']} | {ci(row, 'spearman')} | "
+                             f"{ci(row, 'naive_68')} / {ci(row, 'naive_95')} | "
+                             f"{ci(row, 'calibrated_68')} / {ci(row, 'calibrated_95')} |")
+    return "\n".join(lines)
