@@ -232,5 +232,22 @@ def test_localize_refine_agrees_with_evaluate_refine(scene_config, scene_map, sc
     for row in localized:  # each pose's bound: the refinement's scale where refined, the views' elsewhere
         scale = calibrations["refinement" if float(row["refined"]) else "tta"]["scales"]["position_95"]
         assert float(row["position_bound_95_m"]) == pytest.approx(scale * float(row["position_sigma_m"]), rel=1e-6)
+    # The Python API: the same refinement, its flags and counts in the third item.
+    positions, _, info = run.localize([p for p, _ in paths[:4]], tta=2, refine=scene_map[0])
+    np.testing.assert_allclose(positions, [[float(r[a]) for a in "xyz"] for r in localized[:4]], atol=1e-6)
+    np.testing.assert_array_equal(info["refined"], [bool(float(r["refined"])) for r in localized[:4]])
+    # The command line, with the photos' intrinsics given (the stored ones: the map's camera)
+    fx, fy, cx, cy = (float(v) for v in test.intrinsics[0])
+    proc = subprocess.run([sys.executable, "-m", "experiments.localize", f"--workdir={scene_run}", "--checkpoint=latest",
+                           f"--images={paths[0][0]}", f"--images={paths[1][0]}", f"--out={tmp_path / 'cli.csv'}",
+                           f"--refine={scene_map[0]}", "--tta=2", f"--intrinsics={fx},{fy},{cx},{cy}"],
+                          cwd=REPO, env=subprocess_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "poses refined on" in proc.stdout
+    with open(tmp_path / "cli.csv") as f:
+        cli = list(csv.DictReader(f))
+    assert {"refined", "inliers", "position_bound_95_m"} <= set(cli[0])
+    for row, reference in zip(cli, localized[:2]):
+        assert row["refined"] == reference["refined"] and abs(float(row["x"]) - float(reference["x"])) < 1e-6
     stored = json.load(open(os.path.join(scene_map[0], "calibration.json")))
     assert stored["kind"] == "cga-posenet calibration" and any(k.startswith("refinement[") for k in stored["entries"])
