@@ -44,9 +44,9 @@ from experiments.training import loop
 
 TARGETS = {"position_m": 0.05, "rotation_deg": 0.2, "share_refined": 0.9, "seconds_per_query": 0.5}
 PRIORS = ("regressed", "retrieval", "mean_pose")
-KEYS = tuple(f"{p}_{k}" for p in PRIORS for k in ("median_position_m", "median_rotation_deg", "refined_median_position_m",
-                                                  "refined_median_rotation_deg", "share_refined",
-                                                  "refined_p95_position_m", "refine_seconds_per_query")) + (
+PRIOR_FIGURES = ("median_position_m", "median_rotation_deg", "refined_median_position_m", "refined_median_rotation_deg",
+                 "share_refined", "refined_p95_position_m", "refine_seconds_per_query")
+KEYS = tuple(f"{p}_{k}" for p in PRIORS for k in PRIOR_FIGURES) + (
     "network_seconds_per_query", "kept_exactly_prior", "frames", "map_frames", "map_points", "map_build_s",
     "dataset", "split", "tta", "members", "targets_met")
 # --quick: a tiny network (tests' sizes) on the small courtyard, a map of its first training frames.

@@ -157,9 +157,11 @@ def split_features(run: Run, batches) -> np.ndarray:
     """``(N, F)``: the run's retrieval features (``retrieval.make_feature_fn``) of the real frames of an
     evaluated split's padded ``batches``, in order."""
     features_fn = retrieval_lib.make_feature_fn(run.state)
-    return np.concatenate([np.asarray(sharding.to_host(features_fn(sharding.global_batch({"image": b["image"]}, run.mesh)
-                                                                   ["image"])))[np.asarray(b["mask"]) > 0]
-                           for b in batches])
+    parts = []
+    for b in batches:
+        out = sharding.to_host(features_fn(sharding.global_batch({"image": b["image"]}, run.mesh)["image"]))
+        parts.append(np.asarray(out)[np.asarray(b["mask"]) > 0])
+    return np.concatenate(parts)
 
 
 def retrieval_results(run: Run, pred: dict, batches,
@@ -314,9 +316,9 @@ def calibrations(runs: Sequence[Run], names: Sequence[str], tta: int, sequence_s
         validation = estimates(runs, "validation", tta, sequence_smoothing, map_, settings)
     sigmas = validation.all_sigmas()
     for name, path, key in missing:
+        refined_on = f", refined on {map_.directory}" if name == refine_lib.ESTIMATOR else ""
         fitted_on = (f"validation split of {runs[0].config.dataset} ({len(validation.pred['image_path'])} frames; "
-                     f"{len(runs)} run(s), tta={tta}" + (f", refined on {map_.directory}" if name == refine_lib.ESTIMATOR
-                                                         else "") + ")")
+                     f"{len(runs)} run(s), tta={tta}{refined_on})")
         usable = np.isfinite(np.asarray(sigmas[name]["position_sigma_m"], np.float64)).sum()
         if not usable:
             logging.warning("no validation frame has a %s sigma (e.g. none was refined): its bounds are not "
@@ -325,7 +327,8 @@ def calibrations(runs: Sequence[Run], names: Sequence[str], tta: int, sequence_s
         out[name] = calibration.fit(sigmas[name], validation.estimator_errors(name), runs[0].config.calibration.levels,
                                     estimator=name, fitted_on=fitted_on)
         calibration.store(path, key, out[name])
-        logging.info("calibration of %s fitted on %d validation frames: %s (%s)", name, out[name]["num_frames"], path, key)
+        logging.info("calibration of %s fitted on %d validation frames: %s (%s)", name, out[name]["num_frames"], path,
+                     key)
     return out
 
 

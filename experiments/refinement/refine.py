@@ -191,7 +191,8 @@ def _sigmas(r_cw: np.ndarray, t: np.ndarray, covariance: np.ndarray) -> tuple[fl
     skew = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
     jacobian = np.concatenate([-r_cw.T @ skew, -r_cw.T], axis=1)  # dc / d(omega, dt)
     position = jacobian @ covariance @ jacobian.T
-    return float(np.sqrt(max(np.trace(position), 0.0))), float(np.degrees(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0))))
+    rotation = np.degrees(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))
+    return float(np.sqrt(max(np.trace(position), 0.0))), float(rotation)
 
 
 def rotation_angle_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:
@@ -219,7 +220,8 @@ def refine_one(map_: Map, grey: np.ndarray, intrinsics: np.ndarray, prior_positi
     options.ransac.max_error = settings.ransac_max_error_px
     options.ransac.random_seed = 0
     result = pycolmap.estimate_and_refine_absolute_pose(points2d, points3d, camera, options,
-                                                        pycolmap.AbsolutePoseRefinementOptions(), return_covariance=True)
+                                                        pycolmap.AbsolutePoseRefinementOptions(),
+                                                        return_covariance=True)
     if result is None:
         return {**kept, "why": "PnP failed"}
     inliers = int(result["num_inliers"])
@@ -257,7 +259,8 @@ def refine(map_: Map, greys, intrinsics: np.ndarray, prior_position: np.ndarray,
         logging.info("refinement kept %d of %d priors (e.g. %s)", len(kept), len(rows), kept[0])
     return {
         "position": np.stack([r["position"] for r in rows]), "quaternion": np.stack([r["quaternion"] for r in rows]),
-        "refined": np.array([r["refined"] for r in rows], bool), "inliers": np.array([r["inliers"] for r in rows], np.int64),
+        "refined": np.array([r["refined"] for r in rows], bool),
+        "inliers": np.array([r["inliers"] for r in rows], np.int64),
         "position_sigma_m": np.array([r["position_sigma_m"] for r in rows], np.float64),
         "rotation_sigma_deg": np.array([r["rotation_sigma_deg"] for r in rows], np.float64),
         "seconds": np.array([r["seconds"] for r in rows], np.float64),

@@ -1,7 +1,7 @@
 """Refinement on a map of the training images (issue 37), on a small rendered courtyard
-(``synthetic_scene/courtyard_small``): the map's points lie on the renderer's surfaces, perturbed priors come back, a query
-that sees nothing keeps its prior exactly, the map refuses folders that are not its own, and ``localize
---refine`` agrees with ``evaluate --refine``."""
+(``synthetic_scene/courtyard_small``): the map's points lie on the renderer's surfaces, perturbed priors
+come back, a query that sees nothing keeps its prior exactly, the map refuses folders that are not its
+own, and ``localize --refine`` (the command, the Python API) agrees with ``evaluate --refine``."""
 
 from __future__ import annotations
 
