@@ -44,7 +44,10 @@ def get_config() -> ml_collections.ConfigDict:
     config.max_test_frames = 0  # The same for the test split (paper Table 2's test counts); 0 = all.
     config.validation_mode = "last_fraction"  # "last_fraction": the last `validation_fraction` of the
     #                                           training split (Keras validation_split, as the notebook);
-    #                                           "sequences": the sequences in `validation_sequences`.
+    #                                           "sequences": the sequences in `validation_sequences`;
+    #                                           "split": the dataset's own validation split (the synthetic
+    #                                           courtyard's, 1.5.0: walks made like its test walks); the
+    #                                           whole training split is trained on.
     config.validation_fraction = 0.2  # Share of the training split held out for validation/early stopping.
     config.validation_sequences = ()  # Sequence names held out when validation_mode == "sequences".
     config.batch_size = 64  # Global training batch (all devices, all hosts); must divide by device count.

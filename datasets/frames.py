@@ -8,7 +8,8 @@ Frames of a TFDS split are put in a canonical order (sequences in natural order,
 path; TFDS stores records shuffled). From the ``train`` split a validation part is carved
 (``config.validation_mode``: ``"last_fraction"``, the last ``config.validation_fraction`` of that order as
 Keras' ``validation_split`` takes it; ``"sequences"``, the sequences named in
-``config.validation_sequences``), and what remains is subsampled to ``config.max_train_frames`` evenly
+``config.validation_sequences``; or ``"split"``: nothing is carved and validation is the dataset's own
+``validation`` split, where it has one), and what remains is subsampled to ``config.max_train_frames`` evenly
 spaced frames; the ``test`` split is subsampled the same way to ``config.max_test_frames`` (0 = all).
 Both subsamplings apply to what the builders' cleaning kept (dropped poses are never in a split).
 :func:`select_frames` returns any subset as a :class:`PoseTable` of raw poses, with each frame's 3D
@@ -35,7 +36,8 @@ from datasets import labels as labels_lib
 
 log = logging.getLogger(__name__)
 
-VALIDATION_MODES = ("last_fraction", "sequences")
+VALIDATION_MODES = ("last_fraction", "sequences", "split")
+VALIDATION_SPLIT = "validation"  # the TFDS split validation_mode "split" reads (synthetic_scene's courtyard configs)
 SUBSETS = ("train", "validation", "test")
 
 
@@ -223,13 +225,32 @@ def _named_sequences(config, train: PoseTable) -> np.ndarray:
     return mask
 
 
-_VALIDATION_ROWS = {"last_fraction": _last_fraction, "sequences": _named_sequences}  # by VALIDATION_MODES
+def _own_split(config, train: PoseTable) -> np.ndarray:
+    """No rows: validation mode ``"split"`` takes its frames from the dataset's own validation split."""
+    del config
+    return np.zeros(len(train), bool)
+
+
+_VALIDATION_ROWS = {"last_fraction": _last_fraction, "sequences": _named_sequences, "split": _own_split}
 
 
 def validation_rows(config, train: PoseTable) -> np.ndarray:
     """Bool ``(N,)``: which rows of the (canonically ordered) training split form the validation set, by
-    ``config.validation_mode`` (checked by ``experiments.core.config_check``)."""
+    ``config.validation_mode`` (checked by ``experiments.core.config_check``; ``"split"``: none)."""
     return _VALIDATION_ROWS[config.validation_mode](config, train)
+
+
+def validation_split(config) -> PoseTable:
+    """Every frame of the dataset's own :data:`VALIDATION_SPLIT` (validation mode ``"split"``).
+
+    Raises:
+      ValueError: the dataset has no such split, naming the splits it has.
+    """
+    splits = sorted(prepare(config).info.splits.keys())
+    if VALIDATION_SPLIT not in splits:
+        raise ValueError(f"config.validation_mode = 'split': {config.dataset} has no {VALIDATION_SPLIT!r} split "
+                         f"(its splits: {', '.join(splits)}); use 'sequences' or 'last_fraction'")
+    return load_poses(config, VALIDATION_SPLIT)
 
 
 def subsample_rows(count: int, maximum: int) -> np.ndarray:
@@ -241,7 +262,8 @@ def subsample_rows(count: int, maximum: int) -> np.ndarray:
 
 def select_frames(config, subset: str) -> PoseTable:
     """Raw poses of ``subset``: ``"train"`` (after carving validation and ``max_train_frames``),
-    ``"validation"`` (carved from the TFDS train split) or ``"test"`` (the TFDS test split, subsampled to
+    ``"validation"`` (carved from the TFDS train split, or with validation mode ``"split"`` the dataset's own
+    validation split, all of it) or ``"test"`` (the TFDS test split, subsampled to
     ``max_test_frames`` evenly spaced frames of its canonical order; 0 = all)."""
     if subset not in SUBSETS:
         raise ValueError(f"subset: expected one of {SUBSETS}, got {subset!r}")
@@ -251,6 +273,8 @@ def select_frames(config, subset: str) -> PoseTable:
             log.info("%s: config.max_test_frames = %d, but the test split has %d frames: all are used",
                      config.dataset, config.max_test_frames, len(test))
         return test.take(subsample_rows(len(test), int(config.max_test_frames)))
+    if subset == "validation" and config.validation_mode == "split":
+        return validation_split(config)
     train = load_poses(config, "train")
     held_out = validation_rows(config, train)
     if subset == "validation":

@@ -13,10 +13,12 @@ Four configs:
   59 test frames): quick to render, for tests, the refinement benchmark's ``--quick`` form and a first try.
 
 Each split is a set of walking sequences (``train_00``, ...; ``test_00``, ...) on separate lanes (the
-``courtyard_unlike`` test split: polyline walks, ``config.test_walks``), see ``trajectories``. Features are
-``datasets.features.pose_features()``: ``position`` is the camera centre in the world frame (metres, z up),
-``orientation`` the camera-to-world unit quaternion ``(w, x, y, z)`` with ``w >= 0`` for an OpenCV camera
-frame (looks along +z, x right, y down); ``points`` are surface points the frame's pixels see (1.4.0,
+``courtyard_unlike`` test split: polyline walks, ``config.test_walks``), see ``trajectories``. The courtyard
+configs (1.5.0) have a third split, ``validation`` (``validation_00``, ...), walks made like the test walks
+on other lanes between the training lanes (``config.validation_mode = "split"`` uses it); the room has none.
+Features are ``datasets.features.pose_features()``: ``position`` is the camera centre in the world frame
+(metres, z up), ``orientation`` the camera-to-world unit quaternion ``(w, x, y, z)`` with ``w >= 0`` for an
+OpenCV camera frame (looks along +z, x right, y down); ``points`` are surface points the frame's pixels see (1.4.0,
 :func:`surface_points`), ``intrinsics`` the config's pinhole. The conventions, the trajectory parameters
 (and ``test_walks`` where set), the per-sequence frame counts, the smallest train/test camera distance and
 the scene's emblem landmarks (known 3D points) are in ``info.metadata``. Deterministic: the same version gives
@@ -65,6 +67,7 @@ class SyntheticSceneConfig(tfds.core.BuilderConfig):
         pixels of the kept frames are those of the full build, so a strided build is a subset of it
         (used by the tests for speed).
       min_train_test_distance: build fails if a test camera comes closer than this to a train camera (m).
+      min_train_validation_distance: the same for the validation split's cameras, where there is one (m).
       clearance: build fails if a camera comes closer than this to a box or the enclosure walls (m).
       render_batch: frames per renderer call; render_threads: renderer calls in flight at once.
     """
@@ -77,6 +80,7 @@ class SyntheticSceneConfig(tfds.core.BuilderConfig):
     test_walks: trajectories.PolylineWalks | None = None
     frame_stride: int = 1
     min_train_test_distance: float = 0.4
+    min_train_validation_distance: float = 0.1
     clearance: float = 0.3
     render_batch: int = 4
     render_threads: int = 2
@@ -131,7 +135,8 @@ _BUILT: dict[str, materials.SceneArrays] = {}
 
 
 def check_trajectories(config: SyntheticSceneConfig, sequences: dict) -> float:
-    """Raises ValueError if cameras hit geometry or test cameras sit on train paths; returns the train/test gap (m)."""
+    """Raises ValueError if cameras hit geometry or test (or validation) cameras sit on train paths; returns
+    the train/test gap (m)."""
     scene = scene_arrays(config.scene)
     for split, seqs in sequences.items():
         for seq in seqs:
@@ -146,11 +151,13 @@ def check_trajectories(config: SyntheticSceneConfig, sequences: dict) -> float:
                 if gap.min() < config.clearance:
                     raise ValueError(f"synthetic_scene/{config.name}: {seq.name} frame {int(np.argmin(gap))} is "
                                      f"{gap.min():.3f} m from box {k}, expected >= {config.clearance} m")
-    gap = trajectories.min_train_test_distance(sequences)
-    if gap < config.min_train_test_distance:
-        raise ValueError(f"synthetic_scene/{config.name}: a test camera is {gap:.3f} m from a train camera, "
-                         f"expected >= {config.min_train_test_distance} m")
-    return gap
+    limits = {"test": config.min_train_test_distance, "validation": config.min_train_validation_distance}
+    for split in sorted(set(sequences) - {"train"}):  # test, and validation where there is one
+        gap = trajectories.min_train_test_distance(sequences, split)
+        if gap < limits[split]:
+            raise ValueError(f"synthetic_scene/{config.name}: a {split} camera is {gap:.3f} m from a train camera, "
+                             f"expected >= {limits[split]} m")
+    return trajectories.min_train_test_distance(sequences)
 
 
 def kept_frames(config: SyntheticSceneConfig, seq: trajectories.Sequence) -> np.ndarray:
@@ -246,7 +253,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
     keys (:func:`deterministic_example_serialization`), so two builds write byte-identical record files.
     """
 
-    VERSION = tfds.core.Version("1.4.0")
+    VERSION = tfds.core.Version("1.5.0")
     RELEASE_NOTES = {
         "1.0.0": "Initial release: courtyard and room, renderer 1.0.0.",
         "1.1.0": "Every training lane is also walked in the opposite direction (train_04...train_07, the same "
@@ -262,6 +269,11 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                  "them evenly spaced in raster order, a step of exactly two rows, so all from one image column "
                  "near the left edge, which leaves the pose unconstrained by the reprojection loss. Images, "
                  "poses and intrinsics unchanged.",
+        "1.5.0": "courtyard (and courtyard_unlike, courtyard_small): a validation split, validation_00..02, 350 "
+                 "frames on lanes 1/18, 7/18, 13/18, made like the test walks (halfway between two training "
+                 "lanes), for choosing settings and calibrating uncertainty on frames as far from training as "
+                 "test's (config.validation_mode = 'split'). The train and test splits are unchanged; room: "
+                 "unchanged.",
     }
     BUILDER_CONFIGS = [COURTYARD, ROOM, COURTYARD_UNLIKE, COURTYARD_SMALL]
 
@@ -297,6 +309,8 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
         gap = check_trajectories(config, sequences)
         meta = self.info.metadata
         meta["min_train_test_distance_m"] = float(gap)
+        if "validation" in sequences:
+            meta["min_train_validation_distance_m"] = trajectories.min_train_test_distance(sequences, "validation")
         meta["sequences"] = {s.name: {"frames": int(len(kept_frames(config, s))), "walk_frames": int(len(s.positions)),
                                       "length_m": float(s.arc[-1] + s.arc[0])}
                              for seqs in sequences.values() for s in seqs}

@@ -45,6 +45,10 @@ class TrajectoryConfig:
       train_lanes, test_lanes: lane fractions in [0, 1] between inner and outer, one sequence each.
       train_heights, test_heights: eye height of each lane's walker (m above the floor).
       train_frames, test_frames: total frames per split, shared between lanes in proportion to length.
+      validation_lanes, validation_heights, validation_frames: an optional third split, ``validation``, of
+        walks made like the test walks (lanes between training lanes, their own phases), so that a model's
+        settings and its uncertainty calibration can be chosen on frames as far from training as test's;
+        empty (the default): no such split.
       wobble, wobble_cycles: radial wobble amplitude (m) and number of wobble periods per lap.
       return_walks: also walk every training lane in the opposite direction (see the module docstring).
       yaw_amp, yaw_period: two look-around oscillations (deg, m of walking).
@@ -76,6 +80,9 @@ class TrajectoryConfig:
     bob: float = 0.02
     step: float = 0.7
     return_walks: bool = False
+    validation_lanes: tuple[float, ...] = ()
+    validation_heights: tuple[float, ...] = ()
+    validation_frames: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,35 +170,51 @@ def _walk(cfg: TrajectoryConfig, name: str, plan: _WalkPlan, n: int) -> Sequence
 def _plans(cfg: TrajectoryConfig) -> dict[str, list[_WalkPlan]]:
     """The walks of each split, in sequence order.
 
-    Lane index counts train and test lanes together (train first), then the return walks, so every walk
-    has its own phases and the test walks do not depend on ``return_walks``.
-    Directions alternate within each split, test lanes starting the other way round; return walk ``i``
-    (sequence ``train_{L+i}`` of ``L`` training lanes) goes the opposite way of ``train_{i}``.
+    Lane index counts train and test lanes together (train first), then the return walks, then the
+    validation lanes, so every walk has its own phases and neither the test walks nor the training walks
+    depend on ``return_walks`` or the validation lanes.
+    Directions alternate within each split, test and validation lanes starting the other way round; return
+    walk ``i`` (sequence ``train_{L+i}`` of ``L`` training lanes) goes the opposite way of ``train_{i}``.
     """
     n_train, n_test = len(cfg.train_lanes), len(cfg.test_lanes)
     train = [_WalkPlan(f, h, i, bool(i % 2)) for i, (f, h) in enumerate(zip(cfg.train_lanes, cfg.train_heights))]
     if cfg.return_walks:
         train += [dataclasses.replace(p, lane_index=n_train + n_test + i, clockwise=not p.clockwise) for i, p in enumerate(train)]
     test = [_WalkPlan(f, h, n_train + i, not bool(i % 2)) for i, (f, h) in enumerate(zip(cfg.test_lanes, cfg.test_heights))]
-    return {"train": train, "test": test}
+    plans = {"train": train, "test": test}
+    if cfg.validation_lanes:
+        first = len(train) + n_test
+        plans["validation"] = [_WalkPlan(f, h, first + i, not bool(i % 2))
+                               for i, (f, h) in enumerate(zip(cfg.validation_lanes, cfg.validation_heights))]
+    return plans
+
+
+_FRAMES = {"train": "train_frames", "test": "test_frames", "validation": "validation_frames"}  # per split
 
 
 def make_sequences(cfg: TrajectoryConfig, test_walks: PolylineWalks | None = None) -> dict[str, list[Sequence]]:
-    """All walks of a scene: ``{"train": [train_00, ...], "test": [test_00, ...]}``.
+    """All walks of a scene: ``{"train": [train_00, ...], "test": [test_00, ...]}``, plus
+    ``"validation": [validation_00, ...]`` when ``cfg.validation_lanes`` is set.
 
-    Each split's ``train_frames`` / ``test_frames`` are shared among its walks in proportion to their
-    lengths (see :func:`_plans` for the walks, their phases and directions). With ``test_walks`` the test
-    split is :func:`polyline_sequences` of it instead of ``cfg``'s test lanes (``cfg.test_*`` are then
-    unused); the training walks are the same either way.
+    Each split's ``train_frames`` / ``test_frames`` / ``validation_frames`` are shared among its walks in
+    proportion to their lengths (see :func:`_plans` for the walks, their phases and directions). With
+    ``test_walks`` the test split is :func:`polyline_sequences` of it instead of ``cfg``'s test lanes
+    (``cfg.test_*`` are then unused); the training and validation walks are the same either way.
     """
-    if len(cfg.train_lanes) != len(cfg.train_heights) or len(cfg.test_lanes) != len(cfg.test_heights):
-        raise ValueError("TrajectoryConfig: need one height per lane (train_heights, test_heights)")
+    for split in _FRAMES:
+        lanes, heights = getattr(cfg, f"{split}_lanes"), getattr(cfg, f"{split}_heights")
+        if len(lanes) != len(heights):
+            raise ValueError(f"TrajectoryConfig: need one height per lane ({split}_lanes has {len(lanes)}, "
+                             f"{split}_heights {len(heights)})")
+    if cfg.validation_lanes and cfg.validation_frames < len(cfg.validation_lanes):
+        raise ValueError(f"TrajectoryConfig: validation_frames = {cfg.validation_frames}, expected at least one "
+                         f"frame per validation lane ({len(cfg.validation_lanes)})")
     out = {}
     for split, plans in _plans(cfg).items():
         if split == "test" and test_walks is not None:
             out[split] = polyline_sequences(test_walks, split)
             continue
-        total = cfg.train_frames if split == "train" else cfg.test_frames
+        total = getattr(cfg, _FRAMES[split])
         counts = _split_counts([_lane_curve(cfg, p.fraction, p.lane_index)[1][-1] for p in plans], total)
         out[split] = [_walk(cfg, f"{split}_{i:02d}", p, int(n)) for i, (p, n) in enumerate(zip(plans, counts))]
     return out
@@ -266,10 +289,10 @@ def polyline_sequences(cfg: PolylineWalks, split: str = "test") -> list[Sequence
     return [_polyline_walk(cfg, w, f"{split}_{i:02d}", int(n)) for i, (w, n) in enumerate(zip(cfg.walks, counts))]
 
 
-def min_train_test_distance(sequences: dict[str, list[Sequence]]) -> float:
-    """Smallest 3D distance (m) between any train camera centre and any test camera centre."""
+def min_train_test_distance(sequences: dict[str, list[Sequence]], split: str = "test") -> float:
+    """Smallest 3D distance (m) between any train camera centre and any camera centre of ``split``."""
     train = np.concatenate([s.positions for s in sequences["train"]])
-    test = np.concatenate([s.positions for s in sequences["test"]])
+    test = np.concatenate([s.positions for s in sequences[split]])
     best = np.inf
     for chunk in np.array_split(test, max(1, len(test) // 256)):
         d = np.linalg.norm(chunk[:, None, :] - train[None, :, :], axis=-1)
@@ -278,7 +301,10 @@ def min_train_test_distance(sequences: dict[str, list[Sequence]]) -> float:
 
 
 # Ten training lanes 1/9 apart (0.56 m across at the ends, 0.39 m along the sides), each walked both ways;
-# the test lanes lie halfway between two. 1500 training frames: 0.76 m apart along the walks.
+# the test lanes lie halfway between two. 1500 training frames: 0.76 m apart along the walks. The validation
+# lanes (1.5.0) are made like the test lanes, halfway between two training lanes, on the next halfway points
+# inward of the test lanes (1/18, 7/18, 13/18 against 3/18, 9/18, 15/18), at heights inside the training
+# range, so their distances to training are the test walks' (not the 0.07 m of a held-out reverse walk).
 COURTYARD = TrajectoryConfig(
     center=(0.0, 0.0), inner=(7.5, 5.5), outer=(12.5, 9.0), exponent=2.5,
     train_lanes=tuple(k / 9 for k in range(10)), test_lanes=(1 / 6, 0.5, 5 / 6),
@@ -288,6 +314,7 @@ COURTYARD = TrajectoryConfig(
     wobble=0.04, wobble_cycles=3, yaw_amp=(24.0, 6.0), yaw_period=(30.0, 9.0), inward_bias=0.0,
     pitch_mean=1.0, pitch_amp=4.0, pitch_period=11.0, roll_amp=2.0, roll_period=8.0, bob=0.025, step=0.75,
     return_walks=True,
+    validation_lanes=(1 / 18, 7 / 18, 13 / 18), validation_heights=(1.67, 1.71, 1.65), validation_frames=350,
 )
 
 # Test walks unlike the courtyard's training walks (``synthetic_scene/courtyard_unlike``): the square's two

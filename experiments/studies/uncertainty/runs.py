@@ -25,8 +25,11 @@ _LEARNING_RATE = 3e-3  # the study's selected motor trial on the courtyard (docs
 _LAM_FACTOR = 0.1  # ditto: lam = a tenth of the lambda_analysis rule's
 
 
-def run_config(scene: str, seed: int, steps: int, learned: bool, workdir: str):
-    """The config of one run (``experiments.uncertainty_measure``'s docstring)."""
+def run_config(scene: str, seed: int, steps: int, learned: bool, workdir: str, validation_split: bool = False):
+    """The config of one run (``experiments.uncertainty_measure``'s docstring). ``validation_split``: validate
+    (and calibrate) on the dataset's own validation split, walks made like the test walks
+    (``config.validation_mode = "split"``; the courtyard, 1.5.0), training on every training walk, instead of
+    the study's held-out reverse walks."""
     study = study_config.get_config()
     study.base = study_config.base(steps)
     study.methods.motor_mse.steps = steps
@@ -36,6 +39,8 @@ def run_config(scene: str, seed: int, steps: int, learned: bool, workdir: str):
                                   runs.scene_lam(scene))
     config.model.uncertainty = "motor_variance" if learned else "none"
     config.eval_every_epochs = 0  # no validation curve: these runs measure the uncertainty, not the loss
+    if validation_split:
+        config.validation_mode, config.validation_sequences = "split", ()
     return config
 
 
