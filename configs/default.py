@@ -157,6 +157,10 @@ def get_config() -> ml_collections.ConfigDict:
     config.calibration.levels = (0.68, 0.95)  # Coverage levels alpha of the split-conformal bounds: a frame's
     #                                           bound scale_alpha * sigma holds its error with probability
     #                                           >= alpha; 0.68 / 0.95 as the 1 / 2 sigma of a Gaussian.
+    config.calibration.distance_warning_ratio = 1.5  # evaluate warns when the evaluated frames' median distance
+    #                                                  to the nearest training camera exceeds the validation
+    #                                                  frames' by this factor: the bounds then tend to hold
+    #                                                  too few (docs/uncertainty.md).
 
     # ---- refinement on a map of the training images (experiments.refinement, docs/refinement.md) ----
     config.refinement = ml_collections.ConfigDict()

@@ -95,6 +95,11 @@ BLOCK_LENGTHS = {"courtyard": 9, "room": 14}  # frames per block: the rule on BL
 # directions; a held-out walk keeps its reverse walk (same places, looking the other way) and has the
 # neighbouring lanes 0.4-0.6 m away each way, as test does. Holding out both directions would leave a
 # gap of two lane spacings with no training view at all (extrapolation again, as the last-10 % split).
+# Measured afterwards (2026-12-24): the kept reverse walk puts these walks 0.07 m from the nearest training
+# camera (median) against 0.27 m for the test walks (room 0.034 against 0.094 m): the same walks for every
+# method, so the comparison stands, but too close to calibrate uncertainty on. synthetic_scene 1.5.0 adds a
+# courtyard validation split made like the test walks (validation_mode "split", docs/uncertainty.md); the
+# third pass ran on 1.4.0 with these walks and is left as it ran.
 SCENES = {
     "courtyard": dict(dataset="synthetic_scene/courtyard", depths=(10.0, 30.0),
                       final_steps=COURTYARD_FINAL_STEPS, block_length=BLOCK_LENGTHS["courtyard"],

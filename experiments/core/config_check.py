@@ -154,6 +154,7 @@ RULES: dict[str, Rule] = {
     "paper_decode_with_gt_norm": boolean(),
     "figure_rotor_convention": one_of(("cga", "notebook")),
     "calibration.levels": sequence(number(0.0, 1.0, low_open=True, high_open=True), nonempty=True),
+    "calibration.distance_warning_ratio": number(1.0),
     "refinement.max_features": integer(1),
     "refinement.map_neighbours": integer(1),
     "refinement.ratio": number(0.0, 1.0, low_open=True),

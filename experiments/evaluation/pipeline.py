@@ -19,6 +19,7 @@ from typing import Sequence
 
 import jax
 import numpy as np
+import scipy.spatial
 from absl import logging
 
 import cga
@@ -332,6 +333,34 @@ def calibrations(runs: Sequence[Run], names: Sequence[str], tta: int, sequence_s
     return out
 
 
+def nearest_training_distance(train: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """``(N,)``: the distance from each camera centre of ``positions`` ``(N, 3)`` to the nearest of ``train``
+    ``(M, 3)`` (world, the scene's units)."""
+    return scipy.spatial.cKDTree(np.asarray(train, np.float64).reshape(-1, 3)).query(
+        np.asarray(positions, np.float64).reshape(-1, 3))[0]
+
+
+def calibration_distance(train: np.ndarray, validation: np.ndarray, evaluated: np.ndarray, split: str,
+                         warning_ratio: float) -> dict | None:
+    """How far the calibration's frames and the evaluated ones are from training: the median distance from
+    each true camera centre of ``validation`` ``(V, 3)`` and of ``evaluated`` ``(N, 3)`` (the ``split``
+    frames) to the nearest of ``train`` ``(M, 3)``, and their ratio. The split-conformal guarantee needs the
+    two sets alike (exchangeable); a ratio above ``warning_ratio`` (``config.calibration.
+    distance_warning_ratio``) is logged as a warning. None when either set is empty."""
+    if not len(validation) or not len(evaluated) or not len(train):
+        return None
+    near = float(np.median(nearest_training_distance(train, validation)))
+    far = float(np.median(nearest_training_distance(train, evaluated)))
+    ratio = far / near if near > 0 else float("inf")
+    if ratio > float(warning_ratio):
+        logging.warning("the %s frames are a median %.3g from the nearest training camera, the validation frames the "
+                        "bounds were calibrated on %.3g (x%.2g): the bounds will likely hold fewer frames than they "
+                        "claim (a validation split as far from training as these frames fits them better)", split,
+                        far, near, ratio)
+    return {"what": "median distance from each frame's true camera centre to the nearest training camera centre",
+            "evaluated_split": split, "validation_median_m": near, "evaluated_median_m": far, "ratio": ratio}
+
+
 def localizer_calibrations(localizer, tta: int, sequence_smoothing: int, map_=None, settings=None) -> dict[str, dict]:
     """The calibrations ``localize`` applies: of ``localizer``'s estimator (``Localizer.estimator(tta)``) and,
     with a map, of the refinement; read where :func:`calibrations` stores them, else fitted on the run's
@@ -428,6 +457,9 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
     fitted = calibrations(runs, list(sigmas), tta, sequence_smoothing, map_, settings,
                           validation=found if split == "validation" else None) if sigmas else {}
     if sigmas:
+        results["calibration_distance"] = calibration_distance(
+            frames.select_frames(config, "train").position, frames.select_frames(config, "validation").position,
+            poses.gt_position, split, config.calibration.distance_warning_ratio)
         results["uncertainty"] = {name: uncertainty_metrics.entry(name, value, found.estimator_errors(name),
                                                                   fitted.get(name))
                                   for name, value in sigmas.items()}

@@ -110,6 +110,32 @@ def test_validation_sequences_taking_every_frame_is_an_error(pipeline_config):
         frames.select_frames(pipeline_config, "train")
 
 
+def test_validation_split_mode_needs_a_dataset_with_a_validation_split(pipeline_config):
+    pipeline_config.validation_mode = "split"
+    with pytest.raises(ValueError, match=r"config.validation_mode = 'split': cambridge_landmarks/shop_facade has no "
+                                         r"'validation' split \(its splits: test, train\); use 'sequences' or"):
+        frames.select_frames(pipeline_config, "validation")
+
+
+@pytest.mark.slow
+def test_validation_split_mode_reads_the_datasets_own_validation_split(tmp_path):
+    """``synthetic_scene/courtyard_small`` (1.5.0): validation is the dataset's validation split, every frame
+    of it, and the whole training split is trained on."""
+    config = default.get_config()
+    config.update(dataset="synthetic_scene/courtyard_small", data_dir=str(tmp_path), validation_mode="split")
+    validation, train = frames.select_frames(config, "validation"), frames.select_frames(config, "train")
+    everything = frames.load_poses(config, "train")
+    assert validation.split == "validation" and len(validation) == len(frames.load_poses(config, "validation")) > 50
+    assert set(validation.sequence) == {"validation_00", "validation_01", "validation_02"}
+    assert len(train) == len(everything) and list(train.image_path) == list(everything.image_path)
+    assert not set(train.image_path) & set(validation.image_path)
+    source = frames.data_source(config, validation.split)  # the records the pipeline reads for validation
+    assert frames.text(source[int(validation.record[0])]["image_path"]) == validation.image_path[0]
+    config.validation_mode = "sequences"  # the other modes still carve validation from the training split
+    config.validation_sequences = ("train_01",)
+    assert set(frames.select_frames(config, "validation").sequence) == {"train_01"}
+
+
 def test_unknown_subset_is_an_error(pipeline_config):
     with pytest.raises(ValueError, match=r"subset: expected one of \('train', 'validation', 'test'\), got 'val'"):
         frames.select_frames(pipeline_config, "val")

@@ -47,7 +47,7 @@ def built(tmp_path_factory):
     for name in FULL:
         data_dir = tmp_path_factory.mktemp(f"tfds_{name}")
         builder = build(name, data_dir)
-        examples = {split: list(builder.as_data_source(split=split)) for split in ("train", "test")}
+        examples = {split: list(builder.as_data_source(split=split)) for split in builder.info.splits}
         out[name] = (data_dir, builder, examples)
     return out
 
@@ -74,7 +74,7 @@ def test_builder_is_registered_with_its_configs_and_a_version():
         builder = tfds.builder(f"synthetic_scene/{name}", data_dir="/nonexistent_synthetic_scene_dir")
         assert isinstance(builder, ssb.Builder)
         assert builder.builder_config.name == name
-        assert str(builder.version) == "1.4.0"
+        assert str(builder.version) == "1.5.0"
     assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room", "courtyard_unlike", "courtyard_small"]
 
 
@@ -95,7 +95,9 @@ def test_strided_build_stores_the_walk_poses_with_the_shared_features(built, nam
     _, builder, examples = built[name]
     config = strided(name)
     seqs = trajectories.make_sequences(config.trajectory)
-    for split in ("train", "test"):
+    assert set(builder.info.splits) == set(seqs) == {"courtyard": {"train", "test", "validation"},
+                                                     "room": {"train", "test"}}[name]
+    for split in seqs:
         expected = {(s.name, int(f)): s for s in seqs[split] for f in ssb.kept_frames(config, s)}
         got = examples[split]
         assert builder.info.splits[split].num_examples == len(expected) == len(got)
@@ -125,6 +127,10 @@ def test_intrinsics_and_conventions_are_in_the_reloaded_metadata(built, name):
     assert "+z" in meta["camera_convention"] and "camera-to-world" in meta["camera_convention"]
     assert meta["renderer_version"] == renderer.RENDERER_VERSION and meta["frame_stride"] == STRIDE
     assert meta["min_train_test_distance_m"] >= FULL[name].min_train_test_distance
+    if name == "courtyard":
+        assert meta["min_train_validation_distance_m"] >= FULL[name].min_train_validation_distance
+    else:
+        assert "min_train_validation_distance_m" not in meta
     assert len(meta["landmarks"]) >= 8
 
 
@@ -488,6 +494,51 @@ def test_renderer_matches_a_direct_ray_box_intersection():
                 best_face = 6 * (kk + 1) + 2 * a + int(d[i, a] < 0)
         np.testing.assert_allclose(t[i], best, rtol=1e-5, atol=1e-5)
         assert face[i] == best_face
+
+
+# --- the courtyard's validation split (1.5.0) -----------------------------------------------------------
+
+
+def _nearest_training_distance(seqs: dict, split: str) -> np.ndarray:
+    """(N,) distance (m) from each camera of ``split`` to the nearest training camera."""
+    train = np.concatenate([s.positions for s in seqs["train"]])
+    cams = np.concatenate([s.positions for s in seqs[split]])
+    return np.array([np.linalg.norm(train - c, axis=1).min() for c in cams])
+
+
+def test_courtyard_validation_walks_are_as_far_from_training_as_the_test_walks():
+    seqs = trajectories.make_sequences(trajectories.COURTYARD)
+    assert [s.name for s in seqs["validation"]] == ["validation_00", "validation_01", "validation_02"]
+    assert sum(len(s.positions) for s in seqs["validation"]) == trajectories.COURTYARD.validation_frames == 350
+    validation, test = _nearest_training_distance(seqs, "validation"), _nearest_training_distance(seqs, "test")
+    assert abs(np.median(validation) / np.median(test) - 1.0) < 0.1  # both about 0.25 m
+    assert validation.min() >= ssb.COURTYARD.min_train_validation_distance
+    # every validation lane lies strictly between two training lanes, none on a test lane
+    train_lanes, test_lanes = trajectories.COURTYARD.train_lanes, trajectories.COURTYARD.test_lanes
+    for lane in trajectories.COURTYARD.validation_lanes:
+        assert min(abs(lane - t) for t in train_lanes) > 0.04 and min(abs(lane - t) for t in test_lanes) > 0.04
+    heights = np.concatenate([s.positions[:, 2] for s in seqs["validation"]])
+    assert min(trajectories.COURTYARD.train_heights) - 0.05 < heights.min() < heights.max() < 1.8
+
+
+def test_the_validation_lanes_leave_the_training_and_test_walks_unchanged():
+    """1.5.0 added the validation walks: every training and test walk keeps its 1.4.0 poses exactly."""
+    without = dataclasses.replace(trajectories.COURTYARD, validation_lanes=(), validation_heights=(), validation_frames=0)
+    old, new = trajectories.make_sequences(without), trajectories.make_sequences(trajectories.COURTYARD)
+    assert set(old) == {"train", "test"} and set(new) == {"train", "test", "validation"}
+    for split in ("train", "test"):
+        for a, b in zip(old[split], new[split], strict=True):
+            assert a.name == b.name
+            np.testing.assert_array_equal(a.positions, b.positions)
+            np.testing.assert_array_equal(a.rotations, b.rotations)
+
+
+def test_the_room_has_no_validation_split_and_bad_validation_lanes_are_refused():
+    assert set(trajectories.make_sequences(trajectories.ROOM)) == {"train", "test"}
+    with pytest.raises(ValueError, match=r"validation_lanes has 3, validation_heights 2"):
+        trajectories.make_sequences(dataclasses.replace(trajectories.COURTYARD, validation_heights=(1.6, 1.7)))
+    with pytest.raises(ValueError, match=r"validation_frames = 2, expected at least one frame per validation lane"):
+        trajectories.make_sequences(dataclasses.replace(trajectories.COURTYARD, validation_frames=2))
 
 
 # --- courtyard_unlike: courtyard's training walks, test walks unlike them -------------------------------

@@ -12,7 +12,8 @@ import pytest
 import scipy.stats
 
 from configs import default
-from experiments.evaluation import uncertainty_metrics
+from datasets.synthetic_scene import trajectories
+from experiments.evaluation import pipeline, uncertainty_metrics
 from experiments.inference import calibration
 
 LEVELS = tuple(default.get_config().calibration.levels)
@@ -211,3 +212,39 @@ def test_an_entry_with_a_calibration_adds_exactly_the_coverages_and_what_it_was_
                                fitted["scales"]["position_68"] * sigmas["position_sigma_m"])
     with pytest.raises(ValueError, match="without their sigmas"):
         uncertainty_metrics.report({"tta": sigmas}, errors, calibrations={"ensemble": fitted})
+
+
+# --- how far the calibration frames are from training (evaluate's calibration_distance) ------------------
+
+
+def _walk_positions(sequences) -> np.ndarray:
+    return np.concatenate([s.positions for s in sequences])
+
+
+def test_the_nearest_training_distance_is_the_brute_force_one():
+    rng = np.random.default_rng(0)
+    train, queries = rng.normal(size=(300, 3)), rng.normal(size=(40, 3))
+    brute = np.linalg.norm(queries[:, None] - train[None], axis=-1).min(axis=1)
+    np.testing.assert_allclose(pipeline.nearest_training_distance(train, queries), brute, rtol=1e-12)
+
+
+def test_the_calibration_distance_tells_a_reverse_walk_validation_from_one_made_like_test(caplog):
+    """The full courtyard's walks (no rendering): the study's held-out walks keep their reverse walks in
+    training and are about four times closer to it than the test walks, and evaluate warns; the dataset's
+    own validation split (1.5.0) is as far from training as test, and it does not."""
+    walks = trajectories.make_sequences(trajectories.COURTYARD)
+    held_out = {"train_01", "train_04", "train_07"}
+    train = _walk_positions([s for s in walks["train"] if s.name not in held_out])
+    reverse = _walk_positions([s for s in walks["train"] if s.name in held_out])
+    test = _walk_positions(walks["test"])
+    ratio = default.get_config().calibration.distance_warning_ratio
+    with caplog.at_level("WARNING"):
+        found = pipeline.calibration_distance(train, reverse, test, "test", ratio)
+    assert found["ratio"] > 3.0 and "will likely hold fewer frames" in caplog.text
+    assert found["validation_median_m"] < 0.1 < 0.2 < found["evaluated_median_m"]
+    caplog.clear()
+    everything = _walk_positions(walks["train"])
+    with caplog.at_level("WARNING"):
+        alike = pipeline.calibration_distance(everything, _walk_positions(walks["validation"]), test, "test", ratio)
+    assert 0.9 < alike["ratio"] < 1.1 and "will likely hold fewer frames" not in caplog.text
+    assert pipeline.calibration_distance(everything, np.zeros((0, 3)), test, "test", ratio) is None

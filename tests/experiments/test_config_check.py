@@ -25,7 +25,8 @@ BAD_VALUES = [
     ("position_normalization", "median", r"config.position_normalization = 'median': expected one of \('none', "),
     ("max_train_frames", -5, r"config.max_train_frames = -5: expected an integer >= 0"),
     ("max_test_frames", 2.5, r"config.max_test_frames = 2.5: expected an integer >= 0"),
-    ("validation_mode", "random", r"config.validation_mode = 'random': expected one of \('last_fraction', 'sequences'\)"),
+    ("validation_mode", "random", r"config.validation_mode = 'random': expected one of \('last_fraction', 'sequences', "
+     r"'split'\)"),
     ("validation_fraction", 1.0, r"config.validation_fraction = 1.0: expected a finite number >= 0 and < 1"),
     ("validation_sequences", "seq-01", r"config.validation_sequences = 'seq-01': expected a list or tuple of sequence"),
     ("batch_size", 0, r"config.batch_size = 0: expected an integer >= 1"),
@@ -87,6 +88,8 @@ BAD_VALUES = [
     ("refinement.max_shift_fraction", 0.0, r"config.refinement.max_shift_fraction = 0.0: expected a finite number > 0"),
     ("refinement.max_turn_deg", 200.0, r"config.refinement.max_turn_deg = 200.0: expected a finite number > 0 and <= 180"),
     ("calibration.levels", (0.68, 1.0), r"config.calibration.levels = \(0.68, 1.0\): expected a non-empty list or tuple"),
+    ("calibration.distance_warning_ratio", 0.5, r"config.calibration.distance_warning_ratio = 0.5: expected a finite "
+     r"number >= 1"),
     ("lambda_analysis.lams", (), r"config.lambda_analysis.lams = \(\): expected a non-empty list or tuple of finite"),
     ("lambda_analysis.depths", (10.0, -1.0), r"config.lambda_analysis.depths = \(10.0, -1.0\): expected a non-empty"),
     ("lambda_analysis.forward_axis", 3, r"config.lambda_analysis.forward_axis = 3: expected an integer >= 0 and <= 2"),

@@ -197,6 +197,7 @@ def test_localize_refine_agrees_with_evaluate_refine(scene_config, scene_map, sc
                 "calibrated_on"):
         assert key in entry
     assert "validation" in entry["calibrated_on"]
+    assert results["calibration_distance"]["evaluated_split"] == "test"
     with open(os.path.join(out, "predictions.csv")) as f:
         evaluated = {r["image_path"]: r for r in csv.DictReader(f)}
     photos = tmp_path / "photos"
