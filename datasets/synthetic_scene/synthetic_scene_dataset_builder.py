@@ -9,8 +9,8 @@ Four configs:
   and poses: a model trained on ``courtyard`` can be tested on it), with a test split of walks unlike the
   training walks (``trajectories.COURTYARD_UNLIKE_TEST``): the square's diagonals, crossing the training
   lanes, at eye heights 1.1 m and 2.5 m (training 1.62-1.76 m), two of the four looking sideways.
-- ``courtyard_small``: every 6th frame of ``courtyard``'s walks (the same pixels and poses; 250 training and
-  59 test frames): quick to render, for tests, the refinement benchmark's ``--quick`` form and a first try.
+- ``courtyard_small``: every 6th frame of ``courtyard``'s walks (the same pixels and poses; 250 training,
+  59 test and 120 validation frames): quick to render, for tests, the refinement benchmark's ``--quick`` form and a first try.
 
 Each split is a set of walking sequences (``train_00``, ...; ``test_00``, ...) on separate lanes (the
 ``courtyard_unlike`` test split: polyline walks, ``config.test_walks``), see ``trajectories``. The courtyard
@@ -269,9 +269,9 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                  "them evenly spaced in raster order, a step of exactly two rows, so all from one image column "
                  "near the left edge, which leaves the pose unconstrained by the reprojection loss. Images, "
                  "poses and intrinsics unchanged.",
-        "1.5.0": "courtyard (and courtyard_unlike, courtyard_small): a validation split, validation_00..02, 350 "
-                 "frames on lanes 1/18, 7/18, 13/18, made like the test walks (halfway between two training "
-                 "lanes), for choosing settings and calibrating uncertainty on frames as far from training as "
+        "1.5.0": "courtyard (and courtyard_unlike, courtyard_small): a validation split, validation_00..05, 700 "
+                 "frames on lanes 1/18, 5/18, 7/18, 11/18, 13/18, 17/18, made like the test walks (halfway "
+                 "between two training lanes), for choosing settings and calibrating uncertainty on frames as far from training as "
                  "test's (config.validation_mode = 'split'). The train and test splits are unchanged; room: "
                  "unchanged.",
     }

@@ -302,9 +302,10 @@ def min_train_test_distance(sequences: dict[str, list[Sequence]], split: str = "
 
 # Ten training lanes 1/9 apart (0.56 m across at the ends, 0.39 m along the sides), each walked both ways;
 # the test lanes lie halfway between two. 1500 training frames: 0.76 m apart along the walks. The validation
-# lanes (1.5.0) are made like the test lanes, halfway between two training lanes, on the next halfway points
-# inward of the test lanes (1/18, 7/18, 13/18 against 3/18, 9/18, 15/18), at heights inside the training
-# range, so their distances to training are the test walks' (not the 0.07 m of a held-out reverse walk).
+# lanes (1.5.0) are made like the test lanes, halfway between two training lanes: every halfway point that is
+# not a test lane (1, 5, 7, 11, 13, 17 eighteenths against the test's 3, 9, 15), at heights inside the
+# training range, so their distances to training are the test walks' (not the 0.07 m of a held-out reverse
+# walk) and they span the same lanes, inner to outer, with twice the test's frames.
 COURTYARD = TrajectoryConfig(
     center=(0.0, 0.0), inner=(7.5, 5.5), outer=(12.5, 9.0), exponent=2.5,
     train_lanes=tuple(k / 9 for k in range(10)), test_lanes=(1 / 6, 0.5, 5 / 6),
@@ -314,7 +315,8 @@ COURTYARD = TrajectoryConfig(
     wobble=0.04, wobble_cycles=3, yaw_amp=(24.0, 6.0), yaw_period=(30.0, 9.0), inward_bias=0.0,
     pitch_mean=1.0, pitch_amp=4.0, pitch_period=11.0, roll_amp=2.0, roll_period=8.0, bob=0.025, step=0.75,
     return_walks=True,
-    validation_lanes=(1 / 18, 7 / 18, 13 / 18), validation_heights=(1.67, 1.71, 1.65), validation_frames=350,
+    validation_lanes=(1 / 18, 5 / 18, 7 / 18, 11 / 18, 13 / 18, 17 / 18),
+    validation_heights=(1.67, 1.74, 1.71, 1.63, 1.65, 1.69), validation_frames=700,
 )
 
 # Test walks unlike the courtyard's training walks (``synthetic_scene/courtyard_unlike``): the square's two

@@ -125,8 +125,8 @@ def test_validation_split_mode_reads_the_datasets_own_validation_split(tmp_path)
     config.update(dataset="synthetic_scene/courtyard_small", data_dir=str(tmp_path), validation_mode="split")
     validation, train = frames.select_frames(config, "validation"), frames.select_frames(config, "train")
     everything = frames.load_poses(config, "train")
-    assert validation.split == "validation" and len(validation) == len(frames.load_poses(config, "validation")) > 50
-    assert set(validation.sequence) == {"validation_00", "validation_01", "validation_02"}
+    assert validation.split == "validation" and len(validation) == len(frames.load_poses(config, "validation")) > 100
+    assert set(validation.sequence) == {f"validation_{i:02d}" for i in range(6)}
     assert len(train) == len(everything) and list(train.image_path) == list(everything.image_path)
     assert not set(train.image_path) & set(validation.image_path)
     source = frames.data_source(config, validation.split)  # the records the pipeline reads for validation

@@ -508,15 +508,19 @@ def _nearest_training_distance(seqs: dict, split: str) -> np.ndarray:
 
 def test_courtyard_validation_walks_are_as_far_from_training_as_the_test_walks():
     seqs = trajectories.make_sequences(trajectories.COURTYARD)
-    assert [s.name for s in seqs["validation"]] == ["validation_00", "validation_01", "validation_02"]
-    assert sum(len(s.positions) for s in seqs["validation"]) == trajectories.COURTYARD.validation_frames == 350
+    assert [s.name for s in seqs["validation"]] == [f"validation_{i:02d}" for i in range(6)]
+    assert sum(len(s.positions) for s in seqs["validation"]) == trajectories.COURTYARD.validation_frames == 700
     validation, test = _nearest_training_distance(seqs, "validation"), _nearest_training_distance(seqs, "test")
     assert abs(np.median(validation) / np.median(test) - 1.0) < 0.1  # both about 0.25 m
     assert validation.min() >= ssb.COURTYARD.min_train_validation_distance
-    # every validation lane lies strictly between two training lanes, none on a test lane
+    # every validation lane lies halfway between two training lanes, none on a test lane, and they span the
+    # test lanes' range from inside and outside
     train_lanes, test_lanes = trajectories.COURTYARD.train_lanes, trajectories.COURTYARD.test_lanes
     for lane in trajectories.COURTYARD.validation_lanes:
-        assert min(abs(lane - t) for t in train_lanes) > 0.04 and min(abs(lane - t) for t in test_lanes) > 0.04
+        assert min(abs(lane - t) for t in train_lanes) == pytest.approx(1 / 18)
+        assert min(abs(lane - t) for t in test_lanes) > 0.1
+    assert min(trajectories.COURTYARD.validation_lanes) < min(test_lanes) < max(test_lanes) < max(
+        trajectories.COURTYARD.validation_lanes)
     heights = np.concatenate([s.positions[:, 2] for s in seqs["validation"]])
     assert min(trajectories.COURTYARD.train_heights) - 0.05 < heights.min() < heights.max() < 1.8
 
@@ -535,7 +539,7 @@ def test_the_validation_lanes_leave_the_training_and_test_walks_unchanged():
 
 def test_the_room_has_no_validation_split_and_bad_validation_lanes_are_refused():
     assert set(trajectories.make_sequences(trajectories.ROOM)) == {"train", "test"}
-    with pytest.raises(ValueError, match=r"validation_lanes has 3, validation_heights 2"):
+    with pytest.raises(ValueError, match=r"validation_lanes has 6, validation_heights 2"):
         trajectories.make_sequences(dataclasses.replace(trajectories.COURTYARD, validation_heights=(1.6, 1.7)))
     with pytest.raises(ValueError, match=r"validation_frames = 2, expected at least one frame per validation lane"):
         trajectories.make_sequences(dataclasses.replace(trajectories.COURTYARD, validation_frames=2))
