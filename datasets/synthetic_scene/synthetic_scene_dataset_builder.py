@@ -10,7 +10,8 @@ Four configs:
   training walks (``trajectories.COURTYARD_UNLIKE_TEST``): the square's diagonals, crossing the training
   lanes, at eye heights 1.1 m and 2.5 m (training 1.62-1.76 m), two of the four looking sideways.
 - ``courtyard_small``: every 6th frame of ``courtyard``'s walks (the same pixels and poses; 250 training,
-  59 test and 120 validation frames): quick to render, for tests, the refinement benchmark's ``--quick`` form and a first try.
+  59 test and 120 validation frames): quick to render, for tests, the refinement benchmark's ``--quick``
+  form and a first try.
 
 Each split is a set of walking sequences (``train_00``, ...; ``test_00``, ...) on separate lanes (the
 ``courtyard_unlike`` test split: polyline walks, ``config.test_walks``), see ``trajectories``. The courtyard

@@ -230,6 +230,13 @@ def _check_poses_kept(model, table, names) -> float:
     return worst
 
 
+def _split_words(config) -> str:
+    """Which frames the map holds, in words (``map.json["split"]``)."""
+    if config.validation_mode == "split":
+        return "train (all of it; validation is the dataset's own split)"
+    return f"train (validation carved out: {config.validation_mode})"
+
+
 def build_map(config, out_dir: str, *, overwrite: bool = False, run_dir: str | None = None) -> dict:
     """Builds the map of ``config``'s dataset's training split (``datasets.frames.select_frames(config,
     "train")``: validation frames carved out) into ``out_dir`` with ``config.refinement``'s settings;
@@ -287,7 +294,7 @@ def build_map(config, out_dir: str, *, overwrite: bool = False, run_dir: str | N
                                         options=triangulation_options(pycolmap, settings))
     moved = _check_poses_kept(model, table, names)
     report = {
-        "kind": MAP_KIND, "complete": True, "dataset": str(config.dataset), "split": "train (validation carved out)",
+        "kind": MAP_KIND, "complete": True, "dataset": str(config.dataset), "split": _split_words(config),
         "run_dir": run_dir, "frames": len(table), "points": int(model.num_points3D()),
         "mean_track_length": float(model.compute_mean_track_length()) if model.num_points3D() else 0.0,
         "reprojection_error_px": float(model.compute_mean_reprojection_error()) if model.num_points3D() else None,

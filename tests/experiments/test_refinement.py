@@ -72,6 +72,7 @@ def test_the_map_holds_the_training_frames_at_their_known_poses(scene_config, sc
     assert names == set(train.image_path) and not names & set(validation.image_path)
     assert report["frames"] == len(train) and report["points"] == model.num_points3D() > 1000
     assert report["largest_pose_change_m"] < 1e-6 and 0 < report["reprojection_error_px"] < 1.5
+    assert report["split"] == "train (validation carved out: sequences)"
     for key in ("frames", "points", "mean_track_length", "reprojection_error_px", "seconds"):
         assert key in report
     for row in range(0, len(train), 37):  # the stored frames, byte for byte: the pixels the network saw

@@ -26,6 +26,10 @@ def test_runs_are_the_studys_selected_motor_recipe(monkeypatch, tmp_path):
         assert tuple(config.validation_sequences) == study_config.SCENES["room"]["validation_sequences"]
     assert (plain.seed, plain.model.uncertainty) == (1, "none")
     assert (learned.seed, learned.model.uncertainty) == (0, "motor_variance")
+    own = uncertainty_runs.run_config("courtyard", 3, 6000, False, str(tmp_path), validation_split=True)
+    config_check.check(own)
+    assert own.validation_mode == "split" and tuple(own.validation_sequences) == ()
+    assert own.dataset == "synthetic_scene/courtyard" and own.num_train_steps == 6000
 
 
 def _columns(sigma, error, paths):

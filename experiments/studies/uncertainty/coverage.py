@@ -11,6 +11,11 @@ factor, so it leaves the ranking as it is), the share of frames within the raw s
 1 and 2 sigma (before calibration) and within the 68 % and 95 % calibrated bounds (after). Intervals: 95 %
 block bootstrap over each walk's frames (``experiments.studies.statistics.block_resample``, the study's
 block length for the scene), ``samples`` resamples.
+
+:func:`leave_one_walk_out` answers how close to nominal a calibration can be expected to come on a few test
+walks, without the test walks: on an evaluation of the *validation* split, each walk's coverage when the
+scales are fitted on the other walks (``experiments.inference.calibration.fit``). Their frame-weighted mean
+says whether the method is biased, their spread how much one walk's (and so a few walks') coverage varies.
 """
 
 from __future__ import annotations
@@ -85,6 +90,48 @@ def estimator_rows(columns: dict, name: str, block: int, samples: int = 2000, se
     return out
 
 
+def _estimator_arrays(columns: dict, name: str) -> tuple[dict, dict, np.ndarray]:
+    """``(sigmas, errors, walks)`` of estimator ``name`` over the frames with usable sigmas and errors, as
+    ``experiments.inference.calibration.fit`` takes them, and each frame's walk ``(n,)``."""
+    prefix = "refined_" if name == "refinement" else ""
+    sigmas = {sigma_key: columns[f"{name}_{sigma_key}"] for sigma_key, _, _ in METRICS.values()}
+    errors = {error_key: columns[f"{prefix}{error_key}"] for _, error_key, _ in METRICS.values()}
+    keep = np.logical_and.reduce([np.isfinite(v) & (v > 0) for v in sigmas.values()]
+                                 + [np.isfinite(v) for v in errors.values()])
+    return ({k: v[keep] for k, v in sigmas.items()}, {k: v[keep] for k, v in errors.items()},
+            _walks(columns["image_path"])[keep])
+
+
+def leave_one_walk_out(columns: dict, name: str, levels=calibration.LEVELS) -> dict:
+    """``{"coverage_position_68": {"per_walk": {walk: share}, "frames": {walk: n}, "mean": m, "sd": s,
+    "expected_sd_of_3_walks": t}, ...}`` for estimator ``name`` of ``columns`` (an evaluation of the
+    validation split): each walk's coverage with the scales fitted on every other walk. ``mean`` weighs the
+    walks by their frames, ``sd`` is the walks' unweighted standard deviation (ddof 1), and
+    ``expected_sd_of_3_walks`` ``= sd / sqrt(3)``: how far a three-walk test set's coverage may fall from the
+    mean by the choice of walks alone."""
+    sigmas, errors, walks = _estimator_arrays(columns, name)
+    names = sorted(set(walks))
+    if len(names) < 3:
+        raise ValueError(f"leave_one_walk_out: {name} has frames of {len(names)} walk(s), expected at least 3")
+    per_walk: dict[str, dict[str, float]] = {}
+    for walk in names:
+        fit_on, held = walks != walk, walks == walk
+        fitted = calibration.fit({k: v[fit_on] for k, v in sigmas.items()}, {k: v[fit_on] for k, v in errors.items()},
+                                 levels, estimator=name, fitted_on=f"every validation walk but {walk}")
+        for key, share in calibration.coverage(fitted, {k: v[held] for k, v in sigmas.items()},
+                                               {k: v[held] for k, v in errors.items()}).items():
+            per_walk.setdefault(key, {})[walk] = share
+    frames = {w: int((walks == w).sum()) for w in names}
+    out = {}
+    for key, shares in per_walk.items():
+        values = np.array([shares[w] for w in names])
+        sd = float(np.std(values, ddof=1))
+        out[key] = {"per_walk": shares, "frames": frames,
+                    "mean": float(np.average(values, weights=[frames[w] for w in names])),
+                    "sd": sd, "expected_sd_of_3_walks": sd / np.sqrt(3.0)}
+    return out
+
+
 def table(evaluations, samples: int = 2000) -> dict:
     """``{label: {estimator: estimator_rows}}`` for ``evaluations``, a sequence of ``(label, eval dir, block
     length of its scene)``; several evaluations may share a label (the estimators of each are merged)."""
@@ -113,4 +160,28 @@ def markdown(results: dict) -> str:
                 lines.append(f"| {label} | {name} | {metric} | {row['frames']} | {ci(row, 'spearman')} | "
                              f"{ci(row, 'naive_68')} / {ci(row, 'naive_95')} | "
                              f"{ci(row, 'calibrated_68')} / {ci(row, 'calibrated_95')} |")
+    return "\n".join(lines)
+
+
+def leave_one_walk_out_table(validations) -> dict:
+    """``{label: {estimator: leave_one_walk_out}}`` for ``validations``, a sequence of ``(label, eval dir)``
+    (evaluations of the validation split; several may share a label)."""
+    out: dict[str, dict] = {}
+    for label, eval_dir in validations:
+        columns = read_columns(eval_dir)
+        out.setdefault(label, {}).update({name: leave_one_walk_out(columns, name) for name in estimators(columns)})
+    return out
+
+
+def leave_one_walk_out_markdown(results: dict) -> str:
+    """The table of :func:`leave_one_walk_out_table`: per estimator and coverage, the frame-weighted mean
+    of the walks' held-out coverages, their range and the spread expected of three walks."""
+    lines = ["| validation walks | estimator | coverage | mean over walks | range of walks | sd of 3 walks |",
+             "|---|---|---|---|---|---|"]
+    for label, by_estimator in results.items():
+        for name, entries in by_estimator.items():
+            for key, entry in entries.items():
+                shares = list(entry["per_walk"].values())
+                lines.append(f"| {label} | {name} | {key[len('coverage_'):]} | {entry['mean']:.2f} | "
+                             f"{min(shares):.2f}-{max(shares):.2f} | {entry['expected_sd_of_3_walks']:.3f} |")
     return "\n".join(lines)

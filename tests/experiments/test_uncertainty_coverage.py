@@ -1,0 +1,81 @@
+"""The coverage report of docs/uncertainty.md (``experiments.studies.uncertainty.coverage``) on synthetic
+evaluations whose errors have a known distribution: the calibrated bounds' coverage is read from the
+columns, and leaving one walk out tells an unbiased calibration from one walk that is harder than the rest."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from experiments.inference import calibration
+from experiments.studies.uncertainty import coverage
+
+LEVELS = calibration.LEVELS
+
+
+def _evaluation(tmp_path, walks: int = 6, frames: int = 120, harder: dict | None = None, seed: int = 0):
+    """An evaluation folder whose ``predictions.csv`` has the ``tta`` estimator: sigmas log-uniform, errors
+    ``sigma * |N(0, 1)|`` (times ``harder[walk]`` on those walks), bounds from a calibration on a fresh draw."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    fresh_sigma = np.exp(rng.uniform(-1, 1, 4000))
+    fresh = {"position_sigma_m": fresh_sigma, "rotation_sigma_deg": fresh_sigma,
+             "position_error_m": fresh_sigma * np.abs(rng.normal(size=4000)),
+             "rotation_error_deg": fresh_sigma * np.abs(rng.normal(size=4000))}
+    fitted = calibration.fit(fresh, fresh, LEVELS, estimator="tta", fitted_on="a fresh draw")
+    for w in range(walks):
+        factor = (harder or {}).get(w, 1.0)
+        sigma = np.exp(rng.uniform(-1, 1, frames))
+        error_p, error_r = (factor * sigma * np.abs(rng.normal(size=frames)) for _ in range(2))
+        bound = calibration.bounds(fitted, {"position_sigma_m": sigma, "rotation_sigma_deg": sigma})
+        for i in range(frames):
+            row = {"image_path": f"walk_{w:02d}/frame{i:05d}.jpg", "position_error_m": error_p[i],
+                   "rotation_error_deg": error_r[i], "tta_position_sigma_m": sigma[i], "tta_rotation_sigma_deg": sigma[i]}
+            row.update({f"tta_{k}": v[i] for k, v in bound.items()})
+            rows.append(row)
+    with open(tmp_path / "predictions.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return str(tmp_path)
+
+
+def test_the_report_reads_the_calibrated_coverage_and_the_raw_one(tmp_path):
+    columns = coverage.read_columns(_evaluation(tmp_path))
+    assert coverage.estimators(columns) == ["tta"]
+    rows = coverage.estimator_rows(columns, "tta", block=9, samples=200)
+    for metric, row in rows.items():
+        assert row["frames"] == 720
+        assert abs(row["calibrated_68"] - 0.68) < 0.05 and abs(row["calibrated_95"] - 0.95) < 0.03
+        # a half-normal error: sigma holds 68 %, 2 sigma 95 % (the raw reading is right for these sigmas)
+        assert row["naive_68"] == pytest.approx(stats.chi.cdf(1.0, 1), abs=0.05)
+        lo, hi = row["calibrated_68_ci"]
+        assert lo < row["calibrated_68"] < hi
+        assert row["spearman"] > 0.3
+
+
+def test_leaving_one_walk_out_is_nominal_on_exchangeable_walks(tmp_path):
+    found = coverage.leave_one_walk_out(coverage.read_columns(_evaluation(tmp_path, frames=200)), "tta")
+    assert set(found) == {"coverage_position_68", "coverage_position_95", "coverage_rotation_68",
+                          "coverage_rotation_95"}
+    for key, entry in found.items():
+        level = int(key[-2:]) / 100
+        assert len(entry["per_walk"]) == 6 and set(entry["frames"].values()) == {200}
+        assert abs(entry["mean"] - level) < 0.03
+        assert entry["expected_sd_of_3_walks"] == pytest.approx(entry["sd"] / np.sqrt(3))
+
+
+def test_leaving_one_walk_out_finds_the_walk_that_is_harder_than_the_rest(tmp_path):
+    found = coverage.leave_one_walk_out(coverage.read_columns(_evaluation(tmp_path, harder={2: 2.0})), "tta")
+    shares = found["coverage_position_68"]["per_walk"]
+    assert min(shares, key=shares.get) == "walk_02" and shares["walk_02"] < 0.45
+    assert all(v > 0.6 for w, v in shares.items() if w != "walk_02")
+    assert found["coverage_position_68"]["sd"] > 0.1
+
+
+def test_leaving_one_walk_out_needs_three_walks(tmp_path):
+    with pytest.raises(ValueError, match=r"tta has frames of 2 walk\(s\), expected at least 3"):
+        coverage.leave_one_walk_out(coverage.read_columns(_evaluation(tmp_path, walks=2)), "tta")
