@@ -144,7 +144,7 @@ def test_two_builds_write_identical_record_files(built, tmp_path):
     )
     subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=REPO, check=True, capture_output=True, timeout=600)
     first, second = record_files(first_dir), record_files(tmp_path)
-    assert len(first) == 4 and first.keys() == second.keys()  # train + test, TFRecord + ArrayRecord
+    assert len(first) == 6 and first.keys() == second.keys()  # train, test, validation; TFRecord + ArrayRecord
     for key in first:
         assert first[key] == second[key], key
 
