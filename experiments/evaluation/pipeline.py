@@ -293,24 +293,37 @@ def _calibration_context(runs: Sequence[Run], name: str, tta: int, sequence_smoo
     return calibration.file_in(folder), calibration.context_key(name, **context)
 
 
+def validation_fingerprint(config) -> str:
+    """The :func:`calibration.frames_fingerprint` of the run's validation frames (needs the dataset)."""
+    validation = frames.select_frames(config, "validation")
+    return calibration.frames_fingerprint(list(validation.image_path), validation.position)
+
+
 def calibrations(runs: Sequence[Run], names: Sequence[str], tta: int, sequence_smoothing: int, map_=None,
                  settings=None, validation: Estimates | None = None) -> dict[str, dict]:
     """Each estimator of ``names``' split-conformal calibration (``experiments.inference.calibration``),
-    read from where it is stored, else fitted on the validation split (its :class:`Estimates`, made here
-    once when not given) and stored. An empty validation split gives no calibrations (logged)."""
+    read from where it is stored when it was fitted on today's validation frames (its ``frames``
+    fingerprint), else fitted on the validation split (its :class:`Estimates`, made here once when not
+    given) and stored; a stale or unfingerprinted one is logged and replaced. An empty validation split
+    gives no calibrations (logged)."""
+    if not len(frames.select_frames(runs[0].config, "validation")):
+        logging.warning("no validation frames: the %s sigmas are not calibrated", ", ".join(names))
+        return {}
+    fingerprint = validation_fingerprint(runs[0].config)
     out, missing = {}, []
     for name in names:
         path, key = _calibration_context(runs, name, tta, sequence_smoothing, map_, settings)
         found = calibration.load(path, key)
-        if found is not None:
+        if found is not None and found.get("frames") == fingerprint:
             logging.info("calibration of %s: %s (%s)", name, path, key)
             out[name] = found
-        else:
-            missing.append((name, path, key))
+            continue
+        if found is not None:
+            logging.warning("%s: the stored calibration of %s was fitted on %s, the validation frames now are %s: "
+                            "fitting it again", path, name, found.get("frames", "frames it does not name"),
+                            fingerprint)
+        missing.append((name, path, key))
     if not missing:
-        return out
-    if not len(frames.select_frames(runs[0].config, "validation")):
-        logging.warning("no validation frames: the %s sigmas are not calibrated", ", ".join(n for n, _, _ in missing))
         return out
     if validation is None:
         logging.info("fitting the calibration of %s on the validation split", ", ".join(n for n, _, _ in missing))
@@ -326,7 +339,7 @@ def calibrations(runs: Sequence[Run], names: Sequence[str], tta: int, sequence_s
                             "calibrated", name)
             continue
         out[name] = calibration.fit(sigmas[name], validation.estimator_errors(name), runs[0].config.calibration.levels,
-                                    estimator=name, fitted_on=fitted_on)
+                                    estimator=name, fitted_on=fitted_on, frames=fingerprint)
         calibration.store(path, key, out[name])
         logging.info("calibration of %s fitted on %d validation frames: %s (%s)", name, out[name]["num_frames"], path,
                      key)
@@ -363,27 +376,29 @@ def calibration_distance(train: np.ndarray, validation: np.ndarray, evaluated: n
 
 def localizer_calibrations(localizer, tta: int, sequence_smoothing: int, map_=None, settings=None) -> dict[str, dict]:
     """The calibrations ``localize`` applies: of ``localizer``'s estimator (``Localizer.estimator(tta)``) and,
-    with a map, of the refinement; read where :func:`calibrations` stores them, else fitted on the run's
-    validation split when its dataset is prepared on this machine. Otherwise none (logged: run
-    ``evaluate`` once where the dataset is)."""
+    with a map, of the refinement. Where the run's dataset is prepared on this machine, :func:`calibrations`
+    (checked against its validation frames, fitted when missing or stale); otherwise those stored, as they
+    are (logged; the missing ones: run ``evaluate`` once where the dataset is)."""
     runs = list(getattr(localizer, "members", [localizer]))
     names = [n for n in (localizer.estimator(tta), refine_lib.ESTIMATOR if map_ is not None else None) if n]
     if not names:
         return {}
+    if frames.DatasetLocation.of(runs[0].config).builder().is_prepared():
+        return calibrations(runs, names, tta, sequence_smoothing, map_, settings)
     stored = {}
     for name in names:
         path, key = _calibration_context(runs, name, tta, sequence_smoothing, map_, settings)
         found = calibration.load(path, key)
         if found is not None:
             stored[name] = found
-    if len(stored) == len(names):
-        return stored
-    if not frames.DatasetLocation.of(runs[0].config).builder().is_prepared():
+    if len(stored) < len(names):
         logging.warning("%s: no stored calibration of %s and the dataset %s is not prepared here: the bounds are not "
                         "written (run experiments.evaluate once where the dataset is)", runs[0].workdir,
                         ", ".join(sorted(set(names) - set(stored))), runs[0].config.dataset)
-        return stored
-    return calibrations(runs, names, tta, sequence_smoothing, map_, settings)
+    else:
+        logging.info("%s: the stored calibrations of %s, unchecked (the dataset %s is not prepared here)",
+                     runs[0].workdir, ", ".join(names), runs[0].config.dataset)
+    return stored
 
 
 def _use_dataset(runs: Sequence[Run], dataset: str | None) -> None:

@@ -22,6 +22,7 @@ counted (``num_excluded``), never silently dropped. Levels come from ``config.ca
 from __future__ import annotations
 
 import fractions
+import hashlib
 import json
 import math
 import os
@@ -77,7 +78,20 @@ def rank(n: int, level: float) -> int:
     return math.ceil(fractions.Fraction(repr(float(level))) * (n + 1))
 
 
-def fit(sigmas: dict, errors: dict, levels: Sequence[float], *, estimator: str, fitted_on: str) -> dict:
+def frames_fingerprint(image_paths: Sequence[str], positions: np.ndarray) -> str:
+    """What a calibration was fitted on, as ``"<n> frames, sha1 <12 hex digits>"`` of the frames' image paths
+    and true camera centres ``positions`` ``(n, 3)`` (to a micrometre), independent of their order: a
+    calibration stored with it can be checked against the validation frames of today."""
+    positions = np.asarray(positions, np.float64).reshape(-1, 3)
+    if len(positions) != len(image_paths):
+        raise ValueError(f"frames_fingerprint: {len(image_paths)} paths but {len(positions)} positions")
+    lines = sorted(f"{p} {x:.6f} {y:.6f} {z:.6f}" for p, (x, y, z) in zip(image_paths, positions))
+    digest = hashlib.sha1("\n".join(lines).encode()).hexdigest()
+    return f"{len(lines)} frames, sha1 {digest[:12]}"
+
+
+def fit(sigmas: dict, errors: dict, levels: Sequence[float], *, estimator: str, fitted_on: str,
+        frames: str | None = None) -> dict:
     """The split-conformal scales of one estimator's sigmas on calibration frames.
 
     Args:
@@ -87,11 +101,13 @@ def fit(sigmas: dict, errors: dict, levels: Sequence[float], *, estimator: str, 
       estimator: the estimator the sigmas are of (one of ``estimate.ESTIMATORS``).
       fitted_on: free text saying what the frames were, e.g. ``"validation split of
         synthetic_scene/courtyard, 150 frames, tta=5"``.
+      frames: the frames' :func:`frames_fingerprint`, stored as ``frames`` (None: not stored).
 
     Returns:
       A JSON-ready dict: ``estimator``, ``fitted_on``, ``levels``, ``num_frames`` (kept), ``num_excluded``
       (a non-finite or non-positive sigma or a non-finite error), ``scales`` (``{"position_68": s, ...}``,
-      dimensionless; ``inf`` where ``ceil((n + 1) alpha) > n``: too few frames for that level) and ``method``.
+      dimensionless; ``inf`` where ``ceil((n + 1) alpha) > n``: too few frames for that level), ``method``
+      and, when given, ``frames``.
     """
     if estimator not in ESTIMATORS:
         raise ValueError(f"calibration: unknown estimator {estimator!r}, expected one of {ESTIMATORS}")
@@ -106,8 +122,11 @@ def fit(sigmas: dict, errors: dict, levels: Sequence[float], *, estimator: str, 
         scores = np.sort(error / sigma)
         picked = np.where(ranks <= n, scores[np.minimum(ranks, n) - 1], np.inf)
         scales.update({f"{metric}_{percent(a)}": float(s) for a, s in zip(levels, picked)})
-    return {"estimator": estimator, "fitted_on": str(fitted_on), "levels": list(levels), "num_frames": n,
-            "num_excluded": int(kept.size - n), "scales": scales, "method": METHOD}
+    out = {"estimator": estimator, "fitted_on": str(fitted_on), "levels": list(levels), "num_frames": n,
+           "num_excluded": int(kept.size - n), "scales": scales, "method": METHOD}
+    if frames is not None:
+        out["frames"] = str(frames)
+    return out
 
 
 def bounds(calibration: dict, sigmas: dict) -> dict[str, np.ndarray]:

@@ -248,3 +248,20 @@ def test_the_calibration_distance_tells_a_reverse_walk_validation_from_one_made_
         alike = pipeline.calibration_distance(everything, _walk_positions(walks["validation"]), test, "test", ratio)
     assert 0.9 < alike["ratio"] < 1.1 and "will likely hold fewer frames" not in caplog.text
     assert pipeline.calibration_distance(everything, np.zeros((0, 3)), test, "test", ratio) is None
+
+
+def test_the_frames_fingerprint_names_the_frames_whatever_their_order():
+    paths, positions = ["a/1.jpg", "a/2.jpg", "b/1.jpg"], np.arange(9.0).reshape(3, 3)
+    first = calibration.frames_fingerprint(paths, positions)
+    assert first.startswith("3 frames, sha1 ") and len(first.split()[-1]) == 12
+    assert calibration.frames_fingerprint(paths[::-1], positions[::-1]) == first
+    moved = positions.copy()
+    moved[1, 2] += 1e-3  # a millimetre
+    assert calibration.frames_fingerprint(paths, moved) != first
+    assert calibration.frames_fingerprint(paths[:2], positions[:2]) != first
+    fitted = calibration.fit(*(2 * [{"position_sigma_m": np.ones(3), "rotation_sigma_deg": np.ones(3),
+                                     "position_error_m": np.ones(3), "rotation_error_deg": np.ones(3)}]),
+                             LEVELS, estimator="tta", fitted_on="three frames", frames=first)
+    assert fitted["frames"] == first
+    with pytest.raises(ValueError, match=r"2 paths but 3 positions"):
+        calibration.frames_fingerprint(paths[:2], positions)

@@ -20,7 +20,7 @@ from conftest import REPO, subprocess_env
 from datasets import frames, rotations
 from datasets.synthetic_scene import synthetic_scene_dataset_builder as ssb
 from experiments.evaluation import pipeline, refined
-from experiments.inference import pose_files
+from experiments.inference import calibration, pose_files
 from experiments.inference import run as run_lib
 from experiments.refinement import features, mapping
 from experiments.refinement import refine as refine_lib
@@ -215,6 +215,19 @@ def test_localize_refine_agrees_with_evaluate_refine(scene_config, scene_map, sc
     settings = refine_lib.Settings.of(run.config.refinement)
     calibrations = pipeline.localizer_calibrations(run, 2, 0, refine_lib.load(scene_map[0]), settings)
     assert set(calibrations) == {"tta", "refinement"}  # evaluate's, read back: one context key for both
+    assert calibrations["tta"]["frames"] == pipeline.validation_fingerprint(scene_config)
+    # A calibration fitted on other validation frames (a rebuilt dataset) is noticed and fitted again.
+    stored_file = os.path.join(scene_run, calibration.FILENAME)
+    with open(stored_file) as f:
+        stored = json.load(f)
+    tta_key = next(k for k in stored["entries"] if k.startswith("tta["))
+    stored["entries"][tta_key]["frames"] = "7 frames, sha1 000000000000"
+    stored["entries"][tta_key]["scales"] = {k: 123.0 for k in stored["entries"][tta_key]["scales"]}
+    with open(stored_file, "w") as f:
+        json.dump(stored, f)
+    refitted = pipeline.localizer_calibrations(run, 2, 0, refine_lib.load(scene_map[0]), settings)
+    assert refitted["tta"]["scales"] == calibrations["tta"]["scales"]
+    assert calibration.load(stored_file, tta_key)["frames"] == calibrations["tta"]["frames"]
     done = pose_files.localize_to_file(run, [p for p, _ in paths], csv_path, refine=scene_map[0], tta=2,
                                        calibrations=calibrations)
     with open(csv_path) as f:
