@@ -272,9 +272,9 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                  "poses and intrinsics unchanged.",
         "1.5.0": "courtyard (and courtyard_unlike, courtyard_small): a validation split, validation_00..05, 700 "
                  "frames on lanes 1/18, 5/18, 7/18, 11/18, 13/18, 17/18, made like the test walks (halfway "
-                 "between two training lanes), for choosing settings and calibrating uncertainty on frames as far from training as "
-                 "test's (config.validation_mode = 'split'). The train and test splits are unchanged; room: "
-                 "unchanged.",
+                 "between two training lanes), for choosing settings and calibrating uncertainty on frames as "
+                 "far from training as test's (config.validation_mode = 'split'). The train and test splits are "
+                 "unchanged; room: unchanged.",
     }
     BUILDER_CONFIGS = [COURTYARD, ROOM, COURTYARD_UNLIKE, COURTYARD_SMALL]
 

@@ -527,7 +527,8 @@ def test_courtyard_validation_walks_are_as_far_from_training_as_the_test_walks()
 
 def test_the_validation_lanes_leave_the_training_and_test_walks_unchanged():
     """1.5.0 added the validation walks: every training and test walk keeps its 1.4.0 poses exactly."""
-    without = dataclasses.replace(trajectories.COURTYARD, validation_lanes=(), validation_heights=(), validation_frames=0)
+    without = dataclasses.replace(trajectories.COURTYARD, validation_lanes=(), validation_heights=(),
+                                  validation_frames=0)
     old, new = trajectories.make_sequences(without), trajectories.make_sequences(trajectories.COURTYARD)
     assert set(old) == {"train", "test"} and set(new) == {"train", "test", "validation"}
     for split in ("train", "test"):

@@ -33,7 +33,8 @@ def _evaluation(tmp_path, walks: int = 6, frames: int = 120, harder: dict | None
         bound = calibration.bounds(fitted, {"position_sigma_m": sigma, "rotation_sigma_deg": sigma})
         for i in range(frames):
             row = {"image_path": f"walk_{w:02d}/frame{i:05d}.jpg", "position_error_m": error_p[i],
-                   "rotation_error_deg": error_r[i], "tta_position_sigma_m": sigma[i], "tta_rotation_sigma_deg": sigma[i]}
+                   "rotation_error_deg": error_r[i], "tta_position_sigma_m": sigma[i],
+                   "tta_rotation_sigma_deg": sigma[i]}
             row.update({f"tta_{k}": v[i] for k, v in bound.items()})
             rows.append(row)
     with open(tmp_path / "predictions.csv", "w", newline="") as f:
