@@ -1,6 +1,6 @@
 """``synthetic_scene``: camera poses and images rendered from a procedural 3D scene; nothing to download.
 
-Four configs:
+Five configs:
 
 - ``courtyard``: outdoor, a 40 x 30 m square ringed by distinct buildings (King's College-like scale),
   455 x 256 frames (16:9), 60 degree horizontal field of view.
@@ -9,12 +9,16 @@ Four configs:
   and poses: a model trained on ``courtyard`` can be tested on it), with a test split of walks unlike the
   training walks (``trajectories.COURTYARD_UNLIKE_TEST``): the square's diagonals, crossing the training
   lanes, at eye heights 1.1 m and 2.5 m (training 1.62-1.76 m), two of the four looking sideways.
+- ``courtyard_many_walks``: ``courtyard``'s scene, training and validation splits, with a test split of
+  twelve new walks like its test walks (``trajectories.COURTYARD_MANY_TEST``: its three test lanes, each
+  walked four times, twice each way, 1400 frames), for measuring a calibration's coverage on more walks.
 - ``courtyard_small``: every 6th frame of ``courtyard``'s walks (the same pixels and poses; 250 training,
   59 test and 120 validation frames): quick to render, for tests, the refinement benchmark's ``--quick``
   form and a first try.
 
 Each split is a set of walking sequences (``train_00``, ...; ``test_00``, ...) on separate lanes (the
-``courtyard_unlike`` test split: polyline walks, ``config.test_walks``), see ``trajectories``. The courtyard
+``courtyard_unlike`` test split: polyline walks, ``courtyard_many_walks``': more lane walks,
+``config.test_walks``), see ``trajectories``. The courtyard
 configs (1.5.0) have a third split, ``validation`` (``validation_00``, ...), walks made like the test walks
 on other lanes between the training lanes (``config.validation_mode = "split"`` uses it); the room has none.
 Features are ``datasets.features.pose_features()``: ``position`` is the camera centre in the world frame
@@ -62,8 +66,9 @@ class SyntheticSceneConfig(tfds.core.BuilderConfig):
       width, height: image size in pixels (the shorter side is the dataset's 256).
       hfov_deg: horizontal field of view (degrees); square pixels, centred principal point.
       trajectory: the walks (``trajectories.TrajectoryConfig``).
-      test_walks: if set, the test split is these polyline walks instead of the trajectory's test lanes
-        (``trajectories.make_sequences``); the training split is the trajectory's either way.
+      test_walks: if set, the test split is these polyline or lane walks instead of the trajectory's test
+        lanes (``trajectories.make_sequences``); the training and validation splits are the trajectory's
+        either way.
       frame_stride: keep every ``frame_stride``-th frame of each walk (1 = all). Frame numbers, poses and
         pixels of the kept frames are those of the full build, so a strided build is a subset of it
         (used by the tests for speed).
@@ -78,7 +83,7 @@ class SyntheticSceneConfig(tfds.core.BuilderConfig):
     height: int = 256
     hfov_deg: float = 60.0
     trajectory: trajectories.TrajectoryConfig | None = None
-    test_walks: trajectories.PolylineWalks | None = None
+    test_walks: trajectories.PolylineWalks | trajectories.LaneWalks | None = None
     frame_stride: int = 1
     min_train_test_distance: float = 0.4
     min_train_validation_distance: float = 0.1
@@ -109,6 +114,14 @@ COURTYARD_UNLIKE = dataclasses.replace(
     description="courtyard's scene and training split; test walks unlike training: diagonal crossings, eye "
                 "heights 1.1 and 2.5 m, two looking sideways; 455x256.",
     test_walks=trajectories.COURTYARD_UNLIKE_TEST, min_train_test_distance=0.4,
+)
+
+# A new config, so no existing config's records change (the builder's version stays).
+COURTYARD_MANY_WALKS = dataclasses.replace(
+    COURTYARD, name="courtyard_many_walks",
+    description="courtyard's scene, training and validation splits; twelve test walks like courtyard's on its "
+                "three test lanes, each walked twice each way (1400 frames); 455x256.",
+    test_walks=trajectories.COURTYARD_MANY_TEST,
 )
 
 COURTYARD_SMALL = dataclasses.replace(
@@ -245,7 +258,7 @@ def deterministic_example_serialization():
 
 class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder):
     """DatasetBuilder for the rendered synthetic scenes (``synthetic_scene/courtyard``, ``synthetic_scene/room``,
-    ``synthetic_scene/courtyard_unlike``).
+    ``synthetic_scene/courtyard_unlike``, ``synthetic_scene/courtyard_many_walks``, ``synthetic_scene/courtyard_small``).
 
     Records are written as TFRecord plus an identical ArrayRecord copy (``WithArrayRecordCopy``), like the
     other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work. Deterministic: the same
@@ -276,7 +289,7 @@ class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder)
                  "far from training as test's (config.validation_mode = 'split'). The train and test splits are "
                  "unchanged; room: unchanged.",
     }
-    BUILDER_CONFIGS = [COURTYARD, ROOM, COURTYARD_UNLIKE, COURTYARD_SMALL]
+    BUILDER_CONFIGS = [COURTYARD, ROOM, COURTYARD_UNLIKE, COURTYARD_SMALL, COURTYARD_MANY_WALKS]
 
     def _download_and_prepare(self, dl_manager, download_config=None):
         with deterministic_example_serialization():

@@ -21,6 +21,10 @@ split unlike the training walks (``synthetic_scene/courtyard_unlike``): straight
 waypoints (e.g. diagonal crossings of the square, bent around the monument), at their own eye height, the
 view turned by a fixed yaw from the walking direction (0 looks along the walk, +-90 sideways).
 
+Lane walks (:class:`LaneWalks`) are more walks made like the test walks, for a larger test split
+(``synthetic_scene/courtyard_many_walks``): given lanes, heights and directions, each walk with phases of its
+own (lane indices after every other walk's), so the training, validation and usual test walks are unchanged.
+
 Frames: world z up, metres, radians internally; rotations via ``camera.look_rotation`` (OpenCV camera).
 """
 
@@ -192,14 +196,53 @@ def _plans(cfg: TrajectoryConfig) -> dict[str, list[_WalkPlan]]:
 _FRAMES = {"train": "train_frames", "test": "test_frames", "validation": "validation_frames"}  # per split
 
 
-def make_sequences(cfg: TrajectoryConfig, test_walks: PolylineWalks | None = None) -> dict[str, list[Sequence]]:
+@dataclasses.dataclass(frozen=True)
+class LaneWalks:
+    """A test split of lane walks made like ``TrajectoryConfig``'s test walks, with phases of their own.
+
+    Attributes:
+      lanes: lane fraction of each walk in [0, 1] (a lane may be walked several times).
+      heights: eye height of each walk (m above the floor).
+      clockwise: the walking direction of each walk (seen from above).
+      frames: total frames, shared between the walks in proportion to their lengths.
+    Walk ``i``'s lane index (which seeds its start point and oscillation phases) is ``first + i``, ``first``
+    the number of the trajectory's other walks (training with return walks, test, validation), so no two
+    walks share phases and the trajectory's own walks do not depend on these.
+    """
+
+    lanes: tuple[float, ...]
+    heights: tuple[float, ...]
+    clockwise: tuple[bool, ...]
+    frames: int
+
+
+def lane_walk_plans(cfg: TrajectoryConfig, walks: LaneWalks) -> list[_WalkPlan]:
+    """The plans of ``walks`` on ``cfg``'s lanes (:class:`LaneWalks`); refuses mismatched lengths."""
+    if not len(walks.lanes) == len(walks.heights) == len(walks.clockwise) or not walks.lanes:
+        raise ValueError(f"LaneWalks: need one height and one direction per lane, got {len(walks.lanes)} lanes, "
+                         f"{len(walks.heights)} heights, {len(walks.clockwise)} directions")
+    if walks.frames < len(walks.lanes):
+        raise ValueError(f"LaneWalks: frames = {walks.frames}, expected at least one per walk ({len(walks.lanes)})")
+    first = sum(len(plans) for plans in _plans(cfg).values())
+    return [_WalkPlan(float(f), float(h), first + i, bool(c))
+            for i, (f, h, c) in enumerate(zip(walks.lanes, walks.heights, walks.clockwise))]
+
+
+def _lane_sequences(cfg: TrajectoryConfig, split: str, plans: list[_WalkPlan], total: int) -> list[Sequence]:
+    counts = _split_counts([_lane_curve(cfg, p.fraction, p.lane_index)[1][-1] for p in plans], total)
+    return [_walk(cfg, f"{split}_{i:02d}", p, int(n)) for i, (p, n) in enumerate(zip(plans, counts))]
+
+
+def make_sequences(cfg: TrajectoryConfig,
+                   test_walks: PolylineWalks | LaneWalks | None = None) -> dict[str, list[Sequence]]:
     """All walks of a scene: ``{"train": [train_00, ...], "test": [test_00, ...]}``, plus
     ``"validation": [validation_00, ...]`` when ``cfg.validation_lanes`` is set.
 
     Each split's ``train_frames`` / ``test_frames`` / ``validation_frames`` are shared among its walks in
     proportion to their lengths (see :func:`_plans` for the walks, their phases and directions). With
-    ``test_walks`` the test split is :func:`polyline_sequences` of it instead of ``cfg``'s test lanes
-    (``cfg.test_*`` are then unused); the training and validation walks are the same either way.
+    ``test_walks`` the test split is :func:`polyline_sequences` of it (:class:`PolylineWalks`) or its lane
+    walks (:class:`LaneWalks`) instead of ``cfg``'s test lanes (``cfg.test_*`` then only count towards the
+    lane indices); the training and validation walks are the same either way.
     """
     for split in _FRAMES:
         lanes, heights = getattr(cfg, f"{split}_lanes"), getattr(cfg, f"{split}_heights")
@@ -211,12 +254,12 @@ def make_sequences(cfg: TrajectoryConfig, test_walks: PolylineWalks | None = Non
                          f"frame per validation lane ({len(cfg.validation_lanes)})")
     out = {}
     for split, plans in _plans(cfg).items():
-        if split == "test" and test_walks is not None:
+        if split == "test" and isinstance(test_walks, PolylineWalks):
             out[split] = polyline_sequences(test_walks, split)
-            continue
-        total = getattr(cfg, _FRAMES[split])
-        counts = _split_counts([_lane_curve(cfg, p.fraction, p.lane_index)[1][-1] for p in plans], total)
-        out[split] = [_walk(cfg, f"{split}_{i:02d}", p, int(n)) for i, (p, n) in enumerate(zip(plans, counts))]
+        elif split == "test" and isinstance(test_walks, LaneWalks):
+            out[split] = _lane_sequences(cfg, split, lane_walk_plans(cfg, test_walks), test_walks.frames)
+        else:
+            out[split] = _lane_sequences(cfg, split, plans, getattr(cfg, _FRAMES[split]))
     return out
 
 
@@ -333,6 +376,18 @@ COURTYARD_UNLIKE_TEST = PolylineWalks(
         PolylineWalk(waypoints=((-13.0, 9.75), (-2.4, -3.2), (13.0, -9.75)), height=1.1, look=-90.0),
     ),
     frames=336, turn=2.0, bob=0.025, step=0.75,
+)
+
+# Twelve more test walks like the courtyard's (``synthetic_scene/courtyard_many_walks``): its three test lanes
+# (3, 9, 15 eighteenths, halfway between two training lanes) each walked four times, twice each way, with
+# phases and start points of their own and heights inside the training range; 1400 frames, four times the
+# test split's, spaced as its are. Three test walks let one walk's coverage move a calibration's share by
+# more than the 0.05 asked of it; twelve measure it four times as often (the lanes are still three).
+COURTYARD_MANY_TEST = LaneWalks(
+    lanes=(3 / 18, 9 / 18, 15 / 18) * 4,
+    heights=(1.66, 1.70, 1.73, 1.64, 1.75, 1.68, 1.62, 1.71, 1.67, 1.74, 1.65, 1.69),
+    clockwise=(True,) * 3 + (False,) * 3 + (True,) * 3 + (False,) * 3,
+    frames=1400,
 )
 
 ROOM = TrajectoryConfig(

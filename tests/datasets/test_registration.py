@@ -10,7 +10,7 @@ import datasets  # noqa: F401
 EXPECTED_CONFIGS = {
     "cambridge_landmarks": {"kings_college", "old_hospital", "shop_facade", "st_marys_church", "great_court", "street"},
     "seven_scenes": {"chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs"},
-    "synthetic_scene": {"courtyard", "room", "courtyard_unlike", "courtyard_small"},
+    "synthetic_scene": {"courtyard", "room", "courtyard_unlike", "courtyard_small", "courtyard_many_walks"},
 }
 
 

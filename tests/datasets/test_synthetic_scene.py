@@ -70,12 +70,13 @@ def record_files(data_dir: pathlib.Path) -> dict[str, bytes]:
 
 
 def test_builder_is_registered_with_its_configs_and_a_version():
-    for name in ("courtyard", "room", "courtyard_unlike", "courtyard_small"):
+    for name in ("courtyard", "room", "courtyard_unlike", "courtyard_small", "courtyard_many_walks"):
         builder = tfds.builder(f"synthetic_scene/{name}", data_dir="/nonexistent_synthetic_scene_dir")
         assert isinstance(builder, ssb.Builder)
         assert builder.builder_config.name == name
         assert str(builder.version) == "1.5.0"
-    assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room", "courtyard_unlike", "courtyard_small"]
+    assert [c.name for c in ssb.Builder.BUILDER_CONFIGS] == ["courtyard", "room", "courtyard_unlike", "courtyard_small",
+                                                            "courtyard_many_walks"]
 
 
 @pytest.mark.parametrize("name", ["courtyard", "room"])
