@@ -547,6 +547,52 @@ def test_the_room_has_no_validation_split_and_bad_validation_lanes_are_refused()
         trajectories.make_sequences(dataclasses.replace(trajectories.COURTYARD, validation_frames=2))
 
 
+# --- courtyard_many_walks: twelve more test walks like courtyard's ------------------------------------
+
+
+MANY = ssb.COURTYARD_MANY_WALKS
+
+
+def _counter_clockwise(seq: trajectories.Sequence) -> bool:
+    """Whether a lane walk goes round the centre counter-clockwise, seen from above (z up)."""
+    xy, move = seq.positions[:-1, :2], np.diff(seq.positions[:, :2], axis=0)
+    return bool(np.mean(xy[:, 0] * move[:, 1] - xy[:, 1] * move[:, 0]) > 0)
+
+
+def test_many_walks_keep_courtyards_training_and_validation_walks_and_are_made_like_its_test_walks():
+    courtyard, many = ssb.make_sequences(ssb.COURTYARD), ssb.make_sequences(MANY)
+    for split in ("train", "validation"):
+        for a, b in zip(courtyard[split], many[split], strict=True):
+            assert a.name == b.name
+            np.testing.assert_array_equal(a.positions, b.positions)
+            np.testing.assert_array_equal(a.rotations, b.rotations)
+    assert [s.name for s in many["test"]] == [f"test_{i:02d}" for i in range(12)]
+    assert sum(len(s.positions) for s in many["test"]) == 1400
+    # as far from training as courtyard's test walks, on its test lanes, heights inside the training range
+    new, old = _nearest_training_distance(many, "test"), _nearest_training_distance(courtyard, "test")
+    assert abs(np.median(new) / np.median(old) - 1.0) < 0.1
+    assert new.min() >= MANY.min_train_test_distance
+    assert set(trajectories.COURTYARD_MANY_TEST.lanes) == set(trajectories.COURTYARD.test_lanes)
+    heights = np.concatenate([s.positions[:, 2] for s in many["test"]])
+    assert min(trajectories.COURTYARD.train_heights) - 0.05 < heights.min() < heights.max() < 1.8
+    # each test lane walked twice each way, every walk with its own start and phases (none repeats another)
+    by_lane: dict[float, list[bool]] = {}
+    for lane, seq in zip(trajectories.COURTYARD_MANY_TEST.lanes, many["test"]):
+        by_lane.setdefault(lane, []).append(_counter_clockwise(seq))
+    assert all(sorted(ways) == [False, False, True, True] for ways in by_lane.values())
+    starts = np.array([s.positions[0, :2] for s in many["test"] + courtyard["test"]])
+    gaps = np.linalg.norm(starts[:, None] - starts[None], axis=-1)[np.triu_indices(len(starts), 1)]
+    assert gaps.min() > 0.5
+
+
+def test_lane_walks_are_refused_with_mismatched_lengths_or_too_few_frames():
+    walks = trajectories.COURTYARD_MANY_TEST
+    with pytest.raises(ValueError, match=r"12 lanes, 2 heights, 12 directions"):
+        trajectories.make_sequences(trajectories.COURTYARD, dataclasses.replace(walks, heights=(1.6, 1.7)))
+    with pytest.raises(ValueError, match=r"frames = 5, expected at least one per walk \(12\)"):
+        trajectories.make_sequences(trajectories.COURTYARD, dataclasses.replace(walks, frames=5))
+
+
 # --- courtyard_unlike: courtyard's training walks, test walks unlike them -------------------------------
 
 

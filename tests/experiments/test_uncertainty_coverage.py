@@ -56,6 +56,10 @@ def test_the_report_reads_the_calibrated_coverage_and_the_raw_one(tmp_path):
         lo, hi = row["calibrated_68_ci"]
         assert lo < row["calibrated_68"] < hi
         assert row["spearman"] > 0.3
+        per_walk = row["calibrated_68_per_walk"]
+        assert sorted(per_walk) == [f"walk_{w:02d}" for w in range(6)]
+        assert np.mean(list(per_walk.values())) == pytest.approx(row["calibrated_68"])  # equal walks
+    assert "range of walks" in coverage.markdown({"synthetic": {"tta": rows}})
 
 
 def test_leaving_one_walk_out_is_nominal_on_exchangeable_walks(tmp_path):

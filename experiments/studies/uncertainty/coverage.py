@@ -63,7 +63,8 @@ def _interval(values_fn, groups, block: int, samples: int, seed: int) -> list[fl
 
 def estimator_rows(columns: dict, name: str, block: int, samples: int = 2000, seed: int = 0) -> dict:
     """``{metric: {"frames", "spearman", "spearman_ci", "naive_<level>", "naive_<level>_ci",
-    "calibrated_<level>", "calibrated_<level>_ci"}}`` of estimator ``name`` (module docstring)."""
+    "calibrated_<level>", "calibrated_<level>_ci", "calibrated_<level>_per_walk"}}`` of estimator ``name``
+    (module docstring); ``calibrated_<level>_per_walk`` is ``{walk: share}``, each test walk's own coverage."""
     prefix = "refined_" if name == "refinement" else ""
     out = {}
     for metric, (sigma_key, error_key, unit) in METRICS.items():
@@ -85,6 +86,8 @@ def estimator_rows(columns: dict, name: str, block: int, samples: int = 2000, se
             row[f"calibrated_{level}"] = float(calibrated.mean())
             row[f"calibrated_{level}_ci"] = _interval(lambda i: calibrated[i].mean(), groups, block, samples, seed)
             row[f"calibrated_{level}_wilson_iid"] = list(calibration.coverage_interval(calibrated))
+            row[f"calibrated_{level}_per_walk"] = {str(w): float(calibrated[walks == w].mean())
+                                                   for w in sorted(set(walks))}
         row["median_error_over_sigma"] = float(np.median(error / sigma))
         out[metric] = row
     return out
@@ -152,14 +155,19 @@ def markdown(results: dict) -> str:
         lo, hi = row[f"{key}_ci"]
         return f"{row[key]:.2f} [{lo:.2f}, {hi:.2f}]"
 
+    def walks(row, key):
+        shares = row[f"{key}_per_walk"].values()
+        return f"{min(shares):.2f}-{max(shares):.2f}"
+
     lines = ["| test walks | estimator | metric | frames | Spearman | within 1 / 2 sigma (raw) | within 68 % / 95 % "
-             "bound (calibrated) |", "|---|---|---|---|---|---|---|"]
+             "bound (calibrated) | range of walks, 68 % / 95 % |", "|---|---|---|---|---|---|---|---|"]
     for label, by_estimator in results.items():
         for name, metrics in by_estimator.items():
             for metric, row in metrics.items():
                 lines.append(f"| {label} | {name} | {metric} | {row['frames']} | {ci(row, 'spearman')} | "
                              f"{ci(row, 'naive_68')} / {ci(row, 'naive_95')} | "
-                             f"{ci(row, 'calibrated_68')} / {ci(row, 'calibrated_95')} |")
+                             f"{ci(row, 'calibrated_68')} / {ci(row, 'calibrated_95')} | "
+                             f"{walks(row, 'calibrated_68')} / {walks(row, 'calibrated_95')} |")
     return "\n".join(lines)
 
 
