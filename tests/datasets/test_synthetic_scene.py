@@ -711,3 +711,20 @@ def test_unlike_build_stores_courtyards_training_records_byte_for_byte(built, un
     meta = ssb.Builder(config=config, data_dir=str(data_dir)).info.metadata
     assert meta["min_train_test_distance_m"] >= 0.4
     assert [w["height"] for w in meta["test_walks"]["walks"]] == [w.height for w in UNLIKE.test_walks.walks]
+
+
+def test_many_walks_build_stores_its_lane_walks_and_records_them_in_the_metadata(tmp_path):
+    config = dataclasses.replace(MANY, name=f"courtyard_many_walks_stride{STRIDE}", frame_stride=STRIDE)
+    builder = ssb.Builder(config=config, data_dir=str(tmp_path))
+    builder.download_and_prepare()
+    seqs = ssb.make_sequences(config)
+    expected = {(s.name, int(f)): s for s in seqs["test"] for f in ssb.kept_frames(config, s)}
+    got = list(builder.as_data_source(split="test"))
+    assert {(text(e["sequence"]), int(e["frame"])) for e in got} == set(expected) and len(got) == len(expected)
+    for e in got:
+        seq = expected[(text(e["sequence"]), int(e["frame"]))]
+        np.testing.assert_array_equal(e["position"], seq.positions[int(e["frame"])])
+    meta = ssb.Builder(config=config, data_dir=str(tmp_path)).info.metadata
+    assert meta["test_walks"]["lanes"] == list(MANY.test_walks.lanes)
+    assert meta["test_walks"]["clockwise"] == list(MANY.test_walks.clockwise)
+    assert len(builder.as_data_source(split="validation")) > 0  # courtyard's validation split is kept
