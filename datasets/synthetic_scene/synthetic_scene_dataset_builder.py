@@ -17,7 +17,7 @@ Five configs:
   form and a first try.
 
 Each split is a set of walking sequences (``train_00``, ...; ``test_00``, ...) on separate lanes (the
-``courtyard_unlike`` test split: polyline walks, ``courtyard_many_walks``': more lane walks,
+``courtyard_unlike`` test split: polyline walks; ``courtyard_many_walks``'s: more lane walks; both
 ``config.test_walks``), see ``trajectories``. The courtyard
 configs (1.5.0) have a third split, ``validation`` (``validation_00``, ...), walks made like the test walks
 on other lanes between the training lanes (``config.validation_mode = "split"`` uses it); the room has none.
@@ -258,7 +258,8 @@ def deterministic_example_serialization():
 
 class Builder(features_lib.WithArrayRecordCopy, tfds.core.GeneratorBasedBuilder):
     """DatasetBuilder for the rendered synthetic scenes (``synthetic_scene/courtyard``, ``synthetic_scene/room``,
-    ``synthetic_scene/courtyard_unlike``, ``synthetic_scene/courtyard_many_walks``, ``synthetic_scene/courtyard_small``).
+    ``synthetic_scene/courtyard_unlike``, ``synthetic_scene/courtyard_many_walks``,
+    ``synthetic_scene/courtyard_small``).
 
     Records are written as TFRecord plus an identical ArrayRecord copy (``WithArrayRecordCopy``), like the
     other pose builders, so both ``tfds.load`` and ``tfds.data_source`` work. Deterministic: the same
