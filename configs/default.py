@@ -41,6 +41,10 @@ def get_config() -> ml_collections.ConfigDict:
     #                                         are built; the paper regresses raw positions ("none").
     config.max_train_frames = 0  # Subsample the training split to at most this many frames (evenly
     #                              spaced, after the cleaning policy); 0 = all.
+    config.train_sequence_share = 1.0  # Train on this share of the training sequences (walks), drawn without
+    #                                    replacement with config.seed after carving validation (round(share * S),
+    #                                    at least 1 of S): an ensemble member of bagging by walk (docs/uncertainty.md).
+    #                                    1.0 = every sequence.
     config.max_test_frames = 0  # The same for the test split (paper Table 2's test counts); 0 = all.
     config.validation_mode = "last_fraction"  # "last_fraction": the last `validation_fraction` of the
     #                                           training split (Keras validation_split, as the notebook);

@@ -9,8 +9,9 @@ path; TFDS stores records shuffled). From the ``train`` split a validation part 
 (``config.validation_mode``: ``"last_fraction"``, the last ``config.validation_fraction`` of that order as
 Keras' ``validation_split`` takes it; ``"sequences"``, the sequences named in
 ``config.validation_sequences``; or ``"split"``: nothing is carved and validation is the dataset's own
-``validation`` split, where it has one), and what remains is subsampled to ``config.max_train_frames`` evenly
-spaced frames; the ``test`` split is subsampled the same way to ``config.max_test_frames`` (0 = all).
+``validation`` split, where it has one); of what remains a run keeps ``config.train_sequence_share`` of
+the sequences (:func:`sequence_share_rows`; 1.0 = all) and subsamples them to ``config.max_train_frames``
+evenly spaced frames; the ``test`` split is subsampled the same way to ``config.max_test_frames`` (0 = all).
 Both subsamplings apply to what the builders' cleaning kept (dropped poses are never in a split).
 :func:`select_frames` returns any subset as a :class:`PoseTable` of raw poses, with each frame's 3D
 points and intrinsics. A dataset is found by its :class:`DatasetLocation` (name, data dir, manual dir),
@@ -280,5 +281,28 @@ def select_frames(config, subset: str) -> PoseTable:
     if subset == "validation":
         return train.take(np.flatnonzero(held_out))
     kept = train.take(np.flatnonzero(~held_out))
+    kept = kept.take(sequence_share_rows(config, kept))
     return kept.take(subsample_rows(len(kept), int(config.max_train_frames)))
+
+
+def sequence_share_rows(config, train: PoseTable) -> np.ndarray:
+    """Row indices of ``train`` in the ``config.train_sequence_share`` of its sequences that a run trains on.
+
+    ``round(share * S)`` (at least 1) of the ``S`` sequences, drawn without replacement by
+    ``numpy.random.default_rng(config.seed)`` from their natural order, so each seed of an ensemble trains
+    on its own walks (bagging by walk); share 1.0 takes every row. The kept and the left-out sequences are
+    logged and counted.
+    """
+    share = float(config.train_sequence_share)
+    if share >= 1.0:
+        return np.arange(len(train))
+    names = sorted(set(train.sequence), key=labels_lib.natural_key)
+    count = max(1, int(round(share * len(names))))
+    drawn = np.random.default_rng(int(config.seed)).choice(len(names), size=count, replace=False)
+    chosen = [names[i] for i in sorted(drawn)]
+    left_out = [n for n in names if n not in chosen]
+    log.info("%s: config.train_sequence_share = %g (seed %d) trains on %d of %d training sequences %s; "
+             "left out %d: %s", config.dataset, share, config.seed, count, len(names), chosen, len(left_out),
+             left_out)
+    return np.flatnonzero(np.isin(train.sequence, chosen))
 

@@ -105,6 +105,7 @@ RULES: dict[str, Rule] = {
     "position_normalization": one_of(targets.NORMALIZATION_MODES),
     "max_train_frames": integer(0),
     "max_test_frames": integer(0),
+    "train_sequence_share": number(0.0, 1.0, low_open=True),
     "validation_mode": one_of(frames.VALIDATION_MODES),
     "validation_fraction": _FRACTION,
     "validation_sequences": sequence(Rule(lambda v: isinstance(v, str) or _is_int(v), "sequence names or numbers")),

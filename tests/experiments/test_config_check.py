@@ -25,6 +25,7 @@ BAD_VALUES = [
     ("position_normalization", "median", r"config.position_normalization = 'median': expected one of \('none', "),
     ("max_train_frames", -5, r"config.max_train_frames = -5: expected an integer >= 0"),
     ("max_test_frames", 2.5, r"config.max_test_frames = 2.5: expected an integer >= 0"),
+    ("train_sequence_share", 0.0, r"config.train_sequence_share = 0.0: expected a finite number > 0 and <= 1"),
     ("validation_mode", "random", r"config.validation_mode = 'random': expected one of \('last_fraction', 'sequences', "
      r"'split'\)"),
     ("validation_fraction", 1.0, r"config.validation_fraction = 1.0: expected a finite number >= 0 and < 1"),
