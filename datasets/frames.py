@@ -261,8 +261,9 @@ def subsample_rows(count: int, maximum: int) -> np.ndarray:
     return np.unique(np.floor(np.arange(maximum) * (count / maximum)).astype(np.int64))
 
 
-def select_frames(config, subset: str) -> PoseTable:
-    """Raw poses of ``subset``: ``"train"`` (after carving validation and ``max_train_frames``),
+def select_frames(config, subset: str, *, all_sequences: bool = False) -> PoseTable:
+    """Raw poses of ``subset``: ``"train"`` (after carving validation, keeping ``train_sequence_share`` of the
+    sequences unless ``all_sequences``, and ``max_train_frames``),
     ``"validation"`` (carved from the TFDS train split, or with validation mode ``"split"`` the dataset's own
     validation split, all of it) or ``"test"`` (the TFDS test split, subsampled to
     ``max_test_frames`` evenly spaced frames of its canonical order; 0 = all)."""
@@ -281,7 +282,8 @@ def select_frames(config, subset: str) -> PoseTable:
     if subset == "validation":
         return train.take(np.flatnonzero(held_out))
     kept = train.take(np.flatnonzero(~held_out))
-    kept = kept.take(sequence_share_rows(config, kept))
+    if not all_sequences:
+        kept = kept.take(sequence_share_rows(config, kept))
     return kept.take(subsample_rows(len(kept), int(config.max_train_frames)))
 
 

@@ -171,9 +171,13 @@ def _to_iter(dataset: grain.MapDataset, num_workers: int, read_threads: int, pre
 
 def training_normalization(config: Any, train: Any = None) -> targets.PositionNormalization:
     """A run's position normalisation: the ``config.position_normalization`` statistics of its training
-    frames (``train``, the ``PoseTable`` of ``frames.select_frames(config, "train")``, when already read)."""
-    if train is None:
-        train = frames_lib.select_frames(config, "train")
+    frames (``train``, the ``PoseTable`` of ``frames.select_frames(config, "train")``, when already read).
+
+    The statistics are those of every training sequence, also when a run trains on a share of them
+    (``config.train_sequence_share``; ``train`` is then not used), so the members of an ensemble bagged by
+    walk regress in one target space."""
+    if train is None or float(config.train_sequence_share) < 1.0:
+        train = frames_lib.select_frames(config, "train", all_sequences=True)
     return targets.PositionNormalization.from_positions(train.position, config.position_normalization)
 
 

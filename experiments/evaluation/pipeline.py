@@ -473,7 +473,7 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
                           validation=found if split == "validation" else None) if sigmas else {}
     if sigmas:
         results["calibration_distance"] = calibration_distance(
-            frames.select_frames(config, "train").position, frames.select_frames(config, "validation").position,
+            scene.train.position, frames.select_frames(config, "validation").position,
             poses.gt_position, split, config.calibration.distance_warning_ratio)
         results["uncertainty"] = {name: uncertainty_metrics.entry(name, value, found.estimator_errors(name),
                                                                   fitted.get(name))

@@ -43,7 +43,7 @@ def scene_of(run) -> Scene:
       ValueError: the dataset's training statistics no longer match the run's ``position_normalization.json``.
     """
     units = str(frames.prepare(run.config).info.metadata.get("units", "metres"))
-    train = frames.select_frames(run.config, "train")
+    train = frames.select_frames(run.config, "train", all_sequences=True)
     rundir.check_normalization(run.workdir, streams.training_normalization(run.config, train))
     return Scene(units, train)
 

@@ -239,7 +239,8 @@ def _split_words(config) -> str:
 
 def build_map(config, out_dir: str, *, overwrite: bool = False, run_dir: str | None = None) -> dict:
     """Builds the map of ``config``'s dataset's training split (``datasets.frames.select_frames(config,
-    "train")``: validation frames carved out) into ``out_dir`` with ``config.refinement``'s settings;
+    "train", all_sequences=True)``: validation frames carved out, every training walk even for a run
+    bagged by walk) into ``out_dir`` with ``config.refinement``'s settings;
     returns the report (also :data:`MAP_FILE`): ``frames``, ``points``, ``mean_track_length``,
     ``reprojection_error_px``, ``seconds``, ``pairs``, ``view_depth_m``, ``extent_m``, the dataset, the
     run directory it was built for (``run_dir``, or None) and the settings.
@@ -251,7 +252,7 @@ def build_map(config, out_dir: str, *, overwrite: bool = False, run_dir: str | N
     pycolmap = colmap_model.import_pycolmap()
     settings = config.refinement
     out_dir = os.path.abspath(out_dir)
-    table = frames_lib.select_frames(config, "train")
+    table = frames_lib.select_frames(config, "train", all_sequences=True)
     if not len(table):
         raise ValueError(f"{config.dataset}: the training split has no frames")
     check_intrinsics(config.dataset, table)

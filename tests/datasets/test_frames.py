@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from configs import default
-from datasets import frames, sources
+from datasets import frames, sources, streams
 from datasets.cambridge_landmarks import dummy_data_generation
 from datasets.seven_scenes import dummy_data_generation as seven_scenes_dummy
 from experiments.core import config_check
@@ -86,6 +86,37 @@ def test_validation_by_sequence_on_seven_scenes(tmp_path, pipeline_config):
     with pytest.raises(ValueError, match=r"'seq-03' is not a sequence of the seven_scenes/chess training split "
                                          r"\(its sequences: \['seq-01', 'seq-02', 'seq-04', 'seq-06'\]\)"):
         frames.select_frames(pipeline_config, "train")
+
+
+def test_train_sequence_share_keeps_whole_sequences_drawn_by_seed(tmp_path, pipeline_config, caplog):
+    pipeline_config.dataset = "seven_scenes/chess"
+    pipeline_config.data_dir = str(tmp_path)
+    pipeline_config.manual_dir = str(seven_scenes_dummy.DUMMY_DIR)
+    pipeline_config.validation_mode = "sequences"
+    pipeline_config.validation_sequences = ("seq-06",)
+    everything = frames.select_frames(pipeline_config, "train")  # seq-01, seq-02, seq-04: 2 frames each
+    pipeline_config.train_sequence_share = 0.5
+    draws = {}
+    for seed in range(8):
+        pipeline_config.seed = seed
+        with caplog.at_level("INFO", logger="datasets.frames"):
+            train = frames.select_frames(pipeline_config, "train")
+        kept = sorted(set(train.sequence))
+        assert len(kept) == 2 and set(kept) <= {"seq-01", "seq-02", "seq-04"}  # round(0.5 * 3) whole sequences
+        assert list(train.image_path) == [p for p, s in zip(everything.image_path, everything.sequence) if s in kept]
+        assert list(frames.select_frames(pipeline_config, "train").image_path) == list(train.image_path)  # by seed
+        draws[seed] = tuple(kept)
+    assert len(set(draws.values())) > 1  # the seeds of an ensemble train on different walks
+    pipeline_config.position_normalization = "center"  # yet they regress in one target space:
+    np.testing.assert_allclose(streams.training_normalization(pipeline_config, train).mean,
+                               everything.position.mean(axis=0), atol=1e-12)
+    assert len(frames.select_frames(pipeline_config, "train", all_sequences=True)) == len(everything)
+    assert "trains on 2 of 3 training sequences" in caplog.text and "left out 1" in caplog.text
+    assert set(frames.select_frames(pipeline_config, "validation").sequence) == {"seq-06"}  # validation untouched
+    pipeline_config.train_sequence_share = 0.01
+    assert len(set(frames.select_frames(pipeline_config, "train").sequence)) == 1  # at least one sequence
+    pipeline_config.train_sequence_share = 1.0
+    assert list(frames.select_frames(pipeline_config, "train").image_path) == list(everything.image_path)
 
 
 @pytest.mark.parametrize(
