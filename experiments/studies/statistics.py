@@ -135,7 +135,10 @@ def block_bootstrap_differences(a, b, walks, block: int, samples: int, seed: int
     return np.concatenate(out)
 
 
-def _interval(difference: float, replicates: np.ndarray) -> dict:
+def bootstrap_interval(difference: float, replicates: np.ndarray) -> dict:
+    """``{"difference", "ci95", "p_value", "samples"}`` of a paired ``difference`` and its bootstrap
+    ``replicates`` ``(samples,)``: percentile 95 % interval and the two-sided p-value ``2 min(P(r <= 0),
+    P(r >= 0))`` with the +1 correction, capped at 1."""
     samples = len(replicates)
     lo, hi = np.percentile(replicates, [2.5, 97.5])
     below = (np.sum(replicates <= 0) + 1) / (samples + 1)
@@ -150,7 +153,7 @@ def paired_block_bootstrap(a, b, walks, block: int, samples: int = 10_000, seed:
     ``"block"``."""
     a, b = _check(a, b)
     replicates = block_bootstrap_differences(a, b, walks, block, samples, seed)
-    return {**_interval(median_difference(a, b), replicates), "block": int(block)}
+    return {**bootstrap_interval(median_difference(a, b), replicates), "block": int(block)}
 
 
 def seed_level_t_test(a, b) -> dict:

@@ -1,10 +1,15 @@
 """The coverage report of docs/uncertainty.md (``experiments.studies.uncertainty.coverage``) on synthetic
 evaluations whose errors have a known distribution: the calibrated bounds' coverage is read from the
-columns, and leaving one walk out tells an unbiased calibration from one walk that is harder than the rest."""
+columns, and leaving one walk out tells an unbiased calibration from one walk that is harder than the rest, and the paired
+comparison tells a sigma that ranks the errors from a shuffled one (and finds nothing between equals)."""
 
 from __future__ import annotations
 
 import csv
+import json
+import pathlib
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -14,6 +19,7 @@ from experiments.inference import calibration
 from experiments.studies.uncertainty import coverage
 
 LEVELS = calibration.LEVELS
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
 def _evaluation(tmp_path, walks: int = 6, frames: int = 120, harder: dict | None = None, seed: int = 0):
@@ -84,3 +90,63 @@ def test_leaving_one_walk_out_finds_the_walk_that_is_harder_than_the_rest(tmp_pa
 def test_leaving_one_walk_out_needs_three_walks(tmp_path):
     with pytest.raises(ValueError, match=r"tta has frames of 2 walk\(s\), expected at least 3"):
         coverage.leave_one_walk_out(coverage.read_columns(_evaluation(tmp_path, walks=2)), "tta")
+
+
+def _shuffled_sigmas(source: str, out_dir, seed: int = 1) -> str:
+    """A copy of the evaluation ``source`` whose ``tta`` sigmas and bounds are permuted over the frames: the
+    same frames and errors, a sigma that says nothing about them."""
+    with open(f"{source}/predictions.csv") as f:
+        rows = list(csv.DictReader(f))
+    order = np.random.default_rng(seed).permutation(len(rows))
+    keys = [k for k in rows[0] if k.startswith("tta_")]
+    shuffled = [{**row, **{k: rows[j][k] for k in keys}} for row, j in zip(rows, order)]
+    out_dir.mkdir()
+    with open(out_dir / "predictions.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(shuffled)
+    return str(out_dir)
+
+
+def test_compare_finds_the_sigma_that_ranks_the_errors_and_nothing_between_equals(tmp_path):
+    (tmp_path / "a").mkdir()
+    informative = _evaluation(tmp_path / "a")
+    uninformative = _shuffled_sigmas(informative, tmp_path / "b")
+    found = coverage.compare_table([("ranked vs shuffled", informative, uninformative, 9),
+                                    ("itself", informative, informative, 9)], samples=1000)
+    for metric in ("position", "rotation"):
+        diff = found["ranked vs shuffled"]["tta"][f"{metric}_spearman"]
+        assert diff["difference"] > 0.3 and diff["ci95"][0] > 0 and diff["holm_significant"]
+        same_errors = found["ranked vs shuffled"]["tta"][f"{metric}_median_error"]
+        assert same_errors["difference"] == 0.0 and not same_errors["holm_significant"]
+        for entry in found["itself"]["tta"].values():
+            assert entry["difference"] == 0.0 and entry["ci95"] == [0.0, 0.0] and entry["holm_adjusted_p"] == 1.0
+    assert len(found["itself"]["tta"]) == 8  # median error, Spearman, 68 % and 95 % coverage, per metric
+    assert "| ranked vs shuffled | tta | position_spearman |" in coverage.compare_markdown(found)
+
+
+def test_compare_refuses_evaluations_of_other_frames(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = coverage.read_columns(_evaluation(tmp_path / "a", walks=6))
+    b = coverage.read_columns(_evaluation(tmp_path / "b", walks=5))
+    with pytest.raises(ValueError, match=r"compare tta: the two evaluations are not of the same frames in the same "
+                                         r"order \(720 and 600 frames\)"):
+        coverage.compare(a, b, "tta", block=9)
+
+
+def test_the_command_writes_the_comparison_and_refuses_a_malformed_one(tmp_path):
+    (tmp_path / "a").mkdir()
+    informative = _evaluation(tmp_path / "a")
+    uninformative = _shuffled_sigmas(informative, tmp_path / "b")
+    out = tmp_path / "report.json"
+    command = [sys.executable, "-m", "experiments.uncertainty_coverage", f"--eval=a={informative}:9",
+               f"--out={out}", "--samples=200"]
+    done = subprocess.run(command + [f"--compare=pair={informative},{uninformative}:9"], capture_output=True,
+                          text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(out.read_text())
+    assert set(report) == {"a", "compare"} and set(report["compare"]["pair"]["tta"]) >= {"position_spearman"}
+    assert "| pair | tta | position_spearman |" in done.stdout
+    bad = subprocess.run(command + [f"--compare=pair={informative}:9"], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode != 0 and "expected LABEL=DIR_A,DIR_B:BLOCK" in bad.stderr

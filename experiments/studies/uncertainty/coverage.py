@@ -16,6 +16,11 @@ block length for the scene), ``samples`` resamples.
 walks, without the test walks: on an evaluation of the *validation* split, each walk's coverage when the
 scales are fitted on the other walks (``experiments.inference.calibration.fit``). Their frame-weighted mean
 says whether the method is biased, their spread how much one walk's (and so a few walks') coverage varies.
+
+:func:`compare` answers whether one way of making an estimator's sigma beats another on the same frames
+(e.g. an ensemble bagged by walk against one over seeds): A minus B of the median error, Spearman and the
+calibrated coverages, with the frames resampled together in blocks within their walks, and Holm's
+correction over every difference of one :func:`compare_table`.
 """
 
 from __future__ import annotations
@@ -133,6 +138,83 @@ def leave_one_walk_out(columns: dict, name: str, levels=calibration.LEVELS) -> d
                     "mean": float(np.average(values, weights=[frames[w] for w in names])),
                     "sd": sd, "expected_sd_of_3_walks": sd / np.sqrt(3.0)}
     return out
+
+
+def _paired_quantities(columns: dict, name: str) -> dict[str, tuple]:
+    """Per metric ``(sigma, error, within_68, within_95)`` ``(N,)`` of estimator ``name``, NaN-free frames
+    marked by a last entry ``keep`` ``(N,)``."""
+    prefix = "refined_" if name == "refinement" else ""
+    out = {}
+    for metric, (sigma_key, error_key, unit) in METRICS.items():
+        sigma, error = columns[f"{name}_{sigma_key}"], columns[f"{prefix}{error_key}"]
+        keep = np.isfinite(sigma) & (sigma > 0) & np.isfinite(error)
+        out[metric] = (sigma, error, *(error <= columns[f"{name}_{metric}_bound_{level}_{unit}"]
+                                       for level in NAIVE), keep)
+    return out
+
+
+def compare(columns_a: dict, columns_b: dict, name: str, block: int, samples: int = 2000, seed: int = 0) -> dict:
+    """``{"<metric>_<quantity>": {"difference", "ci95", "p_value", "samples"}}``: A minus B for estimator
+    ``name`` of two evaluations of the same frames (``predictions.csv`` columns, :func:`read_columns`), for
+    ``quantity`` in ``median_error``, ``spearman``, ``calibrated_68``, ``calibrated_95`` and ``metric`` in
+    position, rotation; over the frames usable in both. Both are resampled with the same frames, in blocks of
+    ``block`` within each walk (``experiments.studies.statistics``), ``samples`` times.
+
+    Raises:
+      ValueError: the evaluations are not of the same frames in the same order.
+    """
+    paths_a, paths_b = columns_a["image_path"], columns_b["image_path"]
+    if len(paths_a) != len(paths_b) or not np.array_equal(paths_a, paths_b):
+        raise ValueError(f"compare {name}: the two evaluations are not of the same frames in the same order "
+                         f"({len(paths_a)} and {len(paths_b)} frames)")
+    a, b = _paired_quantities(columns_a, name), _paired_quantities(columns_b, name)
+    out = {}
+    for metric in METRICS:
+        keep = a[metric][-1] & b[metric][-1]
+        (sa, ea, a68, a95), (sb, eb, b68, b95) = ([v[keep] for v in x[metric][:-1]] for x in (a, b))
+        rng = np.random.default_rng(seed)
+        indices = statistics.block_resample(rng, statistics.walk_blocks(_walks(paths_a)[keep], block), block,
+                                            (samples,))
+        quantities = {"median_error": lambda i: np.median(ea[i]) - np.median(eb[i]),
+                      "spearman": lambda i: stats.spearmanr(sa[i], ea[i])[0] - stats.spearmanr(sb[i], eb[i])[0],
+                      "calibrated_68": lambda i: a68[i].mean() - b68[i].mean(),
+                      "calibrated_95": lambda i: a95[i].mean() - b95[i].mean()}
+        for quantity, difference in quantities.items():
+            replicates = np.array([difference(i) for i in indices])
+            out[f"{metric}_{quantity}"] = statistics.bootstrap_interval(
+                float(difference(np.arange(len(ea)))), replicates)
+    return out
+
+
+def compare_table(comparisons, samples: int = 2000, alpha: float = 0.05) -> dict:
+    """``{label: {estimator: compare}}`` for ``comparisons``, a sequence of ``(label, eval dir A, eval dir
+    B, block)`` (every estimator the two share), each difference with ``holm_adjusted_p`` and
+    ``holm_significant`` added: Holm's correction over all the differences of the table."""
+    out: dict[str, dict] = {}
+    for label, dir_a, dir_b, block in comparisons:
+        columns_a, columns_b = read_columns(dir_a), read_columns(dir_b)
+        shared = [n for n in estimators(columns_a) if n in estimators(columns_b)]
+        if not shared:
+            raise ValueError(f"{label}: {dir_a} and {dir_b} have no estimator in common")
+        out[label] = {name: compare(columns_a, columns_b, name, block, samples) for name in shared}
+    entries = [e for by_estimator in out.values() for diffs in by_estimator.values() for e in diffs.values()]
+    if entries:
+        adjusted, significant = statistics.holm([e["p_value"] for e in entries], alpha)
+        for entry, p, sig in zip(entries, adjusted, significant):
+            entry["holm_adjusted_p"], entry["holm_significant"] = float(p), bool(sig)
+    return out
+
+
+def compare_markdown(results: dict) -> str:
+    """The table of :func:`compare_table`: one row per comparison, estimator and difference."""
+    lines = ["| comparison (A - B) | estimator | difference | A - B [95 %] | Holm p |", "|---|---|---|---|---|"]
+    for label, by_estimator in results.items():
+        for name, diffs in by_estimator.items():
+            for key, e in diffs.items():
+                mark = " (significant)" if e["holm_significant"] else ""
+                lines.append(f"| {label} | {name} | {key} | {e['difference']:+.3f} [{e['ci95'][0]:+.3f}, "
+                             f"{e['ci95'][1]:+.3f}] | {e['holm_adjusted_p']:.3f}{mark} |")
+    return "\n".join(lines)
 
 
 def table(evaluations, samples: int = 2000) -> dict:
