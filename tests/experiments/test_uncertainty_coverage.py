@@ -22,6 +22,15 @@ LEVELS = calibration.LEVELS
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
+def _write(folder, rows: list[dict]) -> str:
+    """``rows`` as ``folder/predictions.csv``; returns the folder."""
+    with open(folder / "predictions.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return str(folder)
+
+
 def _evaluation(tmp_path, walks: int = 6, frames: int = 120, harder: dict | None = None, seed: int = 0):
     """An evaluation folder whose ``predictions.csv`` has the ``tta`` estimator: sigmas log-uniform, errors
     ``sigma * |N(0, 1)|`` (times ``harder[walk]`` on those walks), bounds from a calibration on a fresh draw."""
@@ -43,11 +52,7 @@ def _evaluation(tmp_path, walks: int = 6, frames: int = 120, harder: dict | None
                    "tta_rotation_sigma_deg": sigma[i]}
             row.update({f"tta_{k}": v[i] for k, v in bound.items()})
             rows.append(row)
-    with open(tmp_path / "predictions.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    return str(tmp_path)
+    return _write(tmp_path, rows)
 
 
 def test_the_report_reads_the_calibrated_coverage_and_the_raw_one(tmp_path):
@@ -101,11 +106,7 @@ def _shuffled_sigmas(source: str, out_dir, seed: int = 1) -> str:
     keys = [k for k in rows[0] if k.startswith("tta_")]
     shuffled = [{**row, **{k: rows[j][k] for k in keys}} for row, j in zip(rows, order)]
     out_dir.mkdir()
-    with open(out_dir / "predictions.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(shuffled)
-    return str(out_dir)
+    return _write(out_dir, shuffled)
 
 
 def test_compare_finds_the_sigma_that_ranks_the_errors_and_nothing_between_equals(tmp_path):
