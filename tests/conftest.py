@@ -28,8 +28,29 @@ def pytest_collection_modifyitems(config, items):
 def _restore_run_options():
     """Undoes the JAX options a test's in-process training run set, so that no later test in the same
     process compiles with them (``make test`` runs two worker processes in no fixed order)."""
-    saved = {name: _option(name) for name in _RUN_OPTIONS}
+    saved = _saved_options()
     yield
+    _restore(saved)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_fixture_setup(fixturedef, request):
+    """The same for a shared (module- or session-scoped) fixture that trains or evaluates in process: its
+    options are undone once it is set up. Otherwise they would outlive the test that first asked for it,
+    because the per-test guard above saves them only after the shared fixtures are set up. One such leak
+    (``jax_disable_most_optimizations``) once changed the synthetic renderer's pixels for every later test
+    in that worker."""
+    saved = _saved_options() if fixturedef.scope != "function" else None
+    yield
+    if saved is not None:
+        _restore(saved)
+
+
+def _saved_options() -> dict:
+    return {name: _option(name) for name in _RUN_OPTIONS}
+
+
+def _restore(saved: dict) -> None:
     for name, value in saved.items():
         if _option(name) != value:
             jax.config.update(name, value)
