@@ -33,17 +33,24 @@ def _restore_run_options():
     _restore(saved)
 
 
-@pytest.hookimpl(hookwrapper=True)
-def pytest_fixture_setup(fixturedef, request):
+class _SharedFixtureGuard:
     """The same for a shared (module- or session-scoped) fixture that trains or evaluates in process: its
     options are undone once it is set up. Otherwise they would outlive the test that first asked for it,
     because the per-test guard above saves them only after the shared fixtures are set up. One such leak
-    (``jax_disable_most_optimizations``) once changed the synthetic renderer's pixels for every later test
-    in that worker."""
-    saved = _saved_options() if fixturedef.scope != "function" else None
-    yield
-    if saved is not None:
-        _restore(saved)
+    (``jax_disable_most_optimizations``) changed the synthetic renderer's pixels for every later test in
+    that worker. A plugin, not a hook of this file: a conftest's hooks do not see session-scoped fixtures,
+    which belong to the root above ``tests/``."""
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_fixture_setup(self, fixturedef, request):
+        saved = _saved_options() if fixturedef.scope != "function" else None
+        yield
+        if saved is not None:
+            _restore(saved)
+
+
+def pytest_configure(config):
+    config.pluginmanager.register(_SharedFixtureGuard(), "shared_fixture_guard")
 
 
 def _saved_options() -> dict:

@@ -6,13 +6,27 @@ import jax
 import pytest
 
 
-@pytest.fixture(scope="module")
-def leaky_shared_fixture():
+def _leak():
     """Sets an option the way an in-process training run does (``experiments.core.runtime``)."""
     jax.config.update("jax_disable_most_optimizations", True)
     return "trained"
 
 
-def test_a_shared_fixture_cannot_leave_jax_options_behind(leaky_shared_fixture):
-    assert leaky_shared_fixture == "trained"
+@pytest.fixture(scope="module")
+def leaky_module_fixture():
+    return _leak()
+
+
+@pytest.fixture(scope="session")
+def leaky_session_fixture():
+    return _leak()
+
+
+def test_a_module_fixture_cannot_leave_jax_options_behind(leaky_module_fixture):
+    assert leaky_module_fixture == "trained"
+    assert not jax.config.read("jax_disable_most_optimizations")
+
+
+def test_a_session_fixture_cannot_leave_jax_options_behind(leaky_session_fixture):
+    assert leaky_session_fixture == "trained"
     assert not jax.config.read("jax_disable_most_optimizations")
