@@ -28,36 +28,8 @@ def pytest_collection_modifyitems(config, items):
 def _restore_run_options():
     """Undoes the JAX options a test's in-process training run set, so that no later test in the same
     process compiles with them (``make test`` runs two worker processes in no fixed order)."""
-    saved = _saved_options()
+    saved = {name: _option(name) for name in _RUN_OPTIONS}
     yield
-    _restore(saved)
-
-
-class _SharedFixtureGuard:
-    """The same for a shared (module- or session-scoped) fixture that trains or evaluates in process: its
-    options are undone once it is set up. Otherwise they would outlive the test that first asked for it,
-    because the per-test guard above saves them only after the shared fixtures are set up. One such leak
-    (``jax_disable_most_optimizations``) changed the synthetic renderer's pixels for every later test in
-    that worker. A plugin, not a hook of this file: a conftest's hooks do not see session-scoped fixtures,
-    which belong to the root above ``tests/``."""
-
-    @pytest.hookimpl(hookwrapper=True)
-    def pytest_fixture_setup(self, fixturedef, request):
-        saved = _saved_options() if fixturedef.scope != "function" else None
-        yield
-        if saved is not None:
-            _restore(saved)
-
-
-def pytest_configure(config):
-    config.pluginmanager.register(_SharedFixtureGuard(), "shared_fixture_guard")
-
-
-def _saved_options() -> dict:
-    return {name: _option(name) for name in _RUN_OPTIONS}
-
-
-def _restore(saved: dict) -> None:
     for name, value in saved.items():
         if _option(name) != value:
             jax.config.update(name, value)

@@ -9,11 +9,16 @@ into a much slower program.
 Everything runs in float32 under ``jax.jit`` on the CPU; for a given jax/XLA version and machine the
 output bytes are a pure function of the inputs (no randomness, no atomics, no reductions in float), and
 each frame's pixels depend only on its own pose (batch padding and frustum culling do not change them).
+They do depend on XLA's optimisations, so the renderer always compiles with them on, whatever the
+process's ``jax_disable_most_optimizations`` (which a training run may set: ``config.disable_most_optimizations``)
+says: a dataset prepared inside such a run is the one a plain build writes (:func:`optimized_compiles`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -50,10 +55,38 @@ def _shade_jit(scene_key, intrinsics: Intrinsics, o, d, t, face):
     return tuple(out)
 
 
+_OPTIONS_LOCK = threading.Lock()
+_optimized_depth = 0
+_saved_option = False
+
+
+@contextlib.contextmanager
+def optimized_compiles():
+    """Within it, JAX compiles with XLA's optimisations on (``jax_disable_most_optimizations`` False), the
+    process's setting restored when the last of the overlapping (e.g. per-thread) uses ends. Every
+    renderer call runs in it, so the renderer's compiled programs, which jit caches whatever the option
+    said, are always the optimised ones."""
+    global _optimized_depth, _saved_option
+    with _OPTIONS_LOCK:
+        if _optimized_depth == 0:
+            _saved_option = bool(jax.config.read("jax_disable_most_optimizations"))
+            if _saved_option:
+                jax.config.update("jax_disable_most_optimizations", False)
+        _optimized_depth += 1
+    try:
+        yield
+    finally:
+        with _OPTIONS_LOCK:
+            _optimized_depth -= 1
+            if _optimized_depth == 0 and _saved_option:
+                jax.config.update("jax_disable_most_optimizations", True)
+
+
 def _render_batch(scene_key, intrinsics: Intrinsics, positions, rotations):
     """One batch: images (B, H, W, 3) uint8, depth (B, H, W) float32 (m), face ids (B, H, W) int32."""
-    o, d, t, face = _cast_jit(scene_key, intrinsics, positions, rotations)
-    img = np.stack([np.asarray(c) for c in _shade_jit(scene_key, intrinsics, o, d, t, face)], axis=-1)
+    with optimized_compiles():
+        o, d, t, face = _cast_jit(scene_key, intrinsics, positions, rotations)
+        img = np.stack([np.asarray(c) for c in _shade_jit(scene_key, intrinsics, o, d, t, face)], axis=-1)
     shape = (positions.shape[0], intrinsics.height, intrinsics.width)
     return img.reshape(shape + (3,)), np.asarray(t).reshape(shape), np.asarray(face).reshape(shape)
 

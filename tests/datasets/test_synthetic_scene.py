@@ -153,6 +153,22 @@ def test_two_builds_write_identical_record_files(built, tmp_path):
 # --- poses versus renderer -----------------------------------------------------------------------------
 
 
+def test_renders_do_not_depend_on_the_process_disabling_xla_optimisations(built):
+    """A training run may set ``jax_disable_most_optimizations`` (``config.disable_most_optimizations``),
+    and jit keeps what it compiled under it; the renderer compiles optimised programs regardless, so a
+    dataset prepared inside such a run has a plain build's bytes. Batches of 3 are new programs here."""
+    _, _, examples = built["courtyard"]
+    ex = examples["test"][:3]
+    positions = np.stack([e["position"] for e in ex])
+    rotations = matrices(np.stack([e["orientation"] for e in ex]))
+    config = strided("courtyard")
+    plain = np.stack(list(ssb.render_frames(config, positions, rotations)))
+    jax.config.update("jax_disable_most_optimizations", True)  # undone after the test (tests/conftest.py)
+    unoptimised = dataclasses.replace(config, render_batch=3)
+    np.testing.assert_array_equal(np.stack(list(ssb.render_frames(unoptimised, positions, rotations))), plain)
+    assert jax.config.read("jax_disable_most_optimizations")  # the process's own setting is left as it was
+
+
 @pytest.mark.parametrize("name", ["courtyard", "room"])
 def test_stored_images_match_a_fresh_render_of_the_stored_pose(built, name):
     _, _, examples = built[name]
