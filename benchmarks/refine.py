@@ -90,7 +90,7 @@ def retrieval_prior(run, found: pipeline.Estimates) -> tuple[np.ndarray, np.ndar
 
 
 def mean_pose_prior(config, count: int) -> tuple[np.ndarray, np.ndarray]:
-    train = frames.select_frames(config, "train")
+    train = frames.select_frames(config, "train", all_sequences=True)  # as evaluate's mean-pose baseline
     t, q = baselines.mean_pose(train.position, train.orientation)
     return np.tile(t, (count, 1)), np.tile(q, (count, 1))
 

@@ -319,6 +319,7 @@ def make_eval_dataset(
     normalization: targets.PositionNormalization | None = None,
     *,
     view: int = 0,
+    all_sequences: bool = False,
     num_workers: int | None = None,
     process_index: int | None = None,
     process_count: int | None = None,
@@ -332,6 +333,8 @@ def make_eval_dataset(
     yields the same number of batches of ``config.eval_batch_size // P`` (static shapes), the missing
     slots being copies of a real frame with ``mask = 0`` and ``image_path = ""``. Centre crop, no jitter;
     ``view > 0`` gives test-time view ``view`` instead (``datasets.transforms.ImageTransform.view``).
+    ``all_sequences``: for ``"train"``, every training sequence, also those a run with
+    ``config.train_sequence_share < 1`` leaves out (``select_frames``).
     ``num_workers`` overrides ``config.num_workers`` (0: read in this process, as for validation sets that
     are read once per epoch, where starting worker processes costs more than decoding).
 
@@ -340,7 +343,7 @@ def make_eval_dataset(
       real frames, in the order they appear in the batches.
     """
     process_index, process_count = _process(process_index, process_count)
-    table = frames_lib.select_frames(config, subset)
+    table = frames_lib.select_frames(config, subset, all_sequences=all_sequences)
     if len(table) == 0:
         raise ValueError(f"{config.dataset}: the {subset!r} subset is empty (see config.validation_*)")
     if normalization is None:

@@ -427,7 +427,8 @@ def evaluate(workdir, checkpoint: str | int | None = None, split: str = "test",
       sequence_smoothing: window (frames) of the smoother over each sequence's motors, frames in
         sequence order (0 or 1 = off).
       retrieval: neighbour counts k (e.g. ``(1, 5)``; () = off): also report retrieval in the run's feature
-        space and the nearest-training-pose oracle (:func:`retrieval_results`; an ensemble's first member).
+        space and the nearest-training-pose oracle (:func:`retrieval_results`: an ensemble's first member's
+        features; every training frame is a reference, also the walks a bagged member left out).
       refine: a map directory (``experiments.build_map``): also refine each frame's pose on it
         (``experiments.evaluation.refined``; ``refine_frames``, ``refine_min_inliers`` in place of
         ``config.refinement.frames``, ``min_inliers``): ``results.json["refinement"]``, the ``refined*``

@@ -22,6 +22,7 @@ from typing import Callable, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from absl import logging
 
 import cga
 from datasets import frames, streams, targets
@@ -107,12 +108,15 @@ def evaluate_retrieval(config, state, normalization, mesh, test: dict, ks: Seque
         alike; ``name`` is ``"retrieval_k<k>"`` or ``"nearest_training_pose_oracle"``, for its per-frame
         errors).
 
-    The reference frames are the run's training frames (``datasets.frames.select_frames(config, "train")``,
-    centre crop, no augmentation) with their label motors; their features are computed here.
+    The reference frames are every training frame (``datasets.frames.select_frames(config, "train",
+    all_sequences=True)``: also the walks a member of an ensemble bagged by walk did not train on, as for
+    the map and the mean-pose baseline), centre crop, no augmentation, with their label motors; their
+    features are computed here. The oracle searches the same frames.
     """
-    train = frames.select_frames(config, "train")
+    train = frames.select_frames(config, "train", all_sequences=True)
+    logging.info("retrieval: %d reference frames, every training sequence (%d)", len(train), len(set(train.sequence)))
     features_fn = make_feature_fn(state)
-    batches, table = streams.make_eval_dataset(config, "train", normalization, num_workers=0)
+    batches, table = streams.make_eval_dataset(config, "train", normalization, all_sequences=True, num_workers=0)
     parts = []
     for batch in batches:
         out = sharding.to_host(features_fn(sharding.global_batch({"image": batch["image"]}, mesh)["image"]))

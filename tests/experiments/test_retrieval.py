@@ -8,6 +8,10 @@ import numpy as np
 import pytest
 
 import cga
+from configs import default
+from datasets import frames, streams
+from datasets.seven_scenes import dummy_data_generation as seven_scenes_dummy
+from experiments.core import sharding
 from experiments.evaluation import retrieval
 
 
@@ -51,3 +55,35 @@ def test_the_oracle_takes_the_training_frame_nearest_in_position():
     np.testing.assert_array_equal(index, [1, 0])
     np.testing.assert_array_equal(t, train_t[[1, 0]])
     np.testing.assert_array_equal(q, train_q[[1, 0]])
+
+
+def test_a_bagged_member_retrieves_from_every_training_walk(tmp_path, monkeypatch):
+    """A member of an ensemble bagged by walk trains on half the walks; its retrieval database and the
+    oracle still hold every training frame, as the map and the mean-pose baseline do."""
+    config = default.get_config()
+    config.update(dataset="seven_scenes/chess", data_dir=str(tmp_path), manual_dir=str(seven_scenes_dummy.DUMMY_DIR),
+                  validation_mode="sequences", validation_sequences=("seq-06",), image_size=16, eval_batch_size=4,
+                  num_workers=0, position_normalization="center", train_sequence_share=0.5, lam=10.0)
+    everything = frames.select_frames(config, "train", all_sequences=True)
+    assert len(frames.select_frames(config, "train")) < len(everything)  # the member leaves a walk out
+    references = []
+
+    def neighbours(reference, queries, k):
+        references.append(len(reference))
+        return np.zeros((len(queries), k), np.int64), np.ones((len(queries), k))
+
+    monkeypatch.setattr(retrieval, "make_feature_fn", lambda state: lambda images: images.reshape(images.shape[0], -1))
+    monkeypatch.setattr(retrieval, "cosine_neighbours", neighbours)
+    oracle = {}
+
+    def summarize(name, motors, position, quaternion):
+        oracle[name] = position
+        return {}
+
+    left_out = everything.take(np.flatnonzero(~np.isin(everything.image_path,
+                                                       frames.select_frames(config, "train").image_path)))
+    test = {"position": left_out.position, "features": np.ones((len(left_out), 16 * 16 * 3), np.float32)}
+    retrieval.evaluate_retrieval(config, None, streams.training_normalization(config), sharding.make_mesh(), test,
+                                 (1,), summarize)
+    assert references == [len(everything)]
+    np.testing.assert_allclose(oracle["nearest_training_pose_oracle"], left_out.position, atol=1e-9)
