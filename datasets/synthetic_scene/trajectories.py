@@ -115,6 +115,39 @@ def _lane_curve(cfg: TrajectoryConfig, fraction: float, lane_index: int, samples
     return pts, np.concatenate([[0.0], np.cumsum(seg)])
 
 
+def lane_fraction(cfg: TrajectoryConfig, xy: np.ndarray, iterations: int = 60) -> np.ndarray:
+    """``(*batch,)`` lane fraction of each point ``xy (*batch, 2)`` (world metres): the ``f`` whose lane
+    superellipse ``|(x - cx) / a(f)|^n + |(y - cy) / b(f)|^n = 1``, ``(a, b)(f) = inner + f (outer - inner)``,
+    passes through the point (0 = inner lane, 1 = outer; the radial wobble is ignored, so a walk on lane
+    ``f`` reads within about ``wobble / |outer - inner|`` of ``f``). Points beyond the lanes get values
+    outside ``[0, 1]``; the centre itself, inside every lane, gets the smallest ``f`` with positive half
+    extents. Bisection in float64, for reading where a predicted or true camera is across the lane band.
+    """
+    xy = np.asarray(xy, np.float64)
+    inner, outer = np.asarray(cfg.inner, np.float64), np.asarray(cfg.outer, np.float64)
+    if not np.all(outer > inner):
+        raise ValueError(f"lane_fraction: needs outer > inner half extents, got inner {cfg.inner}, outer {cfg.outer}")
+    d = np.abs(xy - np.asarray(cfg.center, np.float64))
+
+    def outside(f):  # > 0 where the point lies outside lane f
+        a = inner + f[..., None] * (outer - inner)
+        return np.sum((d / a) ** cfg.exponent, axis=-1) - 1.0
+
+    low = np.full(xy.shape[:-1], float(np.max(-inner / (outer - inner))) + 1e-9)
+    high = np.ones(xy.shape[:-1])
+    for _ in range(64):  # grow the bracket until every point is inside its upper lane
+        beyond = outside(high) > 0
+        if not beyond.any():
+            break
+        high = np.where(beyond, 2.0 * high + 1.0, high)
+    centre = outside(low) <= 0
+    for _ in range(iterations):
+        mid = 0.5 * (low + high)
+        out = outside(mid) > 0
+        low, high = np.where(out, mid, low), np.where(out, high, mid)
+    return np.where(centre, low, 0.5 * (low + high))
+
+
 def _interp_closed(pts, cum, s):
     """Point(s) (…, 2) at arc length(s) ``s`` (taken modulo the lap length) on a closed polyline."""
     length = cum[-1]

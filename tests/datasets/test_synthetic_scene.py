@@ -744,3 +744,36 @@ def test_many_walks_build_stores_its_lane_walks_and_records_them_in_the_metadata
     assert meta["test_walks"]["lanes"] == list(MANY.test_walks.lanes)
     assert meta["test_walks"]["clockwise"] == list(MANY.test_walks.clockwise)
     assert len(builder.as_data_source(split="validation")) > 0  # courtyard's validation split is kept
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_lane_fraction_inverts_the_lane_superellipse(name):
+    cfg = FULL[name].trajectory
+    fractions = np.array([[-0.5, 0.0, 1 / 6], [0.5, 1.0, 1.7]])  # (2, 3): batch axes kept
+    theta = np.linspace(0.0, 2.0 * np.pi, 7)[:, None, None]
+    a = np.asarray(cfg.inner) + fractions[..., None] * (np.asarray(cfg.outer) - np.asarray(cfg.inner))
+    e = 2.0 / cfg.exponent
+    unit = np.stack([np.sign(np.cos(theta)) * np.abs(np.cos(theta)) ** e,
+                     np.sign(np.sin(theta)) * np.abs(np.sin(theta)) ** e], axis=-1)  # (7, 1, 1, 2)
+    xy = np.asarray(cfg.center) + unit * a  # (7, 2, 3, 2) on lanes `fractions`
+    got = trajectories.lane_fraction(cfg, xy)
+    assert got.shape == (7, 2, 3)
+    np.testing.assert_allclose(got, np.broadcast_to(fractions, got.shape), atol=1e-9)
+    assert trajectories.lane_fraction(cfg, np.asarray(cfg.center)) < -0.5  # inside every lane: the smallest f
+
+
+@pytest.mark.parametrize("name", ["courtyard", "room"])
+def test_every_walk_reads_as_its_own_lane(name):
+    cfg = FULL[name].trajectory
+    tolerance = 1.5 * cfg.wobble / float(np.min(np.asarray(cfg.outer) - np.asarray(cfg.inner)))
+    lanes = {"train": cfg.train_lanes, "validation": cfg.validation_lanes, "test": cfg.test_lanes}
+    for split, walks in trajectories.make_sequences(cfg).items():
+        for walk in walks:
+            lane = lanes[split][int(walk.name.split("_")[1]) % len(lanes[split])]
+            f = trajectories.lane_fraction(cfg, walk.positions[:, :2])
+            assert np.max(np.abs(f - lane)) < tolerance, (split, walk.name)
+
+
+def test_lane_fraction_needs_an_outer_lane_outside_the_inner():
+    with pytest.raises(ValueError, match="needs outer > inner"):
+        trajectories.lane_fraction(dataclasses.replace(trajectories.ROOM, outer=(1.0, 2.0)), np.zeros(2))

@@ -1,7 +1,8 @@
 """Refinement on a map of the training images (issue 37), on a small rendered courtyard
 (``synthetic_scene/courtyard_small``): the map's points lie on the renderer's surfaces, perturbed priors
 come back, a query that sees nothing keeps its prior exactly, the map refuses folders that are not its
-own, and ``localize --refine`` (the command, the Python API) agrees with ``evaluate --refine``."""
+own, and ``localize --refine`` (the command, the Python API) agrees with ``evaluate --refine``; and, on the
+same trained run, the lane read-out of ``experiments.lane_bias``."""
 
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from experiments.inference import calibration, pose_files
 from experiments.inference import run as run_lib
 from experiments.refinement import features, mapping
 from experiments.refinement import refine as refine_lib
+from experiments.studies.uncertainty import lanes
 from experiments.training import loop
 
 import pycolmap  # noqa: E402  (installed with the test extra)
@@ -266,3 +268,20 @@ def test_localize_refine_agrees_with_evaluate_refine(scene_config, scene_map, sc
         assert row["refined"] == reference["refined"] and abs(float(row["x"]) - float(reference["x"])) < 1e-6
     stored = json.load(open(os.path.join(scene_map[0], "calibration.json")))
     assert stored["kind"] == "cga-posenet calibration" and any(k.startswith("refinement[") for k in stored["entries"])
+
+
+def test_the_lane_read_out_of_a_trained_run_covers_every_walk(scene_config, scene_run):
+    """``experiments.studies.uncertainty.lanes.probe_run`` on this module's trained courtyard run (here so
+    that no other module trains one): every frame of every split is read out, on its true lane."""
+    result = lanes.probe_run(scene_run, ["train"], [], strength=100.0)
+    targets = result["fits"]["train"]
+    trajectory = ssb.COURTYARD_SMALL.trajectory
+    for subset in ("train", "validation", "test"):
+        rows = targets[f"{scene_config.dataset} {subset}"]
+        table = frames.select_frames(scene_config, subset)
+        assert sorted(r["walk"] for r in rows) == sorted(set(table.sequence))
+        assert sum(r["frames"] for r in rows) == len(table)
+        lanes_of = {"train": trajectory.train_lanes, "validation": trajectory.train_lanes, "test": trajectory.test_lanes}
+        for r in rows:
+            assert min(abs(r["true_lane"] - f) for f in lanes_of[subset]) < 0.02
+            assert np.isfinite(r["predicted_lane"]) and r["median_error_m"] > 0

@@ -55,7 +55,8 @@ def estimators(columns: dict) -> list[str]:
             if k.endswith("_position_sigma_m") and k.replace("_sigma_m", "_bound_68_m") in columns]
 
 
-def _walks(image_paths: np.ndarray) -> np.ndarray:
+def walks_of(image_paths: np.ndarray) -> np.ndarray:
+    """``(N,)`` each frame's walk: the folder of its ``image_path`` (``"all"`` for a path without one)."""
     return np.array([os.path.dirname(str(p)) or "all" for p in image_paths], object)
 
 
@@ -77,7 +78,7 @@ def estimator_rows(columns: dict, name: str, block: int, samples: int = 2000, se
         error = columns[f"{prefix}{error_key}"]
         bounds = {level: columns[f"{name}_{metric}_bound_{level}_{unit}"] for level in NAIVE}
         keep = np.isfinite(sigma) & (sigma > 0) & np.isfinite(error)
-        walks = _walks(columns["image_path"])[keep]
+        walks = walks_of(columns["image_path"])[keep]
         sigma, error = sigma[keep], error[keep]
         bounds = {level: b[keep] for level, b in bounds.items()}
         groups = statistics.walk_blocks(walks, block)
@@ -107,7 +108,7 @@ def _estimator_arrays(columns: dict, name: str) -> tuple[dict, dict, np.ndarray]
     keep = np.logical_and.reduce([np.isfinite(v) & (v > 0) for v in sigmas.values()]
                                  + [np.isfinite(v) for v in errors.values()])
     return ({k: v[keep] for k, v in sigmas.items()}, {k: v[keep] for k, v in errors.items()},
-            _walks(columns["image_path"])[keep])
+            walks_of(columns["image_path"])[keep])
 
 
 def leave_one_walk_out(columns: dict, name: str, levels=calibration.LEVELS) -> dict:
@@ -173,7 +174,7 @@ def compare(columns_a: dict, columns_b: dict, name: str, block: int, samples: in
         keep = a[metric][-1] & b[metric][-1]
         (sa, ea, a68, a95), (sb, eb, b68, b95) = ([v[keep] for v in x[metric][:-1]] for x in (a, b))
         rng = np.random.default_rng(seed)
-        indices = statistics.block_resample(rng, statistics.walk_blocks(_walks(paths_a)[keep], block), block,
+        indices = statistics.block_resample(rng, statistics.walk_blocks(walks_of(paths_a)[keep], block), block,
                                             (samples,))
         quantities = {"median_error": lambda i: np.median(ea[i]) - np.median(eb[i]),
                       "spearman": lambda i: stats.spearmanr(sa[i], ea[i])[0] - stats.spearmanr(sb[i], eb[i])[0],
