@@ -146,7 +146,7 @@ def markdown(evaluations: dict[str, list[dict]], probes: dict | None = None) -> 
     if probes:
         lines += ["", f"Linear read-out of the lane from {probes['run']} (ridge {probes['strength']:g}): "
                   "predicted lane by true lane (median over each lane's walks)", "",
-                  "| fitted on | frames | lanes: true -> read out | median planar error |", "|---|---|---|---|"]
+                  "| fitted on | applied to | lanes: true -> read out | median planar error (of walk medians) |", "|---|---|---|---|"]
         for subset, targets in probes["fits"].items():
             for label, rows in targets.items():
                 lanes: dict[float, list[float]] = {}
