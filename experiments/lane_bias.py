@@ -2,9 +2,10 @@
 the lane band of a synthetic lane scene a regressor puts each walk (``experiments.studies.uncertainty.lanes``;
 docs/uncertainty.md). ``DIR`` of ``--eval`` is an ``experiments.evaluate`` output folder of a
 ``synthetic_scene`` dataset (read from its ``results.json``): per walk, the true and predicted lane fraction,
-the median error and each estimator's median sigma. ``--run=DIR`` adds a linear read-out of the lane from
-that run's features, fitted on each ``--probe_fit`` subset and applied to its test split and to the test
-split of each ``--probe_dataset``. Prints the Markdown tables; writes the figures to ``--out``.
+the median error and each estimator's median sigma. ``--run=DIR`` adds read-outs of the lane from that
+run's features (ridge, ``--probe_ridge``; with ``--probe_neighbours=K`` also the mean of the K nearest
+fitted frames), fitted on each ``--probe_fit`` subset and applied to its splits and to the test split of
+each ``--probe_dataset``. Prints the Markdown tables; writes the figures to ``--out``.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ _PROBE_FIT = flags.DEFINE_multi_enum("probe_fit", ["train", "validation"], ["tra
 _PROBE_DATASET = flags.DEFINE_multi_string("probe_dataset", [], "Another synthetic_scene config whose test split "
                                            "the read-out is applied to (repeatable).")
 _PROBE_RIDGE = flags.DEFINE_float("probe_ridge", 100.0, "Ridge strength of the read-out (standardised features).")
+_PROBE_NEIGHBOURS = flags.DEFINE_integer("probe_neighbours", 0, "Also read out the mean position of this many "
+                                         "nearest fitted frames in cosine (0: no such read-out).", lower_bound=0)
 _OUT = flags.DEFINE_string("out", None, "JSON file to write.")
 
 
@@ -54,7 +57,8 @@ def main(argv):
             raise app.UsageError(f"--probe_dataset={dataset}: {e}") from None
     checked = [_evaluation(item) for item in _EVAL.value]  # every input before any work
     evaluations = {label: lanes.evaluation_lanes(directory, dataset) for label, directory, dataset in checked}
-    probes = (lanes.probe_run(_RUN.value, _PROBE_FIT.value, _PROBE_DATASET.value, _PROBE_RIDGE.value)
+    probes = (lanes.probe_run(_RUN.value, _PROBE_FIT.value, _PROBE_DATASET.value, _PROBE_RIDGE.value,
+                              _PROBE_NEIGHBOURS.value)
               if _RUN.value else None)
     with open(_OUT.value, "w") as f:
         json.dump({"evaluations": evaluations, **({"probe": probes} if probes else {})}, f, indent=2)

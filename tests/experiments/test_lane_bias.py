@@ -86,16 +86,23 @@ def _frames(lane_values, rng, informative: bool) -> lanes.Frames:
 
 
 @pytest.mark.parametrize("informative", [True, False])
-def test_the_read_out_resolves_the_lane_only_where_the_features_carry_it(informative):
+def test_the_ridge_read_out_resolves_the_lane_only_where_the_features_carry_it(informative):
     rng = np.random.default_rng(0)
     fit = _frames([k / 9 for k in range(10)], rng, informative)
     test = _frames([1 / 6, 5 / 6], rng, informative)
-    rows = lanes.probe(fit, {"test": test}, COURTYARD, strength=1.0)["test"]
+    rows = lanes.probe(fit, {"test": test}, COURTYARD, lambda x, y: lanes.ridge(x, y, 1.0))["test"]
     read_out = [r["predicted_lane"] for r in rows]
     if informative:  # a linear map of (x, y) back to (x, y): the lanes come back
         assert read_out == pytest.approx([1 / 6, 5 / 6], abs=0.05)
     else:  # nothing to read: every walk is put at the training positions' mean, the centre
         assert max(read_out) < 0.0 and abs(read_out[0] - read_out[1]) < 0.3
+
+
+def test_the_nearest_read_out_averages_the_positions_of_the_most_similar_frames():
+    features = np.array([[1.0, 0.0], [0.9, 0.1], [0.0, 1.0]])
+    xy = np.array([[10.0, 0.0], [12.0, 0.0], [0.0, 9.0]])
+    np.testing.assert_allclose(lanes.nearest(features, xy, 2)(np.array([[2.0, 0.1], [0.1, 3.0]])),
+                               [[11.0, 0.0], [6.0, 4.5]])  # cosine, not distance: the length does not count
 
 
 def test_the_command_writes_every_walk_and_refuses_other_datasets(tmp_path):

@@ -273,8 +273,16 @@ def test_localize_refine_agrees_with_evaluate_refine(scene_config, scene_map, sc
 def test_the_lane_read_out_of_a_trained_run_covers_every_walk(scene_config, scene_run):
     """``experiments.studies.uncertainty.lanes.probe_run`` on this module's trained courtyard run (here so
     that no other module trains one): every frame of every split is read out, on its true lane."""
-    result = lanes.probe_run(scene_run, ["train"], [], strength=100.0)
-    targets = result["fits"]["train"]
+    result = lanes.probe_run(scene_run, ["train"], [], strength=100.0, neighbours=1)
+    assert set(result["fits"]) == {"ridge", "nearest_1"}
+    for read_out in ("ridge", "nearest_1"):
+        _check_lane_rows(scene_config, result["fits"][read_out]["train"])
+    for r in result["fits"]["nearest_1"]["train"][f"{scene_config.dataset} train"]:  # each its own nearest
+        assert r["predicted_lane"] == pytest.approx(r["true_lane"], abs=1e-9) and r["median_error_m"] == 0.0
+
+
+def _check_lane_rows(scene_config, targets):
+    """Every frame of every split is read out, on its true lane."""
     trajectory = ssb.COURTYARD_SMALL.trajectory
     for subset in ("train", "validation", "test"):
         rows = targets[f"{scene_config.dataset} {subset}"]
@@ -284,4 +292,4 @@ def test_the_lane_read_out_of_a_trained_run_covers_every_walk(scene_config, scen
         lanes_of = {"train": trajectory.train_lanes, "validation": trajectory.train_lanes, "test": trajectory.test_lanes}
         for r in rows:
             assert min(abs(r["true_lane"] - f) for f in lanes_of[subset]) < 0.02
-            assert np.isfinite(r["predicted_lane"]) and r["median_error_m"] > 0
+            assert np.isfinite(r["predicted_lane"]) and r["median_error_m"] >= 0

@@ -9,11 +9,13 @@ an ensemble trained on the same walks shares, so that their spread cannot see it
 
 - :func:`walk_lanes`: per walk of an evaluation (``experiments.evaluate``'s ``predictions.csv``), the
   median true and predicted ``f``, the median position error and each estimator's median position sigma.
-- :func:`probe`: a linear read-out of the lane from the run's features. A ridge regression from the
-  backbone features (``experiments.evaluation.retrieval.make_feature_fn``, standardised) to the world
-  ``(x, y)`` of the camera, fitted on the training or the validation frames, applied to test frames. If a
-  read-out fitted on walks between the training lanes (validation) still puts the test walks near the
-  middle, the lane is not in the features there, and no sigma computed from those features can follow it.
+- :func:`probe`: a read-out of the lane from the run's features
+  (``experiments.evaluation.retrieval.make_feature_fn``), fitted on the training or the validation frames
+  and applied to test frames: a ridge regression from the standardised features to the world ``(x, y)`` of
+  the camera (:func:`ridge`), or the mean ``(x, y)`` of the nearest fitted frames in cosine
+  (:func:`nearest`). If read-outs fitted on walks between the training lanes (validation) still put the
+  test walks near the middle, the lane is not in the features there, and no sigma computed from those
+  features can follow it.
 
 Positions are world metres (``pred_x``, ``pred_y`` of the regressed pose; the refined pose is not used).
 """
@@ -28,7 +30,7 @@ import numpy as np
 from datasets import streams
 from datasets.synthetic_scene import synthetic_scene_dataset_builder as scene_builder
 from datasets.synthetic_scene import trajectories
-from experiments.evaluation import pipeline
+from experiments.evaluation import pipeline, retrieval
 from experiments.inference import run as run_lib
 from experiments.studies.uncertainty import coverage
 
@@ -105,10 +107,18 @@ def run_frames(run, subset: str, dataset: str | None = None) -> Frames:
                   np.array(table.sequence, object))
 
 
-def probe(fit: Frames, targets: dict[str, Frames], trajectory, strength: float) -> dict[str, list[dict]]:
-    """:func:`walk_lanes` of a ridge read-out (strength ``strength``) fitted on ``fit`` and applied to each of
-    ``targets`` (label -> frames); the error is the planar distance of the read-out ``(x, y)``."""
-    predict = ridge(fit.features, fit.xy, strength)
+def nearest(features: np.ndarray, targets: np.ndarray, k: int):
+    """A nearest-neighbour read-out: the mean target of the ``k`` frames of ``features (N, F)`` nearest in
+    cosine (``experiments.evaluation.retrieval.cosine_neighbours``, as ``evaluate --retrieval``); returns
+    ``predict(features (M, F)) -> (M, T)``."""
+    return lambda x: targets[retrieval.cosine_neighbours(features, x, k)[0]].mean(axis=1)
+
+
+def probe(fit: Frames, targets: dict[str, Frames], trajectory, predict_fn) -> dict[str, list[dict]]:
+    """:func:`walk_lanes` of a read-out ``predict_fn(features, xy) -> predict`` (:func:`ridge`,
+    :func:`nearest`) fitted on ``fit`` and applied to each of ``targets`` (label -> frames); the error is the
+    planar distance of the read-out ``(x, y)``."""
+    predict = predict_fn(fit.features, fit.xy)
     out = {}
     for label, frames in targets.items():
         xy = predict(frames.features)
@@ -116,11 +126,14 @@ def probe(fit: Frames, targets: dict[str, Frames], trajectory, strength: float) 
     return out
 
 
-def probe_run(workdir: str, fit_subsets, datasets, strength: float) -> dict:
-    """The read-out of the run in ``workdir`` (latest checkpoint when it has no best one), fitted on each of
-    ``fit_subsets`` and applied to the test split of its own dataset and of each of ``datasets``.
-    Returns ``{"run", "strength", "fits": {subset: {"<dataset> <subset>": rows}}}``; the fitted subset's own
-    rows are included (how well the read-out fits)."""
+def probe_run(workdir: str, fit_subsets, datasets, strength: float, neighbours: int = 0) -> dict:
+    """The read-outs of the run in ``workdir`` (latest checkpoint when it has no best one), fitted on each of
+    ``fit_subsets`` and applied to its training, validation and test frames and to the test split of each
+    of ``datasets``: the ridge read-out (strength ``strength``) and, for ``neighbours`` > 0, the mean of the
+    ``neighbours`` nearest fitted frames.
+    Returns ``{"run", "strength", "neighbours", "fits": {read_out: {subset: {"<dataset> <subset>": rows}}}}``
+    with ``read_out`` ``"ridge"`` or ``"nearest_<k>"``; the fitted subset's own rows are included (how well
+    the read-out fits; a nearest-neighbour read-out finds each fitted frame itself)."""
     run = run_lib.restore(workdir, checkpoint="best")
     trajectory = trajectory_of(run.config.dataset)
     frames = {s: run_frames(run, s) for s in set(fit_subsets) | {"train", "validation"}}
@@ -129,8 +142,11 @@ def probe_run(workdir: str, fit_subsets, datasets, strength: float) -> dict:
     for dataset in datasets:
         trajectory_of(dataset)
         targets[f"{dataset} test"] = run_frames(run, "test", dataset)
-    fits = {s: probe(frames[s], targets, trajectory, strength) for s in fit_subsets}
-    return {"run": os.path.abspath(workdir), "strength": strength, "fits": fits}
+    read_outs = {"ridge": lambda x, y: ridge(x, y, strength)}
+    if neighbours > 0:
+        read_outs[f"nearest_{neighbours}"] = lambda x, y: nearest(x, y, neighbours)
+    fits = {name: {s: probe(frames[s], targets, trajectory, fn) for s in fit_subsets} for name, fn in read_outs.items()}
+    return {"run": os.path.abspath(workdir), "strength": strength, "neighbours": neighbours, "fits": fits}
 
 
 def markdown(evaluations: dict[str, list[dict]], probes: dict | None = None) -> str:
@@ -144,15 +160,16 @@ def markdown(evaluations: dict[str, list[dict]], probes: dict | None = None) -> 
             lines.append(f"| {label} | {r['walk']} | {r['frames']} | {r['true_lane']:.2f} | {r['predicted_lane']:.2f} "
                          f"| {r['median_error_m']:.2f} m | {sigmas} |")
     if probes:
-        lines += ["", f"Linear read-out of the lane from {probes['run']} (ridge {probes['strength']:g}): "
-                  "predicted lane by true lane (median over each lane's walks)", "",
-                  "| fitted on | applied to | lanes: true -> read out | median planar error (of walk medians) |", "|---|---|---|---|"]
-        for subset, targets in probes["fits"].items():
+        lines += ["", f"Read-outs of the lane from {probes['run']} (ridge {probes['strength']:g}; nearest: the mean "
+                  "of the k nearest fitted frames): predicted lane by true lane (median over each lane's walks)", "",
+                  "| read-out, fitted on | applied to | lanes: true -> read out | median planar error (of walk medians) |",
+                  "|---|---|---|---|"]
+        for read_out, subset, targets in ((r, s, t) for r, fits in probes["fits"].items() for s, t in fits.items()):
             for label, rows in targets.items():
                 lanes: dict[float, list[float]] = {}
                 for r in rows:
                     lanes.setdefault(round(r["true_lane"], 2), []).append(r["predicted_lane"])
                 text = ", ".join(f"{k:.2f} -> {np.median(v):.2f}" for k, v in sorted(lanes.items()))
                 error = np.median([r["median_error_m"] for r in rows])
-                lines.append(f"| {subset} | {label} | {text} | {error:.2f} m |")
+                lines.append(f"| {read_out}, {subset} | {label} | {text} | {error:.2f} m |")
     return "\n".join(lines)
