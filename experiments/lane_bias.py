@@ -18,7 +18,7 @@ from absl import app, flags
 from experiments.studies.uncertainty import lanes
 
 _EVAL = flags.DEFINE_multi_string("eval", [], "LABEL=DIR of an evaluation (repeatable).")
-_RUN = flags.DEFINE_string("run", None, "A run directory whose features are read out linearly (optional).")
+_RUN = flags.DEFINE_string("run", None, "A run directory whose features are read out (optional).")
 _PROBE_FIT = flags.DEFINE_multi_enum("probe_fit", ["train", "validation"], ["train", "validation"],
                                      "Frames the read-out is fitted on (repeatable).")
 _PROBE_DATASET = flags.DEFINE_multi_string("probe_dataset", [], "Another synthetic_scene config whose test split "
@@ -50,6 +50,9 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments {argv[1:]}")
     if not _EVAL.value and not _RUN.value:
         raise app.UsageError("give at least one --eval=LABEL=DIR or a --run=DIR")
+    if _RUN.value and not os.path.isfile(os.path.join(_RUN.value, "config.json")):
+        raise app.UsageError(f"--run={_RUN.value}: not a run directory (no config.json; the --workdir of "
+                             "experiments.train)")
     for dataset in _PROBE_DATASET.value:
         try:
             lanes.trajectory_of(dataset)

@@ -120,3 +120,6 @@ def test_the_command_writes_every_walk_and_refuses_other_datasets(tmp_path):
                              cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert refused.returncode != 0 and f"--eval=chess={other}" in refused.stderr and "seven_scenes/chess" in refused.stderr
     assert not (tmp_path / "refused.json").exists()  # refused before anything is written
+    no_run = subprocess.run([sys.executable, "-m", "experiments.lane_bias", f"--run={tmp_path / 'nowhere'}",
+                             f"--out={tmp_path / 'refused.json'}"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert no_run.returncode != 0 and "not a run directory" in no_run.stderr and not (tmp_path / "refused.json").exists()
